@@ -1,0 +1,107 @@
+"""Evaluation metrics of the paper: implied alpha, VaR pseudo-R2, CVaR pseudo-R2.
+
+All take numpy arrays (torch tensors are converted) of labels ``r``, predictions, a known
+``mask`` and ``alpha`` (scalar or per pixel), and reduce over ``axis``: ``None`` pools every
+pixel of every sample (the paper's sums over D), ``axis=(1, 2)`` on (N, H, W) arrays gives one
+value per sample (the paper's box plots). Pooled R2 is a ratio of sums, not a mean of ratios.
+A zero denominator (no known pixel, or labels with no spread about the constant) gives NaN.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from riskcvar.risk import pinball, ru_cvar_score
+
+Axis = int | tuple[int, ...] | None
+
+
+def _np(x: Any) -> np.ndarray:
+    if hasattr(x, "detach"):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x, dtype=np.float64)
+
+
+def _known(mask: Any, shape: tuple[int, ...]) -> np.ndarray:
+    m = np.ones(shape, bool) if mask is None else np.asarray(_np(mask) > 0.5)
+    return np.broadcast_to(m, shape)
+
+
+def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray | float:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
+    return float(out) if np.ndim(out) == 0 else out
+
+
+def _sum(x: np.ndarray, known: np.ndarray, axis: Axis) -> np.ndarray:
+    return np.where(known, x, 0.0).sum(axis=axis)
+
+
+def implied_alpha(r: Any, var: Any, mask: Any = None, axis: Axis = None) -> np.ndarray | float:
+    """``I_a = sum 1[R <= V] / sum mask``: the share of known pixels at or below the VaR."""
+    r, var = np.broadcast_arrays(_np(r), _np(var))
+    known = _known(mask, r.shape)
+    return _ratio(_sum((r <= var).astype(float), known, axis), known.sum(axis=axis).astype(float))
+
+
+def var_r2(
+    r: Any, var: Any, alpha: Any, var_bar: Any, mask: Any = None, axis: Axis = None
+) -> np.ndarray | float:
+    """Koenker-Machado pseudo-R2 of a VaR prediction against the constant ``var_bar``
+    (the training labels' alpha-quantile): 1 is perfect, < 0 worse than the constant."""
+    r, var, a = np.broadcast_arrays(_np(r), _np(var), _np(alpha))
+    known = _known(mask, r.shape)
+    num = _sum(pinball(r - var, a), known, axis)
+    den = _sum(pinball(r - _np(var_bar), a), known, axis)
+    return _ratio(den - num, den)
+
+
+def cvar_r2(
+    r: Any,
+    var: Any,
+    cvar: Any,
+    alpha: Any,
+    var_bar: Any,
+    cvar_bar: Any,
+    mask: Any = None,
+    axis: Axis = None,
+) -> np.ndarray | float:
+    """The paper's CVaR pseudo-R2: absolute error of ``C`` against the score
+    ``V + (R - V)_+ / (1 - a)``, relative to the same error of the constants (var_bar, cvar_bar)."""
+    r, var, cvar, a = np.broadcast_arrays(_np(r), _np(var), _np(cvar), _np(alpha))
+    known = _known(mask, r.shape)
+    num = _sum(np.abs(cvar - ru_cvar_score(r, var, a)), known, axis)
+    vb, cb = _np(var_bar), _np(cvar_bar)
+    den = _sum(np.abs(cb - ru_cvar_score(r, vb, a)), known, axis)
+    return _ratio(den - num, den)
+
+
+def constant_risk(
+    labels: Any, alpha: Any, mask: Any = None, max_values: int = 2_000_000, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """The constant alpha-VaR and alpha-CVaR of pooled (training) labels over known pixels:
+    the reference model of both pseudo-R2s. Subsamples to ``max_values`` for large sets.
+
+    Same definitions as ``riskcvar.risk.empirical_var``/``empirical_cvar`` (tested against
+    them), computed from one sort with prefix sums so many alphas cost one pass.
+    """
+    values = _np(labels)
+    values = values[_known(mask, values.shape)].ravel()
+    values = values[~np.isnan(values)]
+    if values.size == 0:
+        nan = np.full(np.shape(alpha), np.nan)
+        return nan, nan
+    if values.size > max_values:
+        values = np.random.default_rng(seed).choice(values, max_values, replace=False)
+    a = _np(alpha)
+    ordered = np.sort(values)
+    k = ordered.size
+    var_bar = ordered[np.clip(np.ceil(a * k).astype(np.int64) - 1, 0, k - 1)]
+    # mean((R - v)_+) from prefix sums: (sum of values above v - v * count above v) / k
+    above = np.searchsorted(ordered, var_bar, side="right")
+    tail_sum = np.concatenate([[0.0], np.cumsum(ordered[::-1])])[k - above]
+    excess = (tail_sum - var_bar * (k - above)) / k
+    cvar_bar = var_bar + excess / np.maximum(1.0 - a, 1e-12)
+    return var_bar, cvar_bar

@@ -1,0 +1,168 @@
+"""Losses: hand-computed values, Huber continuity, minimisers, bad input."""
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from riskcvar.losses import (
+    CVaRLoss,
+    GaussianNLLLoss,
+    L1Loss,
+    cvar_residual_loss,
+    gaussian_nll_loss,
+    huber_quantile_loss,
+    huber_weighted_error,
+    l1_loss,
+    monotonicity_penalty,
+    pinball_loss,
+)
+
+T = torch.tensor
+
+
+def test_pinball_hand_values():
+    r, v = T([1.0, 0.0]), T([0.5, 0.5])
+    assert pinball_loss(r, v, 0.9).item() == pytest.approx((0.45 + 0.05) / 2)
+    assert pinball_loss(r, v, T([0.9, 0.2])).item() == pytest.approx((0.45 + 0.4) / 2)
+
+
+def test_mask_averages_over_known_pixels_only():
+    r, v = T([1.0, 0.0, float("nan")]), T([0.5, 0.5, 0.5])
+    mask = T([1.0, 1.0, 0.0])
+    assert pinball_loss(r, v, 0.9, mask).item() == pytest.approx(0.25)
+    v.requires_grad_(True)
+    huber_quantile_loss(r, v, 0.9, mask).backward()
+    assert torch.isfinite(v.grad).all() and v.grad[2] == 0
+    assert pinball_loss(r, v, 0.5, torch.zeros(3)).item() == 0.0  # nothing known: 0, no NaN
+
+
+@pytest.mark.parametrize("alpha", [0.05, 0.3, 0.5, 0.9, 0.99])
+@pytest.mark.parametrize("h", [1e-3, 0.1, 1.0])
+def test_huber_continuous_at_knots_with_value_h(alpha, h):
+    knots = T([-h / (1 - alpha), h / alpha], dtype=torch.float64)
+    eps = 1e-9
+    a = T(alpha, dtype=torch.float64)
+    at = huber_weighted_error(knots, a, h)
+    left = huber_weighted_error(knots - eps, a, h)
+    right = huber_weighted_error(knots + eps, a, h)
+    np.testing.assert_allclose(at.numpy(), [h, h], rtol=1e-12)
+    np.testing.assert_allclose(left.numpy(), at.numpy(), atol=1e-8)
+    np.testing.assert_allclose(right.numpy(), at.numpy(), atol=1e-8)
+
+
+def test_huber_paper_cases():
+    h, a = 0.1, 0.25
+    e = T([-1.0, -0.05, 0.0, 0.2, 2.0], dtype=torch.float64)
+    expected = [
+        (1 - a) * 1.0,  # e <= -h/(1-a)
+        ((1 - a) * 0.05) ** 2 / (2 * h) + h / 2,  # -h/(1-a) < e <= 0
+        h / 2,
+        (a * 0.2) ** 2 / (2 * h) + h / 2,  # 0 < e <= h/a = 0.4
+        a * 2.0,  # e > h/a
+    ]
+    np.testing.assert_allclose(huber_weighted_error(e, T(a), h).numpy(), expected, rtol=1e-12)
+    with pytest.raises(ValueError, match="h must"):
+        huber_quantile_loss(e, e, 0.5, h=0.0)
+
+
+def _argmin_over(samples, loss_at):
+    values = torch.stack([loss_at(c) for c in samples])
+    return samples[int(torch.argmin(values))]
+
+
+@settings(max_examples=25, deadline=None)
+@given(alpha=st.floats(0.02, 0.98), k=st.integers(5, 60), seed=st.integers(0, 10_000))
+def test_pinball_minimiser_is_the_empirical_quantile(alpha, k, seed):
+    x = torch.from_numpy(np.random.default_rng(seed).normal(size=k))
+    if abs(alpha * k - round(alpha * k)) < 1e-6:
+        return  # alpha*K integral: a whole interval of minimisers
+    best = _argmin_over(x, lambda c: pinball_loss(x, c.expand(k), alpha))
+    assert best.item() == np.quantile(x.numpy(), alpha, method="inverted_cdf")
+
+
+def test_cvar_residual_hand_values():
+    r = T([1.0, 0.2, 0.6])
+    v = T([0.5, 0.5, 0.5])
+    c = T([0.3, 0.3, 0.3])
+    # l1: tail pixels are r >= v: |0.3 - 0.5| and |0.3 - 0.1|, averaged over 3 known pixels
+    assert cvar_residual_loss(r, v, c, 0.5, fit="l1").item() == pytest.approx(0.4 / 3)
+    # mean: ((1-a) c - (r-v)_+)^2 / (1-a) = (0.15-0.5)^2, (0.15)^2, (0.15-0.1)^2 over 0.5
+    expected = (0.35**2 + 0.15**2 + 0.05**2) / 0.5 / 3
+    assert cvar_residual_loss(r, v, c, 0.5, fit="mean").item() == pytest.approx(expected)
+    with pytest.raises(ValueError, match="unknown CVaR fit"):
+        cvar_residual_loss(r, v, c, 0.5, fit="l2")
+
+
+def test_cvar_fits_minimisers_on_exponential_tail():
+    # Exp(1) at a = 0.9: true CVaR - VaR = 1 (memoryless); the L1 fit gives the median ln 2.
+    x = torch.from_numpy(np.random.default_rng(0).exponential(size=200_000))
+    var = torch.full_like(x, float(np.log(10)))
+    grid = torch.linspace(0.3, 1.5, 121, dtype=torch.float64)
+    for fit, expected in (("l1", np.log(2)), ("mean", 1.0)):
+
+        def loss_at(c, fit=fit):
+            return cvar_residual_loss(x, var, c.expand_as(x), 0.9, None, fit)
+
+        best = _argmin_over(grid, loss_at)
+        assert best.item() == pytest.approx(expected, abs=0.03)
+
+
+def test_cvar_residual_does_not_train_var():
+    r, v = T([1.0, 0.9]), T([0.5, 0.5], requires_grad=True)
+    c = T([0.1, 0.1], requires_grad=True)
+    cvar_residual_loss(r, v, c, 0.5).backward()
+    assert v.grad is None and (c.grad != 0).all()
+
+
+def test_monotonicity_penalty():
+    out = torch.zeros(4)
+    assert monotonicity_penalty(out, out + 0.1, 0.1).item() == 0.0  # increasing: free
+    got = monotonicity_penalty(out, out - 0.1, 0.1).item()  # d = -1
+    assert got == pytest.approx(np.exp(-1.0) + 1.0 - 1.0)
+
+
+def test_combined_loss_weights():
+    torch.manual_seed(0)
+    r, var, exc = torch.rand(2, 1, 5, 5), torch.rand(2, 1, 5, 5), torch.rand(2, 1, 5, 5)
+    alpha = torch.rand(2, 1, 5, 5)
+    mask = (torch.rand(2, 1, 5, 5) > 0.3).float()
+    loss = CVaRLoss()
+    shifted = {"var": var - 0.01, "cvar_excess": exc}
+    out = loss({"var": var, "cvar_excess": exc}, r, alpha, mask, lambda d: shifted)
+    expected = (
+        10 * huber_quantile_loss(r, var, alpha, mask, 1e-3)
+        + cvar_residual_loss(r, var, exc, alpha, mask, "l1")
+        + 1e-4 * out["monotonic"]
+    )
+    assert out["loss"].item() == pytest.approx(expected.item(), rel=1e-6)
+    assert out["monotonic"].item() > 0
+    assert "monotonic" not in loss({"var": var, "cvar_excess": exc}, r, alpha, mask)
+
+
+def test_baseline_losses():
+    r = T([1.0, 0.0])
+    assert l1_loss(r, T([0.5, 0.5])).item() == pytest.approx(0.5)
+    assert L1Loss()({"pred": T([1.0, 0.0])}, r, T(0.5))["loss"].item() == 0.0
+    # r=1, mu=0, s=0: 0.5; r=0, mu=0, s=log 4: 0.5 log 4
+    got = gaussian_nll_loss(r, T([0.0, 0.0]), T([0.0, float(np.log(4))])).item()
+    assert got == pytest.approx((0.5 + 0.5 * np.log(4)) / 2)
+    # clamping keeps a collapsed variance finite
+    s = T([-100.0, -100.0], requires_grad=True)
+    out = GaussianNLLLoss()({"mu": T([0.9, 0.1]), "log_var": s}, r, T(0.5))["loss"]
+    assert torch.isfinite(out)
+
+
+def test_bad_input_messages():
+    r = torch.zeros(2, 3)
+    with pytest.raises(ValueError, match=r"alpha must lie in \[0, 1\]"):
+        pinball_loss(r, r, 1.2)
+    with pytest.raises(ValueError, match="do not broadcast"):
+        pinball_loss(r, torch.zeros(4), 0.5)
+    with pytest.raises(ValueError, match="larger than the label"):
+        pinball_loss(torch.zeros(3), torch.zeros(2, 3), 0.5)
+    bad = T([[0.0, float("nan"), 0.0], [0.0, 0.0, 0.0]])
+    with pytest.raises(ValueError, match="1 NaN"):
+        huber_quantile_loss(bad, r, 0.5, torch.ones(2, 3))
+    assert torch.isfinite(huber_quantile_loss(bad, r, 0.5, (~torch.isnan(bad)).float()))

@@ -1,0 +1,73 @@
+"""Metrics: hand values, sklearn's D2 pinball score, degenerate data gives NaN."""
+
+import numpy as np
+import pytest
+from sklearn.metrics import d2_pinball_score
+
+from riskcvar.metrics import constant_risk, cvar_r2, implied_alpha, var_r2
+from riskcvar.risk import empirical_cvar, empirical_var
+
+
+def test_implied_alpha_hand_values():
+    r = np.array([[0.1, 0.5, 0.9, 0.3]])
+    v = np.full_like(r, 0.5)
+    assert implied_alpha(r, v) == 0.75
+    assert implied_alpha(r, v, mask=np.array([[1, 1, 1, 0]])) == pytest.approx(2 / 3)
+
+
+@pytest.mark.parametrize("alpha", [0.1, 0.5, 0.9])
+def test_var_r2_equals_sklearn_d2_pinball(alpha):
+    rng = np.random.default_rng(0)
+    x = rng.uniform(size=500)
+    y = x + rng.gamma(2.0, 0.1 * (1 + x))
+    pred = x + 0.2
+    vbar = np.quantile(y, alpha, method="averaged_inverted_cdf")
+    expected = d2_pinball_score(y, pred, alpha=alpha)
+    assert var_r2(y, pred, alpha, vbar) == pytest.approx(expected, rel=1e-10)
+
+
+def test_cvar_r2_zero_for_constants_and_one_for_perfect_score():
+    rng = np.random.default_rng(1)
+    r = rng.uniform(size=(4, 8, 8))
+    vbar, cbar = constant_risk(r, 0.7)
+    assert cvar_r2(r, vbar, cbar, 0.7, vbar, cbar) == pytest.approx(0.0)
+    # A "prediction" equal to the per-pixel score has zero error: R2 = 1.
+    v = r - 0.01
+    c = v + np.maximum(r - v, 0) / (1 - 0.7)
+    assert cvar_r2(r, v, c, 0.7, vbar, cbar) == pytest.approx(1.0)
+
+
+def test_per_sample_axis():
+    rng = np.random.default_rng(2)
+    r = rng.uniform(size=(3, 5, 5))
+    v = np.full_like(r, 0.5)
+    per = implied_alpha(r, v, axis=(1, 2))
+    assert per.shape == (3,)
+    np.testing.assert_allclose(per, [(r[i] <= 0.5).mean() for i in range(3)])
+    assert var_r2(r, v, 0.5, 0.4, axis=(1, 2)).shape == (3,)
+
+
+def test_degenerate_data_gives_nan_not_an_exception():
+    r = np.full((2, 4, 4), 0.3)
+    assert np.isnan(var_r2(r, r, 0.5, 0.3))  # labels equal to the constant: den = 0
+    assert np.isnan(cvar_r2(r, r, r, 0.5, 0.3, 0.3))
+    empty = np.zeros_like(r)
+    assert np.isnan(implied_alpha(r, r, mask=empty))
+    per = var_r2(
+        r, r + 0.1, 0.5, 0.2, mask=np.stack([np.ones((4, 4)), np.zeros((4, 4))]), axis=(1, 2)
+    )
+    assert np.isfinite(per[0]) and np.isnan(per[1])
+    vbar, cbar = constant_risk(r, np.array([0.5, 0.9]), mask=empty)
+    assert np.isnan(vbar).all() and np.isnan(cbar).all()
+
+
+def test_constant_risk_matches_empirical():
+    rng = np.random.default_rng(3)
+    labels = rng.beta(0.5, 3.0, size=(6, 10, 10))
+    mask = rng.uniform(size=labels.shape) > 0.2
+    alphas = np.array([0.05, 0.1, 0.5, 0.9, 0.95])
+    vbar, cbar = constant_risk(labels, alphas, mask)
+    flat = labels[mask]
+    for a, vb, cb in zip(alphas, vbar, cbar, strict=True):
+        assert vb == empirical_var(flat, a)
+        assert cb == pytest.approx(empirical_cvar(flat, a), rel=1e-12)

@@ -1,0 +1,88 @@
+"""Risk measures against numpy's quantile, Monte Carlo and hand-computed atoms."""
+
+import numpy as np
+import pytest
+import torch
+
+from riskcvar.risk import (
+    empirical_cvar,
+    empirical_var,
+    gaussian_cvar,
+    gaussian_var,
+    pinball,
+    ru_cvar_score,
+)
+
+
+@pytest.mark.parametrize("alpha", [0.0, 0.05, 0.3, 0.5, 0.9, 0.95, 1.0])
+def test_empirical_var_is_inverted_cdf_quantile(alpha):
+    x = np.random.default_rng(1).normal(size=(37, 4))
+    expected = np.quantile(x, alpha, axis=0, method="inverted_cdf")
+    np.testing.assert_allclose(empirical_var(x, alpha, axis=0), expected)
+
+
+def test_per_element_alpha_and_axis():
+    x = np.random.default_rng(2).uniform(size=(3, 5, 50))
+    alpha = np.linspace(0.1, 0.9, 15).reshape(3, 5)
+    got = empirical_var(x, alpha, axis=-1)
+    for i in range(3):
+        for j in range(5):
+            assert got[i, j] == np.quantile(x[i, j], alpha[i, j], method="inverted_cdf")
+
+
+def test_torch_matches_numpy():
+    x = np.random.default_rng(3).gamma(2.0, size=(8, 6, 7))
+    alpha = np.random.default_rng(4).uniform(size=(6, 7))
+    for fn in (empirical_var, empirical_cvar):
+        got = fn(torch.from_numpy(x), torch.from_numpy(alpha), axis=0)
+        assert isinstance(got, torch.Tensor)
+        np.testing.assert_allclose(got.numpy(), fn(x, alpha, axis=0), rtol=1e-12)
+
+
+def test_cvar_with_atoms_is_the_tail_mean():
+    # 80% zeros and 20% ones: CVaR_0.5 is the mean of the top half = 0.4. The naive
+    # E[R | R >= VaR] with VaR = 0 would give the overall mean 0.2.
+    x = np.array([0.0] * 8 + [1.0] * 2)
+    assert empirical_var(x, 0.5) == 0.0
+    assert empirical_cvar(x, 0.5) == pytest.approx(0.4)
+    assert empirical_cvar(x, 1.0) == 1.0  # alpha = 1: the maximum
+    assert empirical_cvar(x, 0.0) == pytest.approx(x.mean())
+
+
+def test_exponential_cvar():
+    x = np.random.default_rng(5).exponential(size=400_000)
+    assert empirical_var(x, 0.9) == pytest.approx(np.log(10), abs=0.02)
+    assert empirical_cvar(x, 0.9) == pytest.approx(1 + np.log(10), abs=0.02)
+
+
+@pytest.mark.parametrize("alpha", [0.1, 0.5, 0.9, 0.95])
+def test_gaussian_var_cvar_against_monte_carlo(alpha):
+    mu, sigma = 0.3, 0.7
+    x = np.random.default_rng(6).normal(mu, sigma, size=1_000_000)
+    assert gaussian_var(mu, sigma, alpha) == pytest.approx(empirical_var(x, alpha), abs=5e-3)
+    assert gaussian_cvar(mu, sigma, alpha) == pytest.approx(empirical_cvar(x, alpha), abs=5e-3)
+
+
+def test_gaussian_cvar_multiplier_and_torch():
+    assert gaussian_cvar(0.0, 1.0, 0.9) == pytest.approx(1.7550, abs=1e-4)
+    mu, sigma = torch.zeros(2, 3), torch.ones(2, 3)
+    alpha = torch.tensor([0.1, 0.5, 0.9])
+    got = gaussian_var(mu, sigma, alpha)
+    np.testing.assert_allclose(got[0].numpy(), [-1.2815516, 0.0, 1.2815516], atol=1e-6)
+    # alpha = 0 and 1 are clamped: finite values, never NaN or inf
+    assert np.isfinite(gaussian_var(0.0, 0.0, np.array([0.0, 1.0]))).all()
+    assert torch.isfinite(gaussian_cvar(mu, sigma, torch.tensor([0.0, 1.0, 0.5]))).all()
+
+
+def test_alpha_out_of_range():
+    with pytest.raises(ValueError, match="alpha"):
+        empirical_var(np.ones(3), 1.5)
+    with pytest.raises(ValueError, match="alpha"):
+        gaussian_cvar(torch.zeros(2), torch.ones(2), torch.tensor([-0.1, 0.5]))
+
+
+def test_pinball_and_ru_score_hand_values():
+    e = np.array([0.5, -0.5, 0.0])
+    np.testing.assert_allclose(pinball(e, 0.9), [0.45, 0.05, 0.0])
+    assert (pinball(np.array([-1.0, 2.0]), 0.3) >= 0).all()  # the paper's sign error fixed
+    np.testing.assert_allclose(ru_cvar_score(np.array([1.0, 0.0]), 0.5, 0.9), [5.5, 0.5])
