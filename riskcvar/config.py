@@ -1,0 +1,34 @@
+"""Turning Hydra / OmegaConf nodes into the dataclasses that configure each part.
+
+Every part of the pipeline is configured by a dataclass (``MappingConfig``, ``CostConfig``,
+...); its YAML under ``conf/`` mirrors the dataclass field by field. ``to_dataclass`` merges a
+node onto the dataclass defaults, so unknown keys and wrong types fail loudly, at start-up.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, TypeVar
+
+from omegaconf import DictConfig, OmegaConf
+
+T = TypeVar("T")
+
+
+def to_dataclass(cls: type[T], node: Any = None) -> T:
+    """Build ``cls`` (a dataclass, nested ones included) from a dict / DictConfig / instance."""
+    if isinstance(node, cls):
+        return node
+    base = OmegaConf.structured(cls)
+    if node is not None:
+        if dataclasses.is_dataclass(node):
+            node = OmegaConf.structured(node)
+        base = OmegaConf.merge(
+            base, node if isinstance(node, DictConfig) else OmegaConf.create(node)
+        )
+    return OmegaConf.to_object(base)
+
+
+def to_dict(obj: Any) -> dict[str, Any]:
+    """Plain-dict form of a config dataclass (for saving with a dataset or a checkpoint)."""
+    return OmegaConf.to_container(OmegaConf.structured(obj), resolve=True)
