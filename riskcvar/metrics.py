@@ -29,7 +29,8 @@ def _known(mask: Any, shape: tuple[int, ...]) -> np.ndarray:
     return np.broadcast_to(m, shape)
 
 
-def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray | float:
+def safe_ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray | float:
+    """``num / den``, NaN where ``den`` is 0 (never a warning or an exception)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         out = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
     return float(out) if np.ndim(out) == 0 else out
@@ -39,11 +40,52 @@ def _sum(x: np.ndarray, known: np.ndarray, axis: Axis) -> np.ndarray:
     return np.where(known, x, 0.0).sum(axis=axis)
 
 
-def implied_alpha(r: Any, var: Any, mask: Any = None, axis: Axis = None) -> np.ndarray | float:
-    """``I_a = sum 1[R <= V] / sum mask``: the share of known pixels at or below the VaR."""
+def implied_alpha_terms(
+    r: Any, var: Any, mask: Any = None, axis: Axis = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(known pixels with R <= V, known pixels): implied alpha is their ratio."""
     r, var = np.broadcast_arrays(_np(r), _np(var))
     known = _known(mask, r.shape)
-    return _ratio(_sum((r <= var).astype(float), known, axis), known.sum(axis=axis).astype(float))
+    return _sum((r <= var).astype(float), known, axis), known.sum(axis=axis).astype(float)
+
+
+def var_r2_terms(
+    r: Any, var: Any, alpha: Any, var_bar: Any, mask: Any = None, axis: Axis = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(Koenker-Bassett error of V, the same of the constant var_bar): R2 = 1 - num / den."""
+    r, var, a = np.broadcast_arrays(_np(r), _np(var), _np(alpha))
+    known = _known(mask, r.shape)
+    num = _sum(pinball(r - var, a), known, axis)
+    return num, _sum(pinball(r - _np(var_bar), a), known, axis)
+
+
+def cvar_r2_terms(
+    r: Any,
+    var: Any,
+    cvar: Any,
+    alpha: Any,
+    var_bar: Any,
+    cvar_bar: Any,
+    mask: Any = None,
+    axis: Axis = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(|C - score(V)| summed, the same of the constants): R2 = 1 - num / den."""
+    r, var, cvar, a = np.broadcast_arrays(_np(r), _np(var), _np(cvar), _np(alpha))
+    known = _known(mask, r.shape)
+    num = _sum(np.abs(cvar - ru_cvar_score(r, var, a)), known, axis)
+    den = _sum(np.abs(_np(cvar_bar) - ru_cvar_score(r, _np(var_bar), a)), known, axis)
+    return num, den
+
+
+def r2_from_terms(num: Any, den: Any) -> np.ndarray | float:
+    """``1 - num / den``, NaN where ``den`` is 0 (pool terms first, then call this)."""
+    num, den = np.asarray(num, float), np.asarray(den, float)
+    return safe_ratio(den - num, den)
+
+
+def implied_alpha(r: Any, var: Any, mask: Any = None, axis: Axis = None) -> np.ndarray | float:
+    """``I_a = sum 1[R <= V] / sum mask``: the share of known pixels at or below the VaR."""
+    return safe_ratio(*implied_alpha_terms(r, var, mask, axis))
 
 
 def var_r2(
@@ -51,11 +93,7 @@ def var_r2(
 ) -> np.ndarray | float:
     """Koenker-Machado pseudo-R2 of a VaR prediction against the constant ``var_bar``
     (the training labels' alpha-quantile): 1 is perfect, < 0 worse than the constant."""
-    r, var, a = np.broadcast_arrays(_np(r), _np(var), _np(alpha))
-    known = _known(mask, r.shape)
-    num = _sum(pinball(r - var, a), known, axis)
-    den = _sum(pinball(r - _np(var_bar), a), known, axis)
-    return _ratio(den - num, den)
+    return r2_from_terms(*var_r2_terms(r, var, alpha, var_bar, mask, axis))
 
 
 def cvar_r2(
@@ -70,12 +108,7 @@ def cvar_r2(
 ) -> np.ndarray | float:
     """The paper's CVaR pseudo-R2: absolute error of ``C`` against the score
     ``V + (R - V)_+ / (1 - a)``, relative to the same error of the constants (var_bar, cvar_bar)."""
-    r, var, cvar, a = np.broadcast_arrays(_np(r), _np(var), _np(cvar), _np(alpha))
-    known = _known(mask, r.shape)
-    num = _sum(np.abs(cvar - ru_cvar_score(r, var, a)), known, axis)
-    vb, cb = _np(var_bar), _np(cvar_bar)
-    den = _sum(np.abs(cb - ru_cvar_score(r, vb, a)), known, axis)
-    return _ratio(den - num, den)
+    return r2_from_terms(*cvar_r2_terms(r, var, cvar, alpha, var_bar, cvar_bar, mask, axis))
 
 
 def constant_risk(

@@ -1,0 +1,1 @@
+"""Datasets on disk, their loading, splitting and augmentation for training."""

@@ -1,0 +1,129 @@
+"""Per-sample evaluation rows: the paper's metrics, plus oracle errors only a simulator allows.
+
+For one sample and a set of alphas, ``sample_metrics`` scores VaR/CVaR maps against the
+sample's K label draws (each draw one sample of R; pooled over draws and known pixels) and
+returns one value per alpha for: implied alpha, VaR and CVaR pseudo-R2 (with their numerators
+and denominators, so runs can be pooled exactly later: a pooled R2 is a ratio of sums), and
+oracle errors -- predicted VaR/CVaR against the empirical per-pixel VaR/CVaR of the K draws,
+and against the noise-free truth cost.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from riskcvar.metrics import (
+    constant_risk,
+    cvar_r2_terms,
+    implied_alpha_terms,
+    r2_from_terms,
+    safe_ratio,
+    var_r2_terms,
+)
+from riskcvar.risk import empirical_cvar, empirical_var
+
+#: Columns of every metrics row, after the identifying ones (method, split, env, sample, alpha).
+METRIC_COLUMNS: tuple[str, ...] = (
+    "n_known", "implied_alpha", "n_below",
+    "var_r2", "var_r2_num", "var_r2_den",
+    "cvar_r2", "cvar_r2_num", "cvar_r2_den",
+    "var_oracle_mae", "cvar_oracle_mae", "truth_above_cvar", "cvar_truth_mae",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class RiskReference:
+    """The constant training-label alpha-VaR and alpha-CVaR: the pseudo-R2s' reference model."""
+
+    alphas: tuple[float, ...]
+    var_bar: tuple[float, ...]
+    cvar_bar: tuple[float, ...]
+
+    @classmethod
+    def from_labels(
+        cls, labels: np.ndarray, mask: np.ndarray | None, alphas: tuple[float, ...]
+    ) -> RiskReference:
+        """From training label draws (N, K, H, W) or any shape, over known finite values."""
+        var_bar, cvar_bar = constant_risk(labels, np.asarray(alphas), mask)
+        return cls(tuple(alphas), tuple(map(float, var_bar)), tuple(map(float, cvar_bar)))
+
+    def at(self, alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        idx = [self.alphas.index(float(a)) for a in alphas]
+        return np.asarray(self.var_bar)[idx], np.asarray(self.cvar_bar)[idx]
+
+
+def sample_metrics(
+    labels: np.ndarray,
+    mask: np.ndarray,
+    var: np.ndarray,
+    cvar: np.ndarray,
+    alphas: np.ndarray,
+    ref: RiskReference,
+    truth: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
+    """Metrics of one sample, one entry per alpha.
+
+    labels (K, H, W) draws (NaN where a draw saw nothing); mask (H, W) the input's known mask;
+    var, cvar (A, H, W) predictions at constant ``alphas`` (A,); truth (H, W) or None.
+    """
+    labels = np.asarray(labels, np.float64)
+    if labels.ndim == 2:
+        labels = labels[None]
+    alphas = np.asarray(alphas, np.float64)
+    var, cvar = np.asarray(var, np.float64), np.asarray(cvar, np.float64)
+    if var.shape != (len(alphas), *labels.shape[1:]) or cvar.shape != var.shape:
+        raise ValueError(f"predictions {var.shape}/{cvar.shape} do not match "
+                         f"{len(alphas)} alphas x {labels.shape[1:]}")  # fmt: skip
+    finite = np.isfinite(labels)
+    known = (np.asarray(mask) > 0.5)[None] & finite  # (K, H, W): per draw
+    r = np.where(finite, labels, 0.0)[:, None]  # (K, 1, H, W)
+    kmask = known[:, None]
+    a4 = alphas[None, :, None, None]
+    vbar, cbar = ref.at(alphas)
+    vbar4, cbar4 = vbar[None, :, None, None], cbar[None, :, None, None]
+    axes = (0, 2, 3)
+    below, n_known = implied_alpha_terms(r, var[None], kmask, axes)
+    v_num, v_den = var_r2_terms(r, var[None], a4, vbar4, kmask, axes)
+    c_num, c_den = cvar_r2_terms(r, var[None], cvar[None], a4, vbar4, cbar4, kmask, axes)
+    out = {
+        "n_known": n_known, "implied_alpha": safe_ratio(below, n_known),
+        "n_below": below,
+        "var_r2": r2_from_terms(v_num, v_den), "var_r2_num": v_num, "var_r2_den": v_den,
+        "cvar_r2": r2_from_terms(c_num, c_den), "cvar_r2_num": c_num, "cvar_r2_den": c_den,
+    }  # fmt: skip
+    out.update(_oracle_errors(labels, known.all(axis=0), var, cvar, alphas, truth, mask))
+    return {k: np.broadcast_to(np.asarray(v, np.float64), alphas.shape) for k, v in out.items()}
+
+
+def _oracle_errors(
+    labels: np.ndarray,
+    all_known: np.ndarray,
+    var: np.ndarray,
+    cvar: np.ndarray,
+    alphas: np.ndarray,
+    truth: np.ndarray | None,
+    mask: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """Errors against the per-pixel empirical VaR/CVaR of the K draws and the truth cost."""
+    n = all_known.sum()
+    nan = np.full(alphas.shape, np.nan)
+    out = {"var_oracle_mae": nan, "cvar_oracle_mae": nan,
+           "truth_above_cvar": nan, "cvar_truth_mae": nan}  # fmt: skip
+    if n and labels.shape[0] > 1:
+        draws = labels[:, all_known]  # (K, P)
+        k, p = draws.shape
+        a = np.broadcast_to(alphas[:, None], (len(alphas), p))
+        stacked = np.broadcast_to(draws[:, None, :], (k, len(alphas), p))
+        emp_var = empirical_var(stacked, a, axis=0)  # (A, P)
+        emp_cvar = empirical_cvar(stacked, a, axis=0)
+        out["var_oracle_mae"] = np.abs(var[:, all_known] - emp_var).mean(axis=1)
+        out["cvar_oracle_mae"] = np.abs(cvar[:, all_known] - emp_cvar).mean(axis=1)
+    if truth is not None:
+        tk = (np.asarray(mask) > 0.5) & np.isfinite(truth)
+        if tk.any():
+            t = np.asarray(truth, np.float64)[tk]
+            out["truth_above_cvar"] = (t[None] > cvar[:, tk]).mean(axis=1)
+            out["cvar_truth_mae"] = np.abs(cvar[:, tk] - t[None]).mean(axis=1)
+    return out
