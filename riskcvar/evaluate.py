@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 
 from riskcvar.metrics import (
     constant_risk,
@@ -127,3 +128,23 @@ def _oracle_errors(
             out["truth_above_cvar"] = (t[None] > cvar[:, tk]).mean(axis=1)
             out["cvar_truth_mae"] = np.abs(cvar[:, tk] - t[None]).mean(axis=1)
     return out
+
+
+def pooled(rows: pd.DataFrame, by: list[str]) -> pd.DataFrame:
+    """Pool per-sample rows into one value per group: implied alpha and both pseudo-R2s as
+    ratios of summed terms (the paper's sums over D), oracle errors as pixel-weighted means."""
+    g = rows.assign(
+        _w_var=rows["var_oracle_mae"] * rows["n_known"],
+        _w_cvar=rows["cvar_oracle_mae"] * rows["n_known"],
+    ).groupby(by, sort=True, dropna=False)
+    s = g[["n_known", "n_below", "var_r2_num", "var_r2_den", "cvar_r2_num", "cvar_r2_den",
+           "_w_var", "_w_cvar"]].sum(min_count=1)  # fmt: skip
+    out = pd.DataFrame(index=s.index)
+    out["n_samples"] = g.size()
+    out["implied_alpha"] = safe_ratio(s["n_below"].to_numpy(), s["n_known"].to_numpy())
+    out["var_r2"] = r2_from_terms(s["var_r2_num"].to_numpy(), s["var_r2_den"].to_numpy())
+    out["cvar_r2"] = r2_from_terms(s["cvar_r2_num"].to_numpy(), s["cvar_r2_den"].to_numpy())
+    out["var_oracle_mae"] = safe_ratio(s["_w_var"].to_numpy(), s["n_known"].to_numpy())
+    out["cvar_oracle_mae"] = safe_ratio(s["_w_cvar"].to_numpy(), s["n_known"].to_numpy())
+    out["truth_above_cvar"] = g["truth_above_cvar"].mean()
+    return out.reset_index()

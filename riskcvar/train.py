@@ -1,0 +1,124 @@
+"""Train and evaluate one costmap model: ``python -m riskcvar.train [overrides]``.
+
+A thin entry point (lightning-hydra-template style): build the data module, the
+LightningModule, callbacks, loggers and trainer from the composed config; fit; test on the ID
+split (and the OOD environment with ``data.holdout=ENV``) for the model and the handcrafted
+baseline; print a short table. Multirun works for any key:
+``python -m riskcvar.train -m model=pconv_unet,linknet_voxel data.holdout=LC,TA``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import hydra
+import lightning as L
+import pandas as pd
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from riskcvar.data.datamodule import CostmapDataModule
+from riskcvar.evaluate import pooled
+from riskcvar.training.callbacks import TestReport
+from riskcvar.training.module import CostmapModule
+
+CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+
+
+def split_name(holdout: Any) -> str:
+    """``random`` or ``holdout-ENV``: names runs and their directories."""
+    return "random" if holdout in (None, "None", "null", "") else f"holdout-{holdout}"
+
+
+if not OmegaConf.has_resolver("split_name"):
+    OmegaConf.register_new_resolver("split_name", split_name)
+
+
+def _container(node: Any) -> Any:
+    return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
+
+
+def run_info(cfg: DictConfig) -> dict[str, Any]:
+    """Columns that identify a run in the collected metrics tables."""
+    choices = {}
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        choices = dict(HydraConfig.get().runtime.choices)
+    except ValueError:  # composed without @hydra.main (tests)
+        pass
+    return {
+        "run": str(cfg.run_name),
+        "model_name": choices.get("model", str(cfg.model.get("backbone", "?"))),
+        "loss_name": choices.get("loss", str(cfg.loss.get("_target_", "?")).rsplit(".", 1)[-1]),
+        "holdout": str(cfg.data.get("holdout") or ""),
+        "seed": int(cfg.seed),
+    }
+
+
+def flat_hparams(cfg: DictConfig) -> dict[str, Any]:
+    """The config keys shown in TensorBoard's HPARAMS tab."""
+    keep = {"model": cfg.model, "loss": cfg.loss, "module": cfg.module, "seed": cfg.seed,
+            "holdout": cfg.data.get("holdout"), "data": cfg.data.get("name"),
+            "max_epochs": cfg.trainer.get("max_epochs")}  # fmt: skip
+    return pd.json_normalize(_container(OmegaConf.create(keep)), sep=".").iloc[0].to_dict()
+
+
+def build(cfg: DictConfig) -> tuple[CostmapDataModule, CostmapModule, L.Trainer, TestReport]:
+    """Everything a run needs, from the composed config."""
+    out_dir = Path(cfg.paths.output_dir)
+    datamodule = CostmapDataModule(**_container(cfg.data), seed=int(cfg.seed))
+    module = CostmapModule(model=_container(cfg.model), loss=_container(cfg.loss),
+                           seed=int(cfg.seed), **_container(cfg.module))  # fmt: skip
+    report = TestReport(out_dir, run_info(cfg), flat_hparams(cfg))
+    callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values()] + [report]
+    loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values()]
+    trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+    return datamodule, module, trainer, report
+
+
+def run(cfg: DictConfig) -> pd.DataFrame | None:
+    """Fit, then test; returns the test rows (also in ``<run dir>/metrics.parquet``)."""
+    L.seed_everything(int(cfg.seed), workers=True)
+    if cfg.get("deterministic"):
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    out_dir = Path(cfg.paths.output_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    datamodule, module, trainer, report = build(cfg)
+    start = time.perf_counter()
+    trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+    timing = {"fit_seconds": time.perf_counter() - start, "global_step": trainer.global_step}
+    if cfg.get("test", True):
+        start = time.perf_counter()
+        trainer.test(module, datamodule=datamodule)
+        timing["test_seconds"] = time.perf_counter() - start
+    (out_dir / "run.json").write_text(json.dumps({**run_info(cfg), **timing}, indent=2))
+    if report.rows is not None:
+        print_summary(report.rows, out_dir)
+    return report.rows
+
+
+def print_summary(rows: pd.DataFrame, out_dir: Path) -> None:
+    """A short pooled table per split: model against the handcrafted baseline."""
+    table = pooled(rows, ["split", "method", "alpha"])
+    for split, part in table.groupby("split"):
+        wide = part.pivot(index="alpha", columns="method",
+                          values=["implied_alpha", "var_r2", "cvar_r2"])  # fmt: skip
+        wide.columns = [f"{m}[{meth}]" for m, meth in wide.columns]
+        print(f"\n{split} test ({int(part['n_samples'].max())} samples), pooled:")
+        print(wide.to_markdown(floatfmt=".3f"))
+    print(f"\nrun directory: {out_dir}")
+    print(f"TensorBoard:   tensorboard --logdir {out_dir.parent}")
+
+
+@hydra.main(config_path=CONF_DIR, config_name="train", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()
