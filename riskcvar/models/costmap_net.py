@@ -1,0 +1,89 @@
+"""``CostmapNet``: a backbone and a head, combined by name from one config dataclass.
+
+``model(features, mask, alpha, voxels=None)`` returns the head's named (B, 1, H, W) maps at
+the costmap grid (``cvar``: var, cvar_excess; ``point``: pred; ``gaussian``: mu, log_var),
+the dict the losses of ``riskcvar.losses`` read; ``model.var_cvar(...)`` gives (VaR, CVaR) at
+the alpha image for every head. Raw maps are cast to fp32 before the head, so losses and
+risk measures never run in a reduced autocast precision (the Huber knot h = 1e-3 is finer
+than bf16's resolution near 1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from torch import Tensor, nn
+
+from riskcvar.channels import VoxelSpec
+from riskcvar.models.heads import Head, build_head
+from riskcvar.models.init import xavier_init
+from riskcvar.models.inputs import InputNormConfig
+from riskcvar.models.linknet import LinkNetConfig, LinkNetVoxel
+from riskcvar.models.unet import PConvUNet, PConvUNetConfig
+
+BACKBONES = ("pconv_unet", "linknet_voxel")
+
+
+@dataclass
+class ModelConfig:
+    """``backbone``: ``pconv_unet`` | ``linknet_voxel``, configured by the section of the same
+    name (the other is ignored); ``head``: ``cvar`` | ``point`` | ``gaussian``."""
+
+    backbone: str = "pconv_unet"
+    head: str = "cvar"
+    norm: InputNormConfig = field(default_factory=InputNormConfig)
+    pconv_unet: PConvUNetConfig = field(default_factory=PConvUNetConfig)
+    linknet_voxel: LinkNetConfig = field(default_factory=LinkNetConfig)
+
+
+class CostmapNet(nn.Module):
+    """Backbone (raw channels on the costmap grid) + head (named maps, VaR / CVaR)."""
+
+    def __init__(self, backbone: nn.Module, head: Head) -> None:
+        super().__init__()
+        if getattr(backbone, "out_channels", None) != head.n_outputs:
+            raise ValueError(
+                f"backbone gives {getattr(backbone, 'out_channels', '?')} channels, "
+                f"head {type(head).__name__} needs {head.n_outputs}"
+            )
+        self.backbone, self.head = backbone, head
+
+    @property
+    def needs_voxels(self) -> bool:
+        return bool(getattr(self.backbone, "needs_voxels", False))
+
+    def forward(
+        self, features: Tensor, mask: Tensor, alpha: Tensor, voxels: Tensor | None = None
+    ) -> dict[str, Tensor]:
+        if self.needs_voxels and voxels is None:
+            raise ValueError(f"{type(self.backbone).__name__} needs the voxel grid (voxels=None)")
+        raw = self.backbone(features, mask, alpha, voxels)
+        return self.head(raw.float())
+
+    def var_cvar(
+        self, features: Tensor, mask: Tensor, alpha: Tensor, voxels: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """(VaR, CVaR), each (B, 1, H, W), at the alpha image (one forward pass)."""
+        return self.head.var_cvar(self(features, mask, alpha, voxels), alpha)
+
+
+def build_model(cfg: ModelConfig | None = None, voxels: VoxelSpec | None = None) -> CostmapNet:
+    """The model ``cfg`` describes, Xavier-initialised (then ImageNet VGG19 weights for LinkNet
+    when ``linknet_voxel.pretrained`` names a file). ``voxels`` is the data's voxel spec."""
+    cfg = cfg or ModelConfig()
+    head = build_head(cfg.head)
+    if cfg.backbone == "pconv_unet":
+        backbone: nn.Module = PConvUNet(head.n_outputs, cfg.pconv_unet, cfg.norm)
+    elif cfg.backbone == "linknet_voxel":
+        backbone = LinkNetVoxel(head.n_outputs, cfg.linknet_voxel, cfg.norm, voxels)
+    else:
+        raise ValueError(f"unknown backbone {cfg.backbone!r}; expected one of {BACKBONES}")
+    xavier_init(backbone)
+    if isinstance(backbone, LinkNetVoxel) and cfg.linknet_voxel.pretrained:
+        backbone.load_vgg19(cfg.linknet_voxel.pretrained)
+    return CostmapNet(backbone, head)
+
+
+def n_parameters(model: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)

@@ -1,0 +1,165 @@
+"""The PartialConv U-Net (Liu et al. 2018) on the BEV features, the paper's main network.
+
+Encoder: ``depth`` stride-2 partial convolutions (the paper's 7, 5, 5, 3, ... kernels), batch
+norm except on the first, ReLU. Decoder: at each level, nearest upsampling of the deeper map
+and of its mask, concatenation with the encoder's skip features (the input itself at the last
+level), a partial convolution, batch norm and LeakyReLU(0.2) except on the last, which gives
+the head's raw channels at the full grid.
+
+The concatenated maps carry different masks; they go through one partial convolution with the
+*fractional* single-channel mask ``(C_up m_up + C_skip m_skip) / (C_up + C_skip)`` (see
+``riskcvar.models.partialconv``), which is exactly Liu et al.'s multi-channel ``sum(M)`` and
+needs every map to be 0 in its own holes: blocks zero their outputs there after batch norm.
+
+Any grid size works: inputs are padded (mask 0) at the bottom / right to a multiple of
+``2^depth`` and the output is cropped back; nothing is resampled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from riskcvar.channels import N_FEATURES
+from riskcvar.models.inputs import FeatureNorm, InputNormConfig
+from riskcvar.models.partialconv import PartialConv2d, UpConcatPartialConv2d
+
+
+@dataclass
+class PConvUNetConfig:
+    """Sizes of the U-Net. ``widths`` and ``kernels`` give the encoder level by level; lists
+    shorter than ``depth`` repeat their last value (Liu et al.: widths 64, 128, 256, 512, 512,
+    ...; kernels 7, 5, 5, 3, 3, ...). The decoder mirrors the widths."""
+
+    depth: int = 5
+    widths: list[int] = field(default_factory=lambda: [16, 32, 64, 96, 128])
+    kernels: list[int] = field(default_factory=lambda: [7, 5, 5, 3])
+    decoder_kernel: int = 3
+    #: kernel of the last, full-resolution decoder layer (the most expensive per channel).
+    final_kernel: int = 3
+    batch_norm: bool = True
+
+    def __post_init__(self) -> None:
+        if self.depth < 1:
+            raise ValueError(f"pconv_unet: depth must be >= 1, got {self.depth}")
+        for name in ("widths", "kernels"):
+            values = list(getattr(self, name))
+            if not values or len(values) > self.depth or min(values) < 1:
+                raise ValueError(
+                    f"pconv_unet: {name} needs 1..depth={self.depth} positive values, got {values}"
+                )
+
+    def level_widths(self) -> list[int]:
+        return _extend(self.widths, self.depth)
+
+    def level_kernels(self) -> list[int]:
+        return _extend(self.kernels, self.depth)
+
+
+def _extend(values: list[int], n: int) -> list[int]:
+    values = list(values)
+    return values + [values[-1]] * (n - len(values))
+
+
+class _PConvBlock(nn.Module):
+    """Partial convolution, then (optional) batch norm and activation; the output stays 0
+    wherever the new mask is 0 (batch norm's shift would otherwise leak into the holes)."""
+
+    def __init__(
+        self,
+        conv: PartialConv2d | UpConcatPartialConv2d,
+        batch_norm: bool,
+        activation: nn.Module | None,
+    ) -> None:
+        super().__init__()
+        self.pconv = conv
+        self.bn = nn.BatchNorm2d(conv.out_channels) if batch_norm else None
+        self.act = activation
+
+    def forward(self, *inputs: Tensor | bool) -> tuple[Tensor, Tensor]:
+        h, mask = self.pconv(*inputs)
+        if self.bn is not None:
+            h = self.bn(h)
+            if self.act is not None:
+                h = self.act(h)
+            h = torch.where(mask > 0, h, torch.zeros((), dtype=h.dtype, device=h.device))
+        elif self.act is not None:
+            h = self.act(h)  # ReLU / LeakyReLU keep the zeros of the holes
+        return h, mask
+
+
+class PConvUNet(nn.Module):
+    """``forward(features, mask, alpha) -> (B, out_channels, H, W)`` raw head channels.
+
+    ``features`` (B, 10, H, W) raw (normalised inside by ``FeatureNorm``), ``mask`` (B, 1, H, W)
+    with 1 known / 0 unknown, ``alpha`` (B, 1, H, W). Alpha shares the known mask.
+    """
+
+    needs_voxels = False
+
+    def __init__(
+        self,
+        out_channels: int,
+        cfg: PConvUNetConfig | None = None,
+        norm: InputNormConfig | None = None,
+    ) -> None:
+        super().__init__()
+        cfg = cfg or PConvUNetConfig()
+        self.cfg, self.out_channels = cfg, out_channels
+        self.norm = FeatureNorm(norm)
+        widths, kernels = cfg.level_widths(), cfg.level_kernels()
+        in_ch = N_FEATURES + 1  # features + alpha
+        chans = [in_ch, *widths]
+        self.encoder = nn.ModuleList(
+            _PConvBlock(
+                PartialConv2d(chans[i], chans[i + 1], kernels[i], stride=2),
+                batch_norm=cfg.batch_norm and i > 0,
+                activation=nn.ReLU(inplace=True),
+            )
+            for i in range(cfg.depth)
+        )
+        decoder = []
+        for i in reversed(range(cfg.depth)):  # level i: up(deep) + skip chans[i] -> chans[i]
+            last = i == 0
+            deep = chans[i + 1]
+            out = out_channels if last else chans[i]
+            k = cfg.final_kernel if last else cfg.decoder_kernel
+            decoder.append(
+                _PConvBlock(
+                    UpConcatPartialConv2d(deep, chans[i], out, k),
+                    batch_norm=cfg.batch_norm and not last,
+                    activation=None if last else nn.LeakyReLU(0.2, inplace=True),
+                )
+            )
+        self.decoder = nn.ModuleList(decoder)
+
+    def forward(
+        self, features: Tensor, mask: Tensor, alpha: Tensor, voxels: Tensor | None = None
+    ) -> Tensor:
+        if features.dim() != 4 or mask.shape != (features.shape[0], 1, *features.shape[2:]):
+            raise ValueError(
+                f"pconv_unet: features {tuple(features.shape)} need a (B, 1, H, W) mask of the "
+                f"same B, H, W, got {tuple(mask.shape)}"
+            )
+        if alpha.shape != mask.shape:
+            raise ValueError(f"pconv_unet: alpha {tuple(alpha.shape)} must match the mask's shape")
+        h_in, w_in = features.shape[-2:]
+        multiple = 2**self.cfg.depth
+        pad = (0, (-w_in) % multiple, 0, (-h_in) % multiple)
+        known = F.pad((mask > 0.5).to(features.dtype), pad)
+        # zero the holes (and the padding) once; every partial convolution below is told so
+        x = F.pad(torch.cat([self.norm(features), alpha.to(features.dtype)], dim=1), pad) * known
+
+        skips = [(x, known)]
+        h, m = x, known
+        for block in self.encoder:
+            h, m = block(h, m, True)  # x_is_masked: every map here is 0 in its holes
+            skips.append((h, m))
+        skips.pop()  # the bottleneck is the decoder's first input, not a skip
+        for block in self.decoder:
+            skip, m_skip = skips.pop()
+            h, m = block(h, m, skip, m_skip)
+        return h[..., :h_in, :w_in]
