@@ -149,9 +149,11 @@ class PConvUNet(nn.Module):
         h_in, w_in = features.shape[-2:]
         multiple = 2**self.cfg.depth
         pad = (0, (-w_in) % multiple, 0, (-h_in) % multiple)
-        known = F.pad((mask > 0.5).to(features.dtype), pad)
+        known = (mask > 0.5).to(features.dtype)
         # zero the holes (and the padding) once; every partial convolution below is told so
-        x = F.pad(torch.cat([self.norm(features), alpha.to(features.dtype)], dim=1), pad) * known
+        x = torch.cat([self.norm(features), alpha.to(features.dtype)], dim=1) * known
+        if any(pad):
+            x, known = F.pad(x, pad), F.pad(known, pad)
 
         skips = [(x, known)]
         h, m = x, known

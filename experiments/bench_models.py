@@ -1,0 +1,188 @@
+"""Benchmark of the costmap networks on this machine, every figure from one run.
+
+Prints, for the default PartialConv U-Net and LinkNet-VGG19 at the paper's 400 x 400 grid
+(0.1 m; voxel grid 80 x 80), batch 1: the median inference time in eager PyTorch and in
+onnxruntime, the FLOPs of one call (convolutions and matrix products, counted by
+torch.utils.flop_counter) and the achieved GFLOP/s; the training step (forward + backward)
+at 160 x 160, batch 4; the machine's fp32 matmul GFLOP/s, timed in the same rounds; and the
+paper's figure (48.94 ms).
+
+Stages are timed round-robin (one call of each per round), so machine noise hits them alike
+and their ratios are fair. To add a stage (e.g. the handcrafted costmap), add a function
+returning a zero-argument callable to ``stages`` below; it is timed with the others.
+
+    python experiments/bench_models.py [--repeats 30] [--size 400] [--no-onnx]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+from tabulate import tabulate
+from torch.utils.flop_counter import FlopCounterMode
+from tqdm import tqdm
+
+from riskcvar.config import to_dataclass
+from riskcvar.grid import GridSpec
+from riskcvar.losses import CVaRLoss
+from riskcvar.models import ModelConfig, build_model, n_parameters
+from riskcvar.models.export import example_inputs, export_onnx, onnx_session, run_onnx
+
+PAPER_LEARNED_MS = 48.94  # the paper's Table computation_time, CVaR-learning costmap
+TARGET_UNET_MS = 60.0
+VOXEL_SIZE = 0.5
+MATMUL_N = 1024
+MATMUL = f"matmul {MATMUL_N}^3 fp32"
+Stage = Callable[[], object]
+
+
+def model_config(backbone: str) -> ModelConfig:
+    """The default config of ``backbone``: conf/model/<backbone>.yaml when present."""
+    path = Path(__file__).resolve().parents[1] / "conf" / "model" / f"{backbone}.yaml"
+    if path.is_file():
+        from omegaconf import OmegaConf
+
+        return to_dataclass(ModelConfig, OmegaConf.load(path))
+    return ModelConfig(backbone=backbone)
+
+
+def voxel_shape(grid: GridSpec) -> tuple[int, int]:
+    n = round(grid.extent / VOXEL_SIZE)
+    return (n, n)
+
+
+def matmul(n: int = MATMUL_N) -> Stage:
+    """An n x n fp32 matrix product: the machine's reference rate, timed with the models."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    return lambda: a @ b
+
+
+def forward_flops(fn: Stage) -> int:
+    """FLOPs of one call of ``fn`` (2 per multiply-add; convolutions and matrix products)."""
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return counter.get_total_flops()
+
+
+# --- stages: each returns a zero-argument callable that runs once ----------------------------
+
+
+def eager_inference(model, inputs) -> Stage:
+    model.eval()
+
+    def run():
+        with torch.no_grad():
+            return model.var_cvar(*inputs)
+
+    return run
+
+
+def onnx_inference(model, inputs, workdir: Path, name: str) -> Stage:
+    path = export_onnx(model, workdir / f"{name}.onnx", inputs)
+    session = onnx_session(path, threads=torch.get_num_threads())
+    return lambda: run_onnx(session, inputs)
+
+
+def train_step(model, inputs) -> Stage:
+    """Forward + backward of the CVaR loss (without its shifted-alpha pass), batch of inputs."""
+    model.train()
+    loss = CVaRLoss(lambda_m=0.0)
+    r = torch.rand_like(inputs[2])
+
+    def run():
+        out = model(*inputs)
+        loss(out, r, inputs[2], inputs[1])["loss"].backward()
+        model.zero_grad(set_to_none=True)
+
+    return run
+
+
+def stages(args, workdir: Path) -> tuple[dict[str, Stage], dict[str, int], dict[str, int]]:
+    """The timed stages, the FLOPs of one call of each, and each model's parameter count."""
+    grid = GridSpec(size=args.size, resolution=40.0 / args.size)  # 40 m square, as the paper
+    train_grid = GridSpec(size=160, resolution=0.25)
+    timed: dict[str, Stage] = {MATMUL: matmul()}
+    flops: dict[str, int] = {MATMUL: 2 * MATMUL_N**3}
+    params: dict[str, int] = {}
+    for backbone in ("pconv_unet", "linknet_voxel"):
+        torch.manual_seed(0)
+        model = build_model(model_config(backbone))
+        params[backbone] = n_parameters(model)
+        inputs = example_inputs(model, grid.shape, voxel_shape(grid))
+        name = f"{backbone} eager"
+        timed[name] = eager_inference(model, inputs)
+        flops[name] = forward_flops(timed[name])
+        if not args.no_onnx:
+            timed[f"{backbone} onnxruntime"] = onnx_inference(model, inputs, workdir, backbone)
+            flops[f"{backbone} onnxruntime"] = flops[name]
+        train_inputs = example_inputs(model, train_grid.shape, voxel_shape(train_grid), batch=4)
+        name = f"{backbone} train step 160x160 b4"
+        timed[name] = train_step(build_model(model_config(backbone)), train_inputs)
+        flops[name] = forward_flops(timed[name])
+    return timed, flops, params
+
+
+def time_round_robin(timed: dict[str, Stage], repeats: int, warmup: int = 3) -> dict[str, list]:
+    """Milliseconds of each call, ``repeats`` rounds of one call per stage, after a warm-up."""
+    for fn in timed.values():
+        for _ in range(warmup):
+            fn()
+    times: dict[str, list] = {k: [] for k in timed}
+    for _ in tqdm(range(repeats), desc="timing rounds", leave=False):
+        for name, fn in timed.items():
+            t = time.perf_counter()
+            fn()
+            times[name].append((time.perf_counter() - t) * 1e3)
+    return times
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--repeats", type=int, default=30)
+    p.add_argument("--size", type=int, default=400, help="costmap cells per side (40 m)")
+    p.add_argument("--no-onnx", action="store_true", help="skip onnxruntime")
+    args = p.parse_args(argv)
+
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    with tempfile.TemporaryDirectory() as tmp:
+        timed, flops, params = stages(args, Path(tmp))
+        times = time_round_robin(timed, args.repeats)
+
+    rows = []
+    for name, ts in times.items():
+        med = statistics.median(ts)
+        rows.append(
+            [
+                name,
+                f"{med:.1f}",
+                f"{statistics.mean(ts):.1f} +- {statistics.stdev(ts):.1f}",
+                f"{flops[name] / 1e9:.2f}",
+                f"{flops[name] / med / 1e6:.1f}",
+            ]
+        )
+    vox = voxel_shape(GridSpec(args.size, 40.0 / args.size))
+    print(
+        f"\ninference: batch 1 at {args.size} x {args.size} (voxels {vox}); {args.repeats} rounds"
+    )
+    heads = ["stage", "median ms", "mean +- std ms", "GFLOP / call", "GFLOP/s"]
+    print(tabulate(rows, headers=heads, tablefmt="github"))
+    for backbone, n in params.items():
+        print(f"{backbone}: {n:,} parameters")
+    mm = flops[MATMUL] / statistics.median(times[MATMUL]) / 1e6
+    print(f"machine: fp32 matmul {mm:.1f} GFLOP/s (median over the same rounds)")
+    unet = statistics.median(times["pconv_unet eager"])
+    verdict = "met" if unet <= TARGET_UNET_MS else "NOT met"
+    print(
+        f"PartialConv U-Net eager {unet:.1f} ms: target <= {TARGET_UNET_MS:.0f} ms {verdict} "
+        f"(paper's learned costmap: {PAPER_LEARNED_MS} ms)"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,51 @@
+"""ONNX (onnxruntime) and TorchScript give the eager model's VaR / CVaR."""
+
+import pytest
+import torch
+
+from riskcvar.models.export import (
+    example_inputs,
+    export_onnx,
+    export_torchscript,
+    onnx_parity,
+    onnx_session,
+    run_onnx,
+)
+from tests.test_models import tiny
+
+CASES = [("pconv_unet", (37, 48), None), ("linknet_voxel", (40, 40), (8, 8))]
+
+
+@pytest.mark.parametrize(("backbone", "shape", "voxel_shape"), CASES)
+def test_onnx_parity(tmp_path, backbone, shape, voxel_shape):
+    model = tiny(backbone).train()  # export switches to eval and back
+    inputs = example_inputs(model, shape, voxel_shape, batch=2)
+    path = export_onnx(model, tmp_path / "model.onnx", inputs)
+    assert model.training
+    assert onnx_parity(model, path, inputs) < 1e-4
+    # the batch axis is dynamic
+    other = example_inputs(model, shape, voxel_shape, batch=3, seed=1)
+    assert onnx_parity(model, path, other) < 1e-4
+    var, cvar = run_onnx(onnx_session(path), other)
+    assert var.shape == (3, 1, *shape) and (cvar >= var - 1e-6).all()
+
+
+def test_gaussian_head_exports_its_maps(tmp_path):
+    model = tiny(head="gaussian")
+    inputs = example_inputs(model, (32, 32))
+    with pytest.raises(ValueError, match="inverse normal CDF"):
+        export_onnx(model, tmp_path / "g.onnx", inputs)
+    path = export_onnx(model, tmp_path / "g.onnx", inputs, outputs="maps")
+    assert [o.name for o in onnx_session(path).get_outputs()] == ["mu", "log_var"]
+    assert onnx_parity(model, path, inputs, outputs="maps") < 1e-4
+
+
+@pytest.mark.filterwarnings("ignore:`torch.jit.load` is deprecated")
+@pytest.mark.parametrize("head", ["cvar", "gaussian"])
+def test_torchscript_parity(tmp_path, head):
+    model = tiny(head=head).eval()
+    inputs = example_inputs(model, (32, 40))
+    traced = torch.jit.load(str(export_torchscript(model, tmp_path / "m.pt", inputs)))
+    with torch.no_grad():
+        for a, b in zip(traced(*inputs), model.var_cvar(*inputs), strict=True):
+            assert torch.allclose(a, b, atol=1e-5)
