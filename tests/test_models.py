@@ -279,3 +279,12 @@ def test_bad_config_and_input_are_errors():
         model(f, m, a[..., :8])
     with pytest.raises(ValueError, match="voxel"):
         tiny("linknet_voxel")(f, m, a)
+
+
+def test_xavier_initialisation():
+    net = tiny().backbone
+    w = net.encoder[1].pconv.weight  # (8, 4, 3, 3)
+    fan_in, fan_out = w.shape[1] * 9, w.shape[0] * 9
+    bound = math.sqrt(6.0 / (fan_in + fan_out))
+    assert w.abs().max() <= bound and w.abs().max() > 0.8 * bound
+    assert net.encoder[1].pconv.bias.abs().sum() == 0

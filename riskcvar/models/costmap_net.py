@@ -16,7 +16,6 @@ from torch import Tensor, nn
 
 from riskcvar.channels import VoxelSpec
 from riskcvar.models.heads import Head, build_head
-from riskcvar.models.init import xavier_init
 from riskcvar.models.inputs import InputNormConfig
 from riskcvar.models.linknet import LinkNetConfig, LinkNetVoxel
 from riskcvar.models.unet import PConvUNet, PConvUNetConfig
@@ -68,8 +67,9 @@ class CostmapNet(nn.Module):
 
 
 def build_model(cfg: ModelConfig | None = None, voxels: VoxelSpec | None = None) -> CostmapNet:
-    """The model ``cfg`` describes, Xavier-initialised (then ImageNet VGG19 weights for LinkNet
-    when ``linknet_voxel.pretrained`` names a file). ``voxels`` is the data's voxel spec."""
+    """The model ``cfg`` describes (backbones start Xavier-initialised; LinkNet then loads
+    ImageNet VGG19 weights when ``linknet_voxel.pretrained`` names a file). ``voxels`` is the
+    data's voxel spec."""
     cfg = cfg or ModelConfig()
     head = build_head(cfg.head)
     if cfg.backbone == "pconv_unet":
@@ -78,7 +78,6 @@ def build_model(cfg: ModelConfig | None = None, voxels: VoxelSpec | None = None)
         backbone = LinkNetVoxel(head.n_outputs, cfg.linknet_voxel, cfg.norm, voxels)
     else:
         raise ValueError(f"unknown backbone {cfg.backbone!r}; expected one of {BACKBONES}")
-    xavier_init(backbone)
     if isinstance(backbone, LinkNetVoxel) and cfg.linknet_voxel.pretrained:
         backbone.load_vgg19(cfg.linknet_voxel.pretrained)
     return CostmapNet(backbone, head)

@@ -30,6 +30,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from riskcvar.channels import VoxelSpec
+from riskcvar.models.init import xavier_init
 from riskcvar.models.inputs import InputNormConfig, VoxelNorm
 
 #: torchvision's VGG19 ("E"): output widths of the 16 convolutions, "M" = 2x2 max pooling.
@@ -140,6 +141,7 @@ class LinkNetVoxel(nn.Module):
             nn.ReLU(inplace=True),
             nn.Conv2d(cfg.refine_channels, out_channels, 1),
         )
+        xavier_init(self)
 
     def encode(self, x: Tensor) -> list[Tensor]:
         """The five skips, shallow to deep."""
@@ -155,11 +157,13 @@ class LinkNetVoxel(nn.Module):
     ) -> Tensor:
         if voxels is None:
             raise ValueError("linknet_voxel needs the voxel grid (voxels=None given)")
-        if voxels.dim() != 4 or alpha.dim() != 4 or voxels.shape[0] != alpha.shape[0]:
+        if voxels.dim() != 4 or alpha.dim() != 4 or alpha.shape[1] != 1:
             raise ValueError(
                 f"linknet_voxel: voxels {tuple(voxels.shape)} and alpha {tuple(alpha.shape)} "
-                "must be (B, C, Hv, Wv) and (B, 1, H, W) of the same B"
+                "must be (B, C, Hv, Wv) and (B, 1, H, W)"
             )
+        if voxels.shape[0] != alpha.shape[0]:
+            raise ValueError("linknet_voxel: voxels and alpha differ in batch size")
         (h, w), (hv, wv) = alpha.shape[-2:], voxels.shape[-2:]
         if h < hv or w < wv:
             raise ValueError(f"linknet_voxel: costmap grid {(h, w)} coarser than voxels {(hv, wv)}")

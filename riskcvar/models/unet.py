@@ -24,6 +24,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from riskcvar.channels import N_FEATURES
+from riskcvar.models.init import xavier_init
 from riskcvar.models.inputs import FeatureNorm, InputNormConfig
 from riskcvar.models.partialconv import PartialConv2d, UpConcatPartialConv2d
 
@@ -135,6 +136,7 @@ class PConvUNet(nn.Module):
                 )
             )
         self.decoder = nn.ModuleList(decoder)
+        xavier_init(self)
 
     def forward(
         self, features: Tensor, mask: Tensor, alpha: Tensor, voxels: Tensor | None = None
