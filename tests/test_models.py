@@ -21,6 +21,7 @@ from riskcvar.models import (
     build_model,
     n_parameters,
 )
+from riskcvar.models.layers import PointwiseConv2d
 from riskcvar.models.linknet import vgg19_features
 from riskcvar.risk import gaussian_cvar, gaussian_var
 from tests.pconv_reference import reference
@@ -288,3 +289,10 @@ def test_xavier_initialisation():
     bound = math.sqrt(6.0 / (fan_in + fan_out))
     assert w.abs().max() <= bound and w.abs().max() > 0.8 * bound
     assert net.encoder[1].pconv.bias.abs().sum() == 0
+
+
+def test_pointwise_conv_equals_conv2d():
+    layer = PointwiseConv2d(5, 3)
+    x = torch.randn(2, 5, 7, 9)
+    ref = torch.nn.functional.conv2d(x, layer.weight, layer.bias)
+    assert torch.allclose(layer(x), ref, atol=1e-5)

@@ -11,4 +11,5 @@ linknet_voxel:
   width_mult: 0.25        # VGG19 widths x 0.25 (16 .. 128 channels)
   batch_norm: true
   refine_channels: 16     # the full-resolution layer after upsampling to the costmap grid
+  refine_kernel: 1        # its kernel (1: per pixel, on the upsampled map and alpha)
   pretrained: null        # path of a torchvision VGG19 state dict (needs width_mult: 1)

@@ -10,3 +10,4 @@ linknet_voxel:
   width_mult: 1.0
   batch_norm: true
   refine_channels: 64
+  refine_kernel: 3

@@ -13,8 +13,8 @@ second network.
 * Costmap: the decoder's voxel-grid map is bilinearly resampled onto the costmap grid (voxel
   centres land on the cell centres they cover; the factor is 0.5 m / resolution, e.g. 2 at
   0.25 m, 5 at 0.1 m), concatenated with the full-resolution alpha image (so per-pixel alpha
-  matters, not only its voxel average), then a 3x3 conv, batch norm, ReLU and a 1x1 conv give
-  the head's raw channels.
+  matters, not only its voxel average), then a ``refine_kernel`` conv (1 by default), batch
+  norm, ReLU and a 1x1 conv give the head's raw channels.
 
 The voxel grid is padded with zeros to a multiple of 16 and cropped back before resampling.
 The network reads no BEV features and no known mask; the loss still counts known cells only.
@@ -32,6 +32,7 @@ from torch import Tensor, nn
 from riskcvar.channels import VoxelSpec
 from riskcvar.models.init import xavier_init
 from riskcvar.models.inputs import InputNormConfig, VoxelNorm
+from riskcvar.models.layers import PointwiseConv2d
 
 #: torchvision's VGG19 ("E"): output widths of the 16 convolutions, "M" = 2x2 max pooling.
 VGG19_LAYOUT: tuple[int | str, ...] = (
@@ -51,6 +52,9 @@ class LinkNetConfig:
     width_mult: float = 0.25
     batch_norm: bool = True
     refine_channels: int = 16
+    #: kernel of the full-resolution layer on [upsampled decoder map, alpha]; 1 (a per-pixel
+    #: MLP) costs a ninth of 3 there, where the map is a smooth bilinear upsampling anyway.
+    refine_kernel: int = 1
     pretrained: str | None = None
 
     def __post_init__(self) -> None:
@@ -58,6 +62,8 @@ class LinkNetConfig:
             raise ValueError(f"linknet: width_mult must be > 0, got {self.width_mult}")
         if self.refine_channels < 1:
             raise ValueError(f"linknet: refine_channels must be >= 1, got {self.refine_channels}")
+        if self.refine_kernel < 1 or self.refine_kernel % 2 == 0:
+            raise ValueError(f"linknet: refine_kernel must be odd, got {self.refine_kernel}")
 
 
 def vgg19_features(
@@ -89,13 +95,13 @@ class LinkNetDecoderBlock(nn.Sequential):
     def __init__(self, in_channels: int, out_channels: int) -> None:
         mid = max(4, in_channels // 4)
         super().__init__(
-            nn.Conv2d(in_channels, mid, 1, bias=False),
+            PointwiseConv2d(in_channels, mid, bias=False),
             nn.BatchNorm2d(mid),
             nn.ReLU(inplace=True),
             nn.ConvTranspose2d(mid, mid, 3, stride=2, padding=1, output_padding=1, bias=False),
             nn.BatchNorm2d(mid),
             nn.ReLU(inplace=True),
-            nn.Conv2d(mid, out_channels, 1, bias=False),
+            PointwiseConv2d(mid, out_channels, bias=False),
             nn.BatchNorm2d(out_channels),
             nn.ReLU(inplace=True),
         )
@@ -135,11 +141,14 @@ class LinkNetVoxel(nn.Module):
             for k in reversed(range(len(skip_widths) - 1))
         )
         c = skip_widths[0]
+        k, refine = cfg.refine_kernel, cfg.refine_channels
         self.refine = nn.Sequential(
-            nn.Conv2d(c + 1, cfg.refine_channels, 3, padding=1, bias=not cfg.batch_norm),
-            nn.BatchNorm2d(cfg.refine_channels) if cfg.batch_norm else nn.Identity(),
+            PointwiseConv2d(c + 1, refine, bias=not cfg.batch_norm)
+            if k == 1
+            else nn.Conv2d(c + 1, refine, k, padding=k // 2, bias=not cfg.batch_norm),
+            nn.BatchNorm2d(refine) if cfg.batch_norm else nn.Identity(),
             nn.ReLU(inplace=True),
-            nn.Conv2d(cfg.refine_channels, out_channels, 1),
+            PointwiseConv2d(refine, out_channels),
         )
         xavier_init(self)
 
