@@ -4,7 +4,8 @@ Prints, for the default PartialConv U-Net and LinkNet-VGG19 at the paper's 400 x
 (0.1 m; voxel grid 80 x 80), batch 1: the median inference time in eager PyTorch and in
 onnxruntime, the FLOPs of one call (convolutions and matrix products, counted by
 torch.utils.flop_counter) and the achieved GFLOP/s; the training step (forward + backward)
-at 160 x 160, batch 4; the machine's fp32 matmul GFLOP/s, timed in the same rounds; and the
+at 160 x 160, batch 4, without and with (+shift) the monotonicity term's second forward
+pass; the machine's fp32 matmul GFLOP/s, timed in the same rounds; and the
 paper's figure (48.94 ms).
 
 Stages are timed round-robin (one call of each per round), so machine noise hits them alike
@@ -89,15 +90,25 @@ def onnx_inference(model, inputs, workdir: Path, name: str) -> Stage:
     return lambda: run_onnx(session, inputs)
 
 
-def train_step(model, inputs) -> Stage:
-    """Forward + backward of the CVaR loss (without its shifted-alpha pass), batch of inputs."""
+def train_step(model, inputs, shifted: bool = False) -> Stage:
+    """Forward + backward of the CVaR loss on a batch; with ``shifted``, also the
+    monotonicity term's second forward pass at alpha + delta (what training really runs)."""
     model.train()
-    loss = CVaRLoss(lambda_m=0.0)
-    r = torch.rand_like(inputs[2])
+    loss = CVaRLoss() if shifted else CVaRLoss(lambda_m=0.0)
+    features, mask, alpha, *rest = inputs
+    voxels = rest[0] if rest else None
+    r = torch.rand_like(alpha)
 
     def run():
-        out = model(*inputs)
-        loss(out, r, inputs[2], inputs[1])["loss"].backward()
+        out = model(features, mask, alpha, voxels)
+        terms = loss(
+            out,
+            r,
+            alpha,
+            mask,
+            shifted=lambda d: model(features, mask, (alpha + d).clamp(max=1.0), voxels),
+        )
+        terms["loss"].backward()
         model.zero_grad(set_to_none=True)
 
     return run
@@ -122,9 +133,11 @@ def stages(args, workdir: Path) -> tuple[dict[str, Stage], dict[str, int], dict[
             timed[f"{backbone} onnxruntime"] = onnx_inference(model, inputs, workdir, backbone)
             flops[f"{backbone} onnxruntime"] = flops[name]
         train_inputs = example_inputs(model, train_grid.shape, voxel_shape(train_grid), batch=4)
-        name = f"{backbone} train step 160x160 b4"
-        timed[name] = train_step(build_model(model_config(backbone)), train_inputs)
-        flops[name] = forward_flops(timed[name])
+        trained = build_model(model_config(backbone))
+        for shifted in (False, True):
+            name = f"{backbone} train step 160x160 b4" + (" +shift" if shifted else "")
+            timed[name] = train_step(trained, train_inputs, shifted)
+            flops[name] = forward_flops(timed[name])
     return timed, flops, params
 
 

@@ -120,6 +120,7 @@ def test_unet_ignores_values_in_holes(train):
     f, m, a, _ = inputs(2, 40, 40)
     g = f.clone()
     g[(m == 0).expand_as(f)] = 1e4
+    g[:, 0][m[:, 0] == 0] = float("nan")  # NaN in a hole stays out too
     a2 = torch.where(m > 0, a, torch.full_like(a, 0.9))  # alpha shares the known mask
     with torch.no_grad():
         o1, o2 = model(f, m, a), model(g, m, a2)

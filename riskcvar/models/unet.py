@@ -151,9 +151,12 @@ class PConvUNet(nn.Module):
         h_in, w_in = features.shape[-2:]
         multiple = 2**self.cfg.depth
         pad = (0, (-w_in) % multiple, 0, (-h_in) % multiple)
-        known = (mask > 0.5).to(features.dtype)
-        # zero the holes (and the padding) once; every partial convolution below is told so
-        x = torch.cat([self.norm(features), alpha.to(features.dtype)], dim=1) * known
+        known_b = mask > 0.5
+        known = known_b.to(features.dtype)
+        # zero the holes (and the padding) once, NaN included; every partial convolution below
+        # is told so
+        x = torch.cat([self.norm(features), alpha.to(features.dtype)], dim=1)
+        x = torch.where(known_b, x, torch.zeros((), dtype=x.dtype, device=x.device))
         if any(pad):
             x, known = F.pad(x, pad), F.pad(known, pad)
 
