@@ -11,7 +11,7 @@ from riskcvar.models.export import (
     onnx_session,
     run_onnx,
 )
-from tests.test_models import tiny
+from tests.tiny_models import tiny
 
 CASES = [("pconv_unet", (37, 48), None), ("linknet_voxel", (40, 40), (8, 8))]
 

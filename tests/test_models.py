@@ -7,7 +7,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from riskcvar.channels import FEATURE_CHANNELS, N_FEATURES, VoxelSpec
+from riskcvar.channels import FEATURE_CHANNELS, N_FEATURES
 from riskcvar.config import to_dataclass
 from riskcvar.losses import CVaRLoss, GaussianNLLLoss, L1Loss
 from riskcvar.models import (
@@ -25,29 +25,10 @@ from riskcvar.models.layers import PointwiseConv2d
 from riskcvar.models.linknet import vgg19_features
 from riskcvar.risk import gaussian_cvar, gaussian_var
 from tests.pconv_reference import reference
+from tests.tiny_models import TINY_LINKNET, VOXELS, inputs, tiny
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
-TINY_UNET = PConvUNetConfig(depth=3, widths=[4, 8], kernels=[5, 3])
-TINY_LINKNET = LinkNetConfig(width_mult=0.0625, refine_channels=4)
-VOXELS = VoxelSpec(z_min=-1.0, z_max=1.0)  # 4 layers, 8 channels: small and quick
 LOSSES = {"cvar": CVaRLoss(), "point": L1Loss(), "gaussian": GaussianNLLLoss()}
-
-
-def tiny(backbone="pconv_unet", head="cvar"):
-    cfg = ModelConfig(backbone, head, pconv_unet=TINY_UNET, linknet_voxel=TINY_LINKNET)
-    torch.manual_seed(0)
-    return build_model(cfg, voxels=VOXELS)
-
-
-def inputs(b, h, w, hv=None, wv=None, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    mask = (torch.rand(b, 1, h, w, generator=g) > 0.3).float()
-    features = torch.rand(b, N_FEATURES, h, w, generator=g) * 5.0 * mask
-    alpha = torch.rand(b, 1, h, w, generator=g)
-    vox = None
-    if hv is not None:
-        vox = torch.rand(b, VOXELS.n_channels, hv, wv, generator=g) * 3.0
-    return features, mask, alpha, vox
 
 
 @pytest.mark.parametrize(("h", "w"), [(160, 160), (37, 37), (37, 50), (400, 400)])

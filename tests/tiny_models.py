@@ -1,0 +1,27 @@
+"""Tiny models and inputs for the model tests: small widths, small grids, fixed seeds."""
+
+import torch
+
+from riskcvar.channels import N_FEATURES, VoxelSpec
+from riskcvar.models import LinkNetConfig, ModelConfig, PConvUNetConfig, build_model
+
+TINY_UNET = PConvUNetConfig(depth=3, widths=[4, 8], kernels=[5, 3])
+TINY_LINKNET = LinkNetConfig(width_mult=0.0625, refine_channels=4)
+VOXELS = VoxelSpec(z_min=-1.0, z_max=1.0)  # 4 layers, 8 channels: small and quick
+
+
+def tiny(backbone="pconv_unet", head="cvar"):
+    cfg = ModelConfig(backbone, head, pconv_unet=TINY_UNET, linknet_voxel=TINY_LINKNET)
+    torch.manual_seed(0)
+    return build_model(cfg, voxels=VOXELS)
+
+
+def inputs(b, h, w, hv=None, wv=None, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    mask = (torch.rand(b, 1, h, w, generator=g) > 0.3).float()
+    features = torch.rand(b, N_FEATURES, h, w, generator=g) * 5.0 * mask
+    alpha = torch.rand(b, 1, h, w, generator=g)
+    vox = None
+    if hv is not None:
+        vox = torch.rand(b, VOXELS.n_channels, hv, wv, generator=g) * 3.0
+    return features, mask, alpha, vox
