@@ -1,0 +1,2 @@
+"""Datasets: generating samples from the simulator (``generate``), storing and loading them
+(``store``)."""

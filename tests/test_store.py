@@ -1,0 +1,85 @@
+import json
+
+import numpy as np
+import pytest
+
+from riskcvar.data.store import (
+    JOURNAL,
+    ChecksumError,
+    Dataset,
+    DatasetError,
+    append_journal,
+    as_float16,
+    completed,
+    encode,
+    load_sample,
+    read_journal,
+    sample_path,
+    write_manifest,
+    write_sample,
+)
+
+
+def _row(entry, **extra):
+    row = dict(environment="SA", sample=0, world=0, world_seed=0, time=2.0, x=1.0, y=2.0,
+               z=0.0, roll=0.0, pitch=0.0, yaw=0.5)  # fmt: skip
+    row.update(extra)
+    row.update(entry)
+    return row
+
+
+def test_round_trip_without_pickle(tmp_path):
+    arrays = {"features": as_float16("f", np.arange(12.0).reshape(3, 4)),
+              "known": np.ones((3, 4), bool), "pose": np.eye(4)}  # fmt: skip
+    entry = write_sample(tmp_path, sample_path("SA", 0, 7), arrays)
+    assert entry["file"] == "samples/SA/SA_w000_00007.npz"
+    with np.load(tmp_path / entry["file"], allow_pickle=False) as z:
+        assert z["features"].dtype == np.float16 and z["known"].dtype == bool
+    out = load_sample(tmp_path, entry)
+    assert set(out) == set(arrays) and np.array_equal(out["features"], arrays["features"])
+    assert not list((tmp_path / "samples" / "SA").glob("*.tmp"))  # temporary file gone
+
+
+def test_corrupted_file_is_caught(tmp_path):
+    entry = write_sample(tmp_path, sample_path("LC", 1, 0), {"a": np.arange(100.0)})
+    path = tmp_path / entry["file"]
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(ChecksumError, match="LC_w001_00000"):
+        load_sample(tmp_path, entry)
+    append_journal(tmp_path, _row(entry))
+    assert completed(tmp_path) == {}  # a resume regenerates it
+    write_manifest(tmp_path, [_row(entry)])
+    assert Dataset(tmp_path).check() == [entry["file"]]
+
+
+def test_bad_arrays_are_refused():
+    with pytest.raises(ValueError, match="float16"):
+        as_float16("counts", np.array([1e6]))
+    with pytest.raises(ValueError, match="dtype object"):
+        encode({"x": np.array([{"a": 1}], dtype=object)})
+    assert np.isnan(as_float16("x", np.array([np.nan, 1.0]))[0])
+
+
+def test_journal_survives_a_cut_last_line(tmp_path):
+    e0 = write_sample(tmp_path, sample_path("SO", 0, 0), {"a": np.zeros(3)})
+    e1 = write_sample(tmp_path, sample_path("SO", 0, 1), {"a": np.ones(3)})
+    append_journal(tmp_path, _row(e0))
+    append_journal(tmp_path, _row(e1, sample=1))
+    with open(tmp_path / JOURNAL, "a") as f:
+        f.write(json.dumps(_row(e1, sample=2))[:30])  # killed mid-write
+    assert [r["sample"] for r in read_journal(tmp_path)] == [0, 1]
+    assert set(completed(tmp_path)) == {e0["file"], e1["file"]}
+
+
+def test_manifest_reads_with_pandas(tmp_path):
+    entries = [
+        write_sample(tmp_path, sample_path("TA", 0, i), {"a": np.full(2, i)}) for i in (1, 0)
+    ]
+    write_manifest(tmp_path, [_row(e, sample=i) for e, i in zip(entries, (1, 0), strict=True)])
+    ds = Dataset(tmp_path)
+    assert list(ds.manifest["sample"]) == [0, 1] and len(ds) == 2
+    assert ds[1]["a"].tolist() == [1, 1] and ds.check() == []
+    with pytest.raises(DatasetError, match="generate the data first"):
+        Dataset(tmp_path / "nowhere")
