@@ -69,9 +69,10 @@ def test_vlp16_on_a_flat_floor():
     assert np.allclose(hits.range[0, low], 0.6 / np.sin(np.deg2rad(15)), atol=1e-3)
     assert np.allclose(hits.cos_incidence[0, low], np.sin(np.deg2rad(15)), atol=1e-3)
     ret = realise(hits, g, np.random.default_rng(0))
-    z = ret.points[0, low & ret.valid[0], 2]
+    z = ret.points[ret.rays < 1800, 2]
     assert abs(z.mean()) < 0.003 and 0.002 < z.std() < 0.01  # 1.5 cm range noise at 15 deg
-    assert 0.02 < 1 - ret.valid[0].mean() < 0.2  # dropouts
+    assert 0.02 < 1 - len(ret.rays) / (16 * 1800) < 0.2  # dropouts
+    assert ret.splits.tolist() == [0, len(ret.rays)]
 
 
 def test_water_returns_nothing_and_dark_is_dim():

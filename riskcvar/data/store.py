@@ -21,6 +21,7 @@ import hashlib
 import io
 import json
 import os
+import zipfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -64,15 +65,19 @@ def as_float16(name: str, a: np.ndarray) -> np.ndarray:
 
 
 def encode(arrays: Mapping[str, np.ndarray]) -> bytes:
-    """The ``.npz`` bytes of numeric arrays (compressed; no pickled objects allowed)."""
-    clean = {}
-    for k, v in arrays.items():
-        v = np.asarray(v)
-        if v.dtype.hasobject or v.dtype.kind not in "biufc":
-            raise ValueError(f"array {k!r} has dtype {v.dtype}: only numeric arrays are stored")
-        clean[k] = v
+    """The ``.npz`` bytes of numeric arrays: what ``np.savez_compressed`` writes, but with a
+    fixed timestamp on every member, so the same arrays always give the same bytes (and the
+    same checksum: a regenerated dataset can be compared file by file)."""
     buf = io.BytesIO()
-    np.savez_compressed(buf, **clean)
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+        for k, v in arrays.items():
+            v = np.asarray(v)
+            if v.dtype.hasobject or v.dtype.kind not in "biufc":
+                raise ValueError(f"array {k!r} has dtype {v.dtype}: only numeric arrays are stored")
+            info = zipfile.ZipInfo(f"{k}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            with zf.open(info, "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.ascontiguousarray(v), allow_pickle=False)
     return buf.getvalue()
 
 
@@ -167,12 +172,13 @@ def completed(root: str | Path, verify: bool = True) -> dict[str, dict[str, Any]
 
 
 def write_manifest(root: str | Path, rows: Iterable[Mapping[str, Any]]) -> pd.DataFrame:
-    """Write ``manifest.csv`` (sorted by environment, sample) atomically; returns it."""
+    """Write ``manifest.csv`` (sorted by environment, sample) atomically; returns it. Columns
+    beyond ``COLUMNS`` (per-sample summaries) follow them."""
     df = pd.DataFrame(list(rows))
     missing = [c for c in COLUMNS if c not in df.columns]
     if len(df) and missing:
         raise DatasetError(f"manifest rows lack columns {missing}")
-    df = df.reindex(columns=list(COLUMNS))
+    df = df.reindex(columns=list(COLUMNS) + [c for c in df.columns if c not in COLUMNS])
     if len(df):
         df = df.sort_values(["environment", "sample"], kind="stable").reset_index(drop=True)
     atomic_write(Path(root) / MANIFEST, df.to_csv(index=False).encode())

@@ -88,7 +88,7 @@ class Scan:
     (N,), time, believed ``world_T_body``, sensor name."""
 
     xyz: np.ndarray
-    intensity: np.ndarray
+    intensity: np.ndarray | None
     ranges: np.ndarray
     time: float
     pose: np.ndarray
@@ -125,11 +125,13 @@ def realisation(
     trajectory: Trajectory,
     cfg: SimConfig,
     rng: np.random.Generator,
+    intensity: bool = True,
 ) -> Realisation:
     """One independent draw of sensor noise, dropouts and odometry error for the record.
 
     Errors are drawn for the union of scan times (and now), newest first, so a LiDAR scan and
-    a camera frame taken at about the same time share their drift."""
+    a camera frame taken at about the same time share their drift. Without ``intensity`` the
+    scans' intensities are None (label draws do not need them)."""
     times = np.unique(np.concatenate([[rec.now], *[g.times for g in rec.groups]]))[::-1]
     poses = trajectory.body_poses(times)
     to_map = np.linalg.inv(rec.map_frame)
@@ -142,18 +144,12 @@ def realisation(
     index = {t: i for i, t in enumerate(times)}
     scans = []
     for g in rec.groups:
-        ret: Returns = realise(g.hits, g.group, rng)
+        ret: Returns = realise(g.hits, g.group, rng, intensity)
         for k, t in enumerate(g.times):
-            v = ret.valid[k]
+            sl = ret.scan(k)
+            inten = None if ret.intensity is None else ret.intensity[sl]
             scans.append(
-                Scan(
-                    ret.points[k][v],
-                    ret.intensity[k][v],
-                    np.linalg.norm(ret.points[k][v] - g.group.origins[v], axis=1),
-                    float(t),
-                    believed[index[t]],
-                    g.group.name,
-                )
+                Scan(ret.points[sl], inten, ret.ranges[sl], float(t), believed[index[t]], g.group.name)
             )
     return Realisation(scans, believed[index[rec.now]], rec.now)
 
@@ -166,7 +162,7 @@ def to_map_frame(real: Realisation) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     for s in real.scans:
         t = frame @ s.pose
         xyz.append(s.xyz @ t[:3, :3].T + t[:3, 3])
-        inten.append(s.intensity)
+        inten.append(s.intensity if s.intensity is not None else np.zeros(len(s.xyz), np.float32))
         rng_.append(s.ranges)
         age.append(np.full(len(s.xyz), real.now - s.time, np.float32))
     return (np.concatenate(xyz).astype(np.float32), np.concatenate(inten),

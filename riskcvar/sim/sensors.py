@@ -77,6 +77,12 @@ class RayGroup:
     rate_hz: float
     config: LidarConfig | DepthCameraConfig
 
+    @property
+    def common_origin(self) -> np.ndarray | None:
+        """The one origin all rays share (a spinning LiDAR), else None."""
+        o = self.origins
+        return o[0] if len(o) and np.array_equal(o.min(0), o.max(0)) else None
+
 
 def lidar_rays(cfg: LidarConfig) -> RayGroup:
     """The VLP-16's 16 x 1800 rays, mounted ``mount_height`` above the feet."""
@@ -121,6 +127,19 @@ class Hits:
     range: np.ndarray
     reflectivity: np.ndarray
     cos_incidence: np.ndarray
+    _p_drop: np.ndarray | None = None
+
+    def p_drop(self, cfg: LidarConfig | DepthCameraConfig) -> np.ndarray:
+        """Probability that each hit's return is lost, flat (S * R,): a base rate, more at
+        grazing incidence and on dark surfaces. The same for every realisation, so cached."""
+        if self._p_drop is None:
+            p = (
+                cfg.dropout
+                + cfg.dropout_grazing * (1.0 - self.cos_incidence) ** 4
+                + cfg.dropout_dark * np.clip(1.0 - self.reflectivity / 0.3, 0.0, 1.0)
+            )
+            self._p_drop = np.where(np.isfinite(self.range), p, 2.0).astype(np.float32).ravel()
+        return self._p_drop
 
 
 class Scene:
@@ -180,35 +199,51 @@ def cast_group(scene: Scene, group: RayGroup, body_poses: np.ndarray) -> Hits:
 
 @dataclass
 class Returns:
-    """One noise realisation of a sensor's scans, in the body frame at each scan's time:
-    ``points`` (S, R, 3), ``intensity`` (S, R), ``valid`` (S, R)."""
+    """One noise realisation of a sensor's S scans, in the body frame at each scan's time, as
+    flat arrays of the returns that survived: ``points`` (N, 3), ``ranges`` (N,),
+    ``intensity`` (N,) or None, ``rays`` (N,) which ray of the scan each came from, and
+    ``splits`` (S + 1,) offsets of each scan's returns."""
 
     points: np.ndarray
-    intensity: np.ndarray
-    valid: np.ndarray
+    ranges: np.ndarray
+    intensity: np.ndarray | None
+    rays: np.ndarray
+    splits: np.ndarray
+
+    def scan(self, k: int) -> slice:
+        return slice(int(self.splits[k]), int(self.splits[k + 1]))
 
 
-def realise(hits: Hits, group: RayGroup, rng: np.random.Generator) -> Returns:
-    """Draw range noise, dropouts and intensity noise for one realisation of the same hits.
+def realise(
+    hits: Hits, group: RayGroup, rng: np.random.Generator, intensity: bool = True
+) -> Returns:
+    """Draw range noise, dropouts (and intensity noise) for one realisation of the same hits.
 
     Intensity is calibrated reflectivity times the cosine of incidence (Lambertian), in 0..1
-    (KITTI's convention), plus noise."""
+    (KITTI's convention), plus noise; ``intensity=False`` skips it (label draws need none)."""
     cfg = group.config
-    r = hits.range
-    finite = np.isfinite(r)
-    rf = np.where(finite, r, 0.0)
-    std = cfg.range_noise + cfg.range_noise_quadratic * rf**2
-    noisy = rf + std * rng.standard_normal(r.shape).astype(np.float32)
-    p_drop = (
-        cfg.dropout
-        + cfg.dropout_grazing * (1.0 - hits.cos_incidence) ** 4
-        + cfg.dropout_dark * np.clip(1.0 - hits.reflectivity / 0.3, 0.0, 1.0)
-    )
-    valid = finite & (rng.random(r.shape) >= p_drop) & (noisy > 0)
-    pts = group.origins[None] + group.directions[None] * noisy[..., None]
-    inten = hits.reflectivity * hits.cos_incidence
-    inten = inten + cfg.intensity_noise * rng.standard_normal(r.shape).astype(np.float32)
-    return Returns(pts.astype(np.float32), np.clip(inten, 0.0, 1.0).astype(np.float32), valid)
+    n_scans, n_rays = hits.range.shape
+    p_drop = hits.p_drop(cfg)
+    idx = np.flatnonzero(rng.random(p_drop.shape, dtype=np.float32) >= p_drop)
+    rr = hits.range.reshape(-1)[idx]
+    std = cfg.range_noise + cfg.range_noise_quadratic * rr**2
+    noisy = rr + std * rng.standard_normal(len(rr), dtype=np.float32)
+    ok = noisy > 0
+    idx, noisy = idx[ok], noisy[ok]
+    ray_idx = idx % n_rays
+    pts = np.take(group.directions, ray_idx, axis=0)
+    pts *= noisy[:, None]
+    if group.common_origin is not None:
+        pts += group.common_origin
+    else:
+        pts += np.take(group.origins, ray_idx, axis=0)
+    inten = None
+    if intensity:
+        refl = hits.reflectivity.reshape(-1)[idx] * hits.cos_incidence.reshape(-1)[idx]
+        noise = cfg.intensity_noise * rng.standard_normal(len(noisy), dtype=np.float32)
+        inten = np.clip(refl + noise, 0.0, 1.0).astype(np.float32)
+    splits = np.searchsorted(idx, np.arange(n_scans + 1) * n_rays)
+    return Returns(pts, noisy, inten, ray_idx, splits)
 
 
 __all__ = [

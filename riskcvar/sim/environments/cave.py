@@ -46,18 +46,18 @@ def limestone_cave(seed: int) -> World:
     rng = family_rng("LC", seed)
     res = 0.05
     main = meander(np.zeros(2), rng.uniform(0, 2 * np.pi), rng.uniform(50, 80), rng, 55, 12, STEP)
-    lines = [_passage(rng, main, 2.4, 0.9, int(rng.integers(1, 3)), 0.0)]
+    lines = [_passage(rng, main, 3.6, 1.0, int(rng.integers(1, 3)), 0.0)]
     heading = np.arctan2(*(main[-1] - main[0])[::-1])
     for _ in range(int(rng.integers(1, 3))):
         i = int(rng.integers(int(0.2 * len(main)), int(0.8 * len(main))))
         turn = rng.choice([-1, 1]) * np.deg2rad(rng.uniform(50, 100))
         pts = meander(main[i], heading + turn, rng.uniform(10, 25), rng, 45, 8, STEP)
-        lines.append(_passage(rng, pts, 1.8, 0.6, 0, lines[0].floor[i]))
+        lines.append(_passage(rng, pts, 2.4, 0.6, 0, lines[0].floor[i]))
     raster = raster_around(lines, res, 3.5)
-    sec = carve_passages(raster, lines, flat_fraction=0.3, wall_rise=0.35, roof_power=0.6)
+    sec = carve_passages(raster, lines, flat_fraction=0.5, wall_rise=0.25, roof_power=0.3)
     free0 = sec.u < 0.92
     ground = sec.ground + fractal_noise(
-        raster, rng, [(2.0, 0.07), (0.6, 0.05), (0.2, 0.025), (0.08, 0.01)]
+        raster, rng, [(2.0, 0.05), (0.6, 0.03), (0.2, 0.015), (0.08, 0.005)]
     )
     ceiling = sec.ceiling + fractal_noise(raster, rng, [(1.5, 0.12), (0.3, 0.04)])
     material = np.full(raster.shape, MATERIAL["limestone"], np.uint8)
@@ -66,9 +66,9 @@ def limestone_cave(seed: int) -> World:
     on_route = np.abs(sec.lateral) < 0.45
     area = free0.sum() * res**2
     # sharp rocks: concave spikes, kept small on the route
-    k = int(0.45 * area)
+    k = int(0.25 * area)
     rc = scatter(rng, free0, raster, k)
-    rh = np.minimum(rng.exponential(0.1, k) + 0.03, 0.5)
+    rh = np.minimum(rng.exponential(0.08, k) + 0.02, 0.45)
     rh = np.where(raster.sample(on_route.astype(float), rc, 0.0, order=0) > 0.5,
                   np.minimum(rh, 0.14), rh)  # fmt: skip
     stamp_cones(ground, raster, rc, rh, rng.uniform(1.5, 3.0, k),

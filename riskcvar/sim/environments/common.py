@@ -146,9 +146,9 @@ def carve_passages(
     h = cat["height"][owner]
     z0 = cat["floor"][owner] + cat["cross_slope"][owner] * np.clip(lateral, -half, half)
     f = flat_fraction
-    rise = wall_rise * h * (np.clip(u - f, 0, None) / (1 - f)) ** 2
+    rise = wall_rise * h * (np.clip(np.minimum(u, 1) - f, 0, None) / (1 - f)) ** 2
     roof = h * np.clip(1 - np.minimum(u, 1) ** 2, 0, 1) ** roof_power
-    beyond = np.clip(u - 1, 0, None) * half
+    beyond = np.clip((u - 1) * half, 0, 2.0)  # rock: 4 m above the floor is enough
     ground = z0 + rise + 2 * beyond
     ceiling = z0 + roof - 2 * beyond
     sig = seam_smoothing / raster.resolution

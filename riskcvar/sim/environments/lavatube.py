@@ -59,16 +59,16 @@ def lava_tube_a(seed: int) -> World:
     res = 0.1
     lines = _lines(rng, 6.0, 2.0, 2.0, 10.0, 0.03, rng.uniform(1.2, 2.0))
     raster = raster_around(lines, res, 3.0)
-    sec = carve_passages(raster, lines, flat_fraction=0.4, wall_rise=0.5, roof_power=0.5)
+    sec = carve_passages(raster, lines, flat_fraction=0.45, wall_rise=0.5, roof_power=0.5)
     free0 = sec.u < 0.95
-    ground = sec.ground + fractal_noise(raster, rng, [(1.5, 0.06), (0.4, 0.04), (0.12, 0.015)])
+    ground = sec.ground + fractal_noise(raster, rng, [(1.5, 0.04), (0.4, 0.025), (0.12, 0.01)])
     ceiling = sec.ceiling + fractal_noise(raster, rng, [(2.0, 0.15), (0.3, 0.03)])
     area = free0.sum() * res**2
-    k = int(0.3 * area)
+    k = int(0.15 * area)
     rc = np.concatenate(
         [scatter(rng, free0, raster, k), scatter(rng, free0 & (sec.u > 0.5), raster, k)]
     )
-    rh = np.minimum(rng.exponential(0.13, len(rc)) + 0.03, 0.8)
+    rh = np.minimum(rng.exponential(0.1, len(rc)) + 0.02, 0.8)
     on_route = raster.sample((np.abs(sec.lateral) < 0.5).astype(float), rc, 0.0, order=0) > 0.5
     rh = np.where(on_route, np.minimum(rh, 0.12), rh)
     stamp_cones(ground, raster, rc, rh, rng.uniform(1.0, 2.0, len(rc)),
@@ -86,7 +86,7 @@ def lava_tube_b(seed: int) -> World:
     wall every 25-45 m; the robot's route swings to the other side around them."""
     rng = family_rng("TB", seed)
     res = 0.1
-    lines = _lines(rng, 7.5, 1.5, 3.0, 10.0, 0.16, rng.uniform(3.0, 4.0))
+    lines = _lines(rng, 7.5, 1.5, 3.0, 10.0, 0.12, rng.uniform(3.0, 4.0))
     main = lines[0]
     n = len(main.points)
     t = main.tangents()
@@ -107,7 +107,7 @@ def lava_tube_b(seed: int) -> World:
     route = Centreline(main.points + offset[:, None] * nrm, main.width, main.height, main.floor,
                        main.cross_slope)  # fmt: skip
     raster = raster_around(lines, res, 3.0)
-    sec = carve_passages(raster, lines, flat_fraction=0.35, wall_rise=0.45, roof_power=0.5)
+    sec = carve_passages(raster, lines, flat_fraction=0.45, wall_rise=0.45, roof_power=0.5)
     x, y = raster.centres()
     ripple_dir = rng.uniform(0, np.pi)
     ground = sec.ground + fractal_noise(raster, rng, [(4.0, 0.06), (1.0, 0.015)])
