@@ -20,6 +20,7 @@ def to_dataclass(cls: type[T], node: Any = None) -> T:
     if isinstance(node, cls):
         return node
     base = OmegaConf.structured(cls)
+    _writable(base)
     if node is not None:
         if dataclasses.is_dataclass(node):
             node = OmegaConf.structured(node)
@@ -27,6 +28,17 @@ def to_dataclass(cls: type[T], node: Any = None) -> T:
             base, node if isinstance(node, DictConfig) else OmegaConf.create(node)
         )
     return OmegaConf.to_object(base)
+
+
+def _writable(node: DictConfig) -> None:
+    """Clear the read-only flag that frozen dataclasses (GridSpec, VoxelSpec) put on their nodes,
+    at every depth: a nested frozen node would refuse the merge. ``to_object`` builds frozen
+    instances again."""
+    OmegaConf.set_readonly(node, False)
+    for key in node:
+        child = node._get_node(key)
+        if isinstance(child, DictConfig):
+            _writable(child)
 
 
 def to_dict(obj: Any) -> dict[str, Any]:
