@@ -1,0 +1,407 @@
+"""Point clouds in, robot frame out: file readers, sanitising, SE(3) poses and scan aggregation.
+
+Everything downstream (``riskcvar.mapping``, ``riskcvar.cost``) works in the robot-centred,
+gravity-aligned frame of ``riskcvar.grid`` (x along the robot's heading, z up, z = 0 at the
+ground under the robot). ``aggregate`` brings scans there: each scan in its sensor frame, its
+sensor pose in a gravity-aligned world frame (odometry), and the robot's current pose.
+
+Poses are 4 x 4 homogeneous matrices ``world_T_frame`` (they map frame coordinates to world
+coordinates), float64. Angles are radians; roll-pitch-yaw is the ROS convention
+``R = Rz(yaw) Ry(pitch) Rx(roll)``; quaternions are ``(x, y, z, w)`` (ROS, scipy).
+"""
+
+from __future__ import annotations
+
+import warnings
+import zipfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+#: Where a point array lies inside a ``.npz`` file: (N, 3) xyz or (N, 4) xyz + intensity.
+NPZ_KEY = "points"
+#: Optional per-point arrays a ``.npz`` may hold next to ``points``.
+NPZ_OPTIONAL = ("intensity", "age", "ranges")
+#: Attribute names (lower case) that PCD / PLY writers use for LiDAR intensity.
+INTENSITY_NAMES = ("intensity", "intensities", "reflectance", "remission", "scalar_intensity")
+SUFFIXES = (".bin", ".pcd", ".ply", ".npz", ".npy")
+
+
+@dataclass
+class PointCloud:
+    """Points with optional per-point attributes (all float32, one value per point).
+
+    ``intensity``: the sensor's return strength (KITTI reflectance 0..1), None when absent.
+    ``age``: seconds since the point was measured (aggregated scans: older points weigh less in
+    the obstacle channel and carry more odometry drift), None for "now".
+    ``ranges``: the sensor-to-point range at measurement (m), which drives the point's height
+    noise; ``aggregate`` fills it, and where it is None the mapping uses the distance from the
+    robot.
+    """
+
+    xyz: np.ndarray
+    intensity: np.ndarray | None = None
+    age: np.ndarray | None = None
+    ranges: np.ndarray | None = field(default=None)
+
+    def __post_init__(self) -> None:
+        self.xyz = np.ascontiguousarray(self.xyz, dtype=np.float32).reshape(-1, 3)
+        n = len(self.xyz)
+        for name in ("intensity", "age", "ranges"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            value = np.ascontiguousarray(value, dtype=np.float32).reshape(-1)
+            if len(value) != n:
+                raise ValueError(f"PointCloud.{name} has {len(value)} values for {n} points")
+            setattr(self, name, value)
+
+    def __len__(self) -> int:
+        return len(self.xyz)
+
+    def select(self, index: np.ndarray) -> PointCloud:
+        """The points at ``index`` (a boolean mask or integer indices), attributes included."""
+        return PointCloud(
+            self.xyz[index],
+            None if self.intensity is None else self.intensity[index],
+            None if self.age is None else self.age[index],
+            None if self.ranges is None else self.ranges[index],
+        )
+
+    @staticmethod
+    def concat(clouds: Sequence[PointCloud]) -> PointCloud:
+        """One cloud of all points; an attribute survives where every cloud has it."""
+        if not clouds:
+            return PointCloud(np.zeros((0, 3), np.float32))
+        out = {}
+        for name in ("intensity", "age", "ranges"):
+            values = [getattr(c, name) for c in clouds]
+            have = [v is not None for v in values]
+            if all(have):
+                out[name] = np.concatenate(values)
+            elif any(have):
+                warnings.warn(
+                    f"PointCloud.concat: '{name}' is missing from {have.count(False)} of "
+                    f"{len(clouds)} clouds; it is dropped",
+                    stacklevel=2,
+                )
+        return PointCloud(np.concatenate([c.xyz for c in clouds]), **out)
+
+
+# ---------------------------------------------------------------------------------------------
+# reading
+
+
+def read_points(path: str | Path, *, key: str = NPZ_KEY) -> PointCloud:
+    """Read a point cloud file, in its own (sensor) frame.
+
+    * ``.bin``: KITTI Velodyne, N x 4 little-endian float32 (x, y, z, reflectance).
+    * ``.pcd`` / ``.ply``: through open3d's tensor API, so an ``intensity`` field survives
+      (also read under the names in ``INTENSITY_NAMES``). The header's point count is checked
+      against the data first: open3d fills truncated ASCII files with garbage silently.
+    * ``.npz``: array ``key`` (default ``points``) of shape (N, 3) or (N, 4) (4th column:
+      intensity), optionally ``intensity``, ``age`` and ``ranges`` arrays of N values.
+    * ``.npy``: one (N, 3) or (N, 4) array.
+
+    A missing file raises FileNotFoundError; a truncated, malformed or unsupported file raises
+    ValueError naming the file. NaN / inf points are kept: ``sanitize`` drops them, counted.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no point cloud file at {path}")
+    suffix = path.suffix.lower()
+    if suffix == ".bin":
+        return _read_kitti(path)
+    if suffix in (".pcd", ".ply"):
+        return _read_open3d(path)
+    if suffix in (".npz", ".npy"):
+        return _read_numpy(path, key)
+    raise ValueError(f"{path}: unsupported point cloud format '{suffix}' (use one of {SUFFIXES})")
+
+
+def _read_kitti(path: Path) -> PointCloud:
+    size = path.stat().st_size
+    if size % 16:
+        raise ValueError(
+            f"{path}: {size} bytes is not a whole number of KITTI points (N x 4 float32 = 16 "
+            "bytes each): truncated or not a KITTI .bin file"
+        )
+    data = np.fromfile(path, dtype="<f4").reshape(-1, 4)
+    return PointCloud(data[:, :3], intensity=data[:, 3])
+
+
+def _from_array(path: Path, points: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    if points.ndim != 2 or points.shape[1] not in (3, 4):
+        raise ValueError(f"{path}: points must be (N, 3) or (N, 4), got shape {points.shape}")
+    if not np.issubdtype(points.dtype, np.number):
+        raise ValueError(f"{path}: points must be numeric, got dtype {points.dtype}")
+    return points[:, :3], (points[:, 3] if points.shape[1] == 4 else None)
+
+
+def _read_numpy(path: Path, key: str) -> PointCloud:
+    try:
+        if path.suffix.lower() == ".npy":
+            xyz, intensity = _from_array(path, np.load(path, allow_pickle=False))
+            return PointCloud(xyz, intensity)
+        with np.load(path, allow_pickle=False) as data:
+            if key not in data:
+                raise ValueError(f"{path}: no array '{key}' (holds {sorted(data.files)})")
+            xyz, intensity = _from_array(path, data[key])
+            extra = {name: data[name] for name in NPZ_OPTIONAL if name in data}
+    except (zipfile.BadZipFile, OSError, EOFError) as err:
+        raise ValueError(f"{path}: cannot read (truncated or not a numpy file): {err}") from err
+    if intensity is not None and "intensity" in extra:
+        raise ValueError(f"{path}: intensity given twice ((N, 4) '{key}' and 'intensity')")
+    if intensity is not None:
+        extra["intensity"] = intensity
+    try:
+        return PointCloud(xyz, **extra)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from err
+
+
+_PLY_SIZES = {
+    **dict.fromkeys(("char", "uchar", "int8", "uint8"), 1),
+    **dict.fromkeys(("short", "ushort", "int16", "uint16"), 2),
+    **dict.fromkeys(("int", "uint", "float", "int32", "uint32", "float32"), 4),
+    **dict.fromkeys(("double", "float64"), 8),
+}
+
+
+def _header(path: Path, end: bytes, limit: int = 1 << 16) -> tuple[list[str], int]:
+    """The header lines up to (including) the one starting with ``end``, and its byte length."""
+    with path.open("rb") as f:
+        head = f.read(limit)
+    lines, offset = [], 0
+    for raw in head.split(b"\n"):
+        offset += len(raw) + 1
+        lines.append(raw.decode("ascii", errors="replace").strip())
+        if raw.strip().startswith(end):
+            return lines, offset
+    raise ValueError(f"{path}: malformed header (no '{end.decode()}' line)")
+
+
+def _payload_lines(path: Path, offset: int) -> int:
+    with path.open("rb") as f:
+        f.seek(offset)
+        return sum(1 for line in f if line.strip())
+
+
+def _check_pcd(path: Path) -> int:
+    """Point count a PCD header promises, after checking the data holds that many."""
+    lines, offset = _header(path, b"DATA")
+    fields = {ln.split()[0].upper(): ln.split()[1:] for ln in lines if ln and ln[0] != "#"}
+    try:
+        n = (
+            int(fields["POINTS"][0])
+            if "POINTS" in fields
+            else (int(fields["WIDTH"][0]) * int(fields["HEIGHT"][0]))
+        )
+        sizes = [int(s) for s in fields["SIZE"]]
+        counts = [int(c) for c in fields.get("COUNT", ["1"] * len(sizes))]
+        kind = fields["DATA"][0].lower()
+    except (KeyError, IndexError, ValueError) as err:
+        raise ValueError(f"{path}: malformed PCD header ({err!r})") from err
+    payload = path.stat().st_size - offset
+    if kind == "ascii":
+        have = _payload_lines(path, offset)
+        if have < n:
+            raise ValueError(f"{path}: truncated PCD: header says {n} points, data has {have}")
+    elif kind == "binary":
+        need = n * sum(s * c for s, c in zip(sizes, counts, strict=False))
+        if payload < need:
+            raise ValueError(f"{path}: truncated PCD: {payload} data bytes, {need} needed")
+    elif kind == "binary_compressed":
+        with path.open("rb") as f:
+            f.seek(offset)
+            sizes_hdr = np.frombuffer(f.read(8), dtype="<u4")
+        if len(sizes_hdr) < 2 or payload < 8 + int(sizes_hdr[0]):
+            raise ValueError(f"{path}: truncated PCD (binary_compressed data cut short)")
+    else:
+        raise ValueError(f"{path}: unknown PCD DATA type '{kind}'")
+    return n
+
+
+def _check_ply(path: Path) -> int:
+    """Vertex count a PLY header promises, after checking the data holds that many."""
+    lines, offset = _header(path, b"end_header")
+    if not lines or lines[0] != "ply":
+        raise ValueError(f"{path}: not a PLY file (first line {lines[0]!r})")
+    fmt, n, vertex_size, elements, current = None, None, 0, [], None
+    for ln in lines:
+        parts = ln.split()
+        if not parts:
+            continue
+        if parts[0] == "format":
+            fmt = parts[1] if len(parts) > 1 else None
+        elif parts[0] == "element" and len(parts) == 3:
+            current = parts[1]
+            elements.append(current)
+            if current == "vertex":
+                n = int(parts[2])
+        elif parts[0] == "property" and current == "vertex":
+            vertex_size = (
+                -1
+                if parts[1] == "list" or vertex_size < 0
+                else (vertex_size + _PLY_SIZES.get(parts[1], 0))
+            )
+    if n is None or fmt is None:
+        raise ValueError(f"{path}: malformed PLY header (no format or no vertex element)")
+    if fmt == "ascii":
+        have = _payload_lines(path, offset)
+        if have < n:
+            raise ValueError(f"{path}: truncated PLY: header says {n} vertices, data has {have}")
+    elif elements and elements[0] == "vertex" and vertex_size > 0:
+        payload = path.stat().st_size - offset
+        if payload < n * vertex_size:
+            raise ValueError(
+                f"{path}: truncated PLY: {payload} data bytes, {n * vertex_size} needed"
+            )
+    return n
+
+
+def _read_open3d(path: Path) -> PointCloud:
+    import open3d as o3d
+
+    n = _check_pcd(path) if path.suffix.lower() == ".pcd" else _check_ply(path)
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        pcd = o3d.t.io.read_point_cloud(str(path))
+    attrs = {name.lower(): name for name in pcd.point}
+    if "positions" not in attrs:
+        if n == 0:
+            return PointCloud(np.zeros((0, 3), np.float32))
+        raise ValueError(f"{path}: open3d read no points (header says {n}): malformed file")
+    xyz = pcd.point["positions"].numpy()
+    if len(xyz) != n:
+        raise ValueError(f"{path}: read {len(xyz)} points, header says {n}: malformed file")
+    intensity = next(
+        (pcd.point[attrs[a]].numpy().reshape(-1) for a in INTENSITY_NAMES if a in attrs), None
+    )
+    return PointCloud(xyz, intensity)
+
+
+def sanitize(cloud: PointCloud, *, source: str = "point cloud") -> PointCloud:
+    """Drop points with a NaN / inf coordinate or attribute, warning how many went."""
+    keep = np.isfinite(cloud.xyz).all(axis=1)
+    for value in (cloud.intensity, cloud.age, cloud.ranges):
+        if value is not None:
+            keep &= np.isfinite(value)
+    dropped = int(len(keep) - keep.sum())
+    if not dropped:
+        return cloud
+    warnings.warn(
+        f"{source}: dropped {dropped} of {len(keep)} points with NaN/inf values", stacklevel=2
+    )
+    return cloud.select(keep)
+
+
+# ---------------------------------------------------------------------------------------------
+# poses
+
+
+def pose_from_rpy(xyz: Sequence[float], rpy: Sequence[float]) -> np.ndarray:
+    """4 x 4 pose from a translation and roll, pitch, yaw (radians, R = Rz Ry Rx)."""
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("xyz", np.asarray(rpy, dtype=np.float64)).as_matrix()
+    T[:3, 3] = np.asarray(xyz, dtype=np.float64)
+    return T
+
+
+def pose_from_quaternion(xyz: Sequence[float], quat_xyzw: Sequence[float]) -> np.ndarray:
+    """4 x 4 pose from a translation and a unit quaternion (x, y, z, w); it is normalised."""
+    q = np.asarray(quat_xyzw, dtype=np.float64)
+    if q.shape != (4,) or not np.isfinite(q).all() or np.linalg.norm(q) < 1e-9:
+        raise ValueError(f"quaternion must be 4 finite numbers (x, y, z, w), not all 0: {q}")
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat(q).as_matrix()
+    T[:3, 3] = np.asarray(xyz, dtype=np.float64)
+    return T
+
+
+def rpy_of(T: np.ndarray) -> np.ndarray:
+    """(roll, pitch, yaw) of a pose, radians."""
+    return Rotation.from_matrix(np.asarray(T, dtype=np.float64)[:3, :3]).as_euler("xyz")
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4 x 4 pose (R^T, -R^T t)."""
+    T = np.asarray(T, dtype=np.float64)
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
+def robot_frame(robot_pose: np.ndarray, base_height: float = 0.0) -> np.ndarray:
+    """``world_T_robot`` of the robot-centred gravity-aligned frame: the robot's heading (the
+    yaw of its x axis projected on the horizontal) with roll and pitch removed, its origin
+    ``base_height`` below the pose's origin (z = 0 at the ground under the robot)."""
+    P = _check_pose(robot_pose, "robot_pose")
+    yaw = np.arctan2(P[1, 0], P[0, 0])
+    out = pose_from_rpy(P[:3, 3], (0.0, 0.0, yaw))
+    out[2, 3] -= base_height
+    return out
+
+
+def transform(cloud: PointCloud, T: np.ndarray) -> PointCloud:
+    """The cloud with its points mapped by pose ``T`` (``x' = R x + t``), attributes kept."""
+    T = _check_pose(T, "T")
+    xyz = cloud.xyz.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+    return replace(cloud, xyz=xyz.astype(np.float32))
+
+
+def aggregate(
+    scans: Sequence[PointCloud],
+    poses: Sequence[np.ndarray],
+    robot_pose: np.ndarray,
+    times: Sequence[float] | None = None,
+    *,
+    base_height: float = 0.0,
+    now: float | None = None,
+) -> PointCloud:
+    """Scans (each in its sensor frame, at ``world_T_sensor`` pose) in the robot frame.
+
+    ``robot_pose`` is ``world_T_base`` now, ``base_height`` the height of its origin above the
+    ground (0 for a footprint frame; 1.73 m for KITTI's Velodyne as the "robot"). The world
+    frame must be gravity-aligned (z up), as odometry with an IMU is. ``ranges`` are the
+    points' distances from their sensor; ``age = now - time`` of each scan (``now`` defaults to
+    the latest time; a scan's own per-point age adds to it). One scan with its pose also covers
+    "a file and the sensor pose": ``aggregate([cloud], [T], T, base_height=h)``.
+    """
+    if len(scans) != len(poses):
+        raise ValueError(f"aggregate: {len(scans)} scans but {len(poses)} poses")
+    if times is not None and len(times) != len(scans):
+        raise ValueError(f"aggregate: {len(scans)} scans but {len(times)} times")
+    to_robot = invert(robot_frame(robot_pose, base_height))
+    if times is not None:
+        t = np.asarray(times, dtype=np.float64)
+        now = float(t.max()) if now is None and len(t) else now
+        ages = now - t if len(t) else t
+        if (ages < 0).any():
+            raise ValueError(f"aggregate: scan times after now={now}: {t[ages < 0]}")
+    out = []
+    for i, (scan, pose) in enumerate(zip(scans, poses, strict=True)):
+        moved = transform(scan, to_robot @ _check_pose(pose, f"poses[{i}]"))
+        ranges = scan.ranges if scan.ranges is not None else np.linalg.norm(scan.xyz, axis=1)
+        age = None
+        if times is not None:
+            age = np.full(len(scan), ages[i], np.float32)
+            if scan.age is not None:
+                age += scan.age
+        elif scan.age is not None:
+            age = scan.age
+        out.append(replace(moved, ranges=ranges, age=age))
+    return PointCloud.concat(out)
+
+
+def _check_pose(T: np.ndarray, name: str) -> np.ndarray:
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise ValueError(f"{name} must be a finite 4 x 4 pose matrix, got shape {T.shape}")
+    R = T[:3, :3]
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or not np.allclose(T[3], (0, 0, 0, 1)):
+        raise ValueError(f"{name} is not a rigid transform (rotation not orthonormal)")
+    return T
