@@ -1,1 +1,2 @@
-"""Datasets on disk, their loading, splitting and augmentation for training."""
+"""Datasets: generating samples from the simulator (``generate``), storing and loading them
+(``store``)."""
