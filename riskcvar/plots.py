@@ -39,12 +39,13 @@ def metric_boxplots(rows: pd.DataFrame, hue: str | None = None, title: str = "")
     """Box plots of per-sample implied alpha, VaR R2 and CVaR R2 against alpha (the paper's
     ID / per-environment / OOD figures), split by ``hue`` (e.g. ``env`` or ``split``)."""
     alphas = sorted(rows["alpha"].unique())
+    order = [f"{a:g}" for a in alphas]
+    rows = rows.assign(alpha_label=rows["alpha"].map("{:g}".format))  # categorical x axis
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     for ax, (metric, name) in zip(axes, METRICS, strict=True):
-        sns.boxplot(data=rows, x="alpha", y=metric, hue=hue, ax=ax, fliersize=1.5,
-                    linewidth=0.8, order=alphas)  # fmt: skip
+        sns.boxplot(data=rows, x="alpha_label", y=metric, hue=hue, ax=ax, fliersize=1.5,
+                    linewidth=0.8, order=order)  # fmt: skip
         _alpha_axis(ax, metric, alphas)
-        ax.set_xticks(range(len(alphas)), [f"{a:g}" for a in alphas])
         ax.set_ylabel(name)
         if hue is not None and ax is not axes[-1] and ax.get_legend() is not None:
             ax.get_legend().remove()

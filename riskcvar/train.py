@@ -21,7 +21,9 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from riskcvar.config import to_dict
 from riskcvar.data.datamodule import CostmapDataModule
+from riskcvar.data.generate import data_config
 from riskcvar.evaluate import pooled
 from riskcvar.training.callbacks import TestReport
 from riskcvar.training.module import CostmapModule
@@ -71,9 +73,16 @@ def flat_hparams(cfg: DictConfig) -> dict[str, Any]:
 def build(cfg: DictConfig) -> tuple[CostmapDataModule, CostmapModule, L.Trainer, TestReport]:
     """Everything a run needs, from the composed config."""
     out_dir = Path(cfg.paths.output_dir)
-    datamodule = CostmapDataModule(**_container(cfg.data), seed=int(cfg.seed))
-    module = CostmapModule(model=_container(cfg.model), loss=_container(cfg.loss),
-                           seed=int(cfg.seed), **_container(cfg.module))  # fmt: skip
+    data = _container(cfg.data)
+    datamodule = CostmapDataModule(**data, split_seed=int(cfg.seed))
+    voxels = to_dict(data_config(data).mapping.voxels)
+    module = CostmapModule(
+        model=_container(cfg.model),
+        loss=_container(cfg.loss),
+        seed=int(cfg.seed),
+        voxels=voxels,
+        **_container(cfg.module),
+    )
     report = TestReport(out_dir, run_info(cfg), flat_hparams(cfg))
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values()] + [report]
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values()]

@@ -95,3 +95,11 @@ labels:  # riskcvar.data.sample.LabelConfig
     roughness_lethal: [0.07, 0.14]
   pose_sigma: 0.05
   truth_subsamples: 3
+
+# --- loading (riskcvar.data.datamodule.CostmapDataModule); generation ignores these keys ---
+name: small
+holdout: null          # an environment id (SA SO LM LC TA TB): leave-one-out OOD test
+batch_size: 4
+num_workers: 0
+fractions: [0.9, 0.05, 0.05]   # train / val / test
+generate_if_missing: true

@@ -4,6 +4,7 @@ defaults:
   - _self_
 
 root: data/tiny
+name: tiny
 grid:
   size: 32
   resolution: 0.25

@@ -28,10 +28,11 @@ from hydra.utils import instantiate
 from torch import Tensor
 
 from riskcvar.alpha import EVAL_ALPHAS, constant_alpha, radial_alpha, random_alpha
+from riskcvar.channels import VoxelSpec
 from riskcvar.config import to_dataclass
 from riskcvar.data.augment import AugmentConfig, random_affine, warp
 from riskcvar.evaluate import RiskReference, sample_metrics
-from riskcvar.models import build_model
+from riskcvar.models import ModelConfig, build_model
 from riskcvar.risk import gaussian_cvar, gaussian_var
 
 #: Maps warped together by the augmentation (those present in the batch).
@@ -40,7 +41,9 @@ VAL_ALPHAS = (0.1, 0.5, 0.9)
 
 
 class CostmapModule(L.LightningModule):
-    """Costmap network + loss. ``model``/``loss``/``optimizer`` are config dicts."""
+    """Costmap network + loss. ``model`` (a ``ModelConfig`` dict), ``loss`` (a ``_target_``
+    dict), ``optimizer``/``scheduler`` (``_target_`` dicts) and ``voxels`` (the data's
+    ``VoxelSpec``) are plain dicts, so checkpoints hold no objects."""
 
     def __init__(
         self,
@@ -52,10 +55,11 @@ class CostmapModule(L.LightningModule):
         alpha_scale_px: tuple[float, float] = (4.0, 32.0),
         eval_alphas: tuple[float, ...] = EVAL_ALPHAS,
         seed: int = 0,
+        voxels: dict[str, Any] | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters(logger=False)
-        self.net = build_model(model)
+        self.net = build_model(to_dataclass(ModelConfig, model), to_dataclass(VoxelSpec, voxels))
         self.loss_fn = instantiate(loss)
         self.augment = to_dataclass(AugmentConfig, augment)
         self.alpha_scale_px = tuple(alpha_scale_px)
@@ -71,7 +75,7 @@ class CostmapModule(L.LightningModule):
         return self.net(batch["features"], batch["mask"], alpha, batch.get("voxels"))
 
     def var_cvar(self, batch: dict[str, Any], alpha: Tensor) -> tuple[Tensor, Tensor]:
-        return self.net.var_cvar(self(batch, alpha), alpha)
+        return self.net.var_cvar(batch["features"], batch["mask"], alpha, batch.get("voxels"))
 
     # --- training --------------------------------------------------------------------------
     def _step_generator(self) -> torch.Generator:
@@ -222,7 +226,7 @@ class CostmapModule(L.LightningModule):
         one = self._one(batch, i)
         _, _, h, w = one["features"].shape
         rad_alpha = radial_alpha(1, h, w, self.device)
-        rad_var, rad_cvar = self.var_cvar(one, rad_alpha)
+        _, rad_cvar = self.var_cvar(one, rad_alpha)
         mask = batch["mask"][i, 0].float().cpu().numpy()
         return {
             "label": batch["labels"][i, 0].float().cpu().numpy(), "mask": mask,
