@@ -19,6 +19,7 @@ import lightning as L
 import pandas as pd
 import torch
 from hydra.utils import instantiate
+from lightning.pytorch.callbacks import LearningRateMonitor
 from omegaconf import DictConfig, OmegaConf
 
 from riskcvar.config import to_dict
@@ -84,8 +85,11 @@ def build(cfg: DictConfig) -> tuple[CostmapDataModule, CostmapModule, L.Trainer,
         **_container(cfg.module),
     )
     report = TestReport(out_dir, run_info(cfg), flat_hparams(cfg))
-    callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values()] + [report]
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values()]
+    callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values()]
+    if not loggers:  # logger=none: a learning-rate monitor would have nowhere to write
+        callbacks = [c for c in callbacks if not isinstance(c, LearningRateMonitor)]
+    callbacks.append(report)
     trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
     return datamodule, module, trainer, report
 

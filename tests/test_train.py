@@ -1,0 +1,124 @@
+"""The experiment framework end to end on data=tiny: Hydra compose, fit, test, parquet,
+TensorBoard, holdout splits, resume from last.ckpt, and a multirun through a subprocess."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from riskcvar.data.datamodule import CostmapDataModule, split_rows
+from riskcvar.data.generate import generate
+from riskcvar.evaluate import METRIC_COLUMNS
+from riskcvar.train import CONF_DIR, run
+
+REPO = Path(__file__).resolve().parents[1]
+TINY_MODEL = [
+    "model.pconv_unet.depth=2",
+    "model.pconv_unet.widths=[4,8]",
+    "model.pconv_unet.kernels=[3,3]",
+]
+
+
+@pytest.fixture(scope="module")
+def tiny_root(tmp_path_factory) -> Path:
+    """data=tiny generated once for this module (12 samples, 32 x 32)."""
+    root = tmp_path_factory.mktemp("data") / "tiny"
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose("generate", overrides=["data=tiny", f"data.root={root}"])
+    generate(cfg.data, progress=False)
+    return root
+
+
+def _cfg(root: Path, out: Path, *overrides: str):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose("train", overrides=[
+            "data=tiny", f"data.root={root}", f"paths.output_dir={out}", "run_name=test",
+            "trainer.max_epochs=2", "trainer.log_every_n_steps=1", "trainer.enable_progress_bar=false",
+            "~callbacks.progress_bar",
+            *TINY_MODEL, *overrides,
+        ])  # fmt: skip
+
+
+def test_tiny_fit_writes_parquet_and_tensorboard(tiny_root, tmp_path):
+    rows = run(_cfg(tiny_root, tmp_path, "data.holdout=LC"))
+    table = pd.read_parquet(tmp_path / "metrics.parquet")
+    assert len(table) == len(rows) > 0
+    ident = {"method", "split", "env", "sample", "alpha", "run", "model_name", "loss_name",
+             "holdout", "seed"}  # fmt: skip
+    assert ident | set(METRIC_COLUMNS) <= set(table.columns)
+    assert set(table["method"]) == {"model", "handcrafted"}
+    assert set(table["split"]) == {"id", "ood"}
+    assert set(table.loc[table["split"] == "ood", "env"]) == {"LC"}
+    assert np.isfinite(table["implied_alpha"]).all()
+    tags, plugins = set(), set()
+    for f in (tmp_path / "tensorboard").glob("events.out.tfevents.*"):
+        ea = EventAccumulator(str(f), size_guidance={"scalars": 0, "images": 0})
+        ea.Reload()
+        tags |= set(ea.Tags()["scalars"]) | set(ea.Tags()["images"])
+        try:
+            plugins |= {"hparams"} if ea.PluginTagToContent("hparams") else set()
+        except KeyError:  # this event file holds no hparams
+            pass
+    for tag in ("train/loss", "val/loss", "val/implied_alpha_0.5", "test/id/model/implied_alpha",
+                "test/ood/handcrafted/cvar_r2", "hp/id/model/cvar_r2_mean",
+                "figures/network_outputs_id", "figures/boxplots_ood"):  # fmt: skip
+        assert tag in tags, tag
+    assert "hparams" in plugins
+    for png in ("boxplots_id", "methods_id", "network_outputs_id", "boxplots_ood"):
+        assert (tmp_path / f"{png}.png").stat().st_size > 5_000
+
+
+def test_holdout_never_reaches_train_or_validation(tiny_root):
+    envs = np.array(["SA"] * 10 + ["LC"] * 5 + ["TB"] * 9)
+    rows = split_rows(envs, "LC", seed=3)
+    assert set(envs[rows["train"]]) | set(envs[rows["val"]]) | set(envs[rows["test_id"]]) == {
+        "SA", "TB"}  # fmt: skip
+    assert sorted(rows["test_ood"]) == list(range(10, 15))
+    every = np.concatenate([rows[k] for k in ("train", "val", "test_id", "test_ood")])
+    assert sorted(every) == list(range(len(envs)))  # a partition
+    with pytest.raises(ValueError, match="holdout"):
+        split_rows(envs, "XX", seed=0)
+    dm = CostmapDataModule(holdout="TA", root=str(tiny_root), name="tiny")
+    dm.setup()
+    env = dm.data.manifest["environment"].to_numpy()
+    assert "TA" not in set(env[dm.rows["train"]]) | set(env[dm.rows["val"]])
+    assert set(env[dm.rows["test_ood"]]) == {"TA"} and dm.test_split_names == ["id", "ood"]
+
+
+def _weights(out: Path) -> dict[str, torch.Tensor]:
+    ckpt = torch.load(out / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=True)
+    return ckpt["state_dict"]
+
+
+def test_resume_from_last_checkpoint_matches_an_uninterrupted_run(tiny_root, tmp_path):
+    common = ("test=false", "logger=none")
+    run(_cfg(tiny_root, tmp_path / "full", *common))
+    run(_cfg(tiny_root, tmp_path / "split", *common, "trainer.max_epochs=1"))
+    run(_cfg(tiny_root, tmp_path / "split", *common, "ckpt_path=last"))
+    full, resumed = _weights(tmp_path / "full"), _weights(tmp_path / "split")
+    assert full.keys() == resumed.keys()
+    for k in full:
+        torch.testing.assert_close(resumed[k], full[k], rtol=0, atol=1e-6, msg=k)
+
+
+def test_two_job_multirun_through_a_subprocess(tiny_root, tmp_path):
+    cmd = [sys.executable, "-m", "riskcvar.train", "-m", "data=tiny", f"data.root={tiny_root}",
+           f"paths.log_dir={tmp_path}", "trainer.max_epochs=1", "logger=none", "test=false",
+           "trainer.enable_progress_bar=false", "~callbacks.progress_bar", *TINY_MODEL,
+           "seed=0,1"]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    done = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    runs = sorted((tmp_path / "train" / "multiruns").glob("*/*/run.json"))
+    assert len(runs) == 2
+    assert {p.parent.name.split("_")[0] for p in runs} == {"0", "1"}
