@@ -3,6 +3,7 @@ TensorBoard, holdout splits, resume from last.ckpt, and a multirun through a sub
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -42,9 +43,8 @@ def _cfg(root: Path, out: Path, *overrides: str):
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         return compose("train", overrides=[
             "data=tiny", f"data.root={root}", f"paths.output_dir={out}", "run_name=test",
-            "trainer.max_epochs=2", "trainer.log_every_n_steps=1", "trainer.enable_progress_bar=false",
-            "~callbacks.progress_bar",
-            *TINY_MODEL, *overrides,
+            "trainer.max_epochs=2", "trainer.log_every_n_steps=1",
+            "trainer.enable_progress_bar=false", "~callbacks.progress_bar", *TINY_MODEL, *overrides,
         ])  # fmt: skip
 
 
@@ -64,10 +64,8 @@ def test_tiny_fit_writes_parquet_and_tensorboard(tiny_root, tmp_path):
         ea = EventAccumulator(str(f), size_guidance={"scalars": 0, "images": 0})
         ea.Reload()
         tags |= set(ea.Tags()["scalars"]) | set(ea.Tags()["images"])
-        try:
+        with contextlib.suppress(KeyError):  # an event file without hparams
             plugins |= {"hparams"} if ea.PluginTagToContent("hparams") else set()
-        except KeyError:  # this event file holds no hparams
-            pass
     for tag in ("train/loss", "val/loss", "val/implied_alpha_0.5", "test/id/model/implied_alpha",
                 "test/ood/handcrafted/cvar_r2", "hp/id/model/cvar_r2_mean",
                 "figures/network_outputs_id", "figures/boxplots_ood"):  # fmt: skip
