@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import platform
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -28,10 +27,17 @@ import pandas as pd
 from tabulate import tabulate
 from tqdm import tqdm
 
-from riskcvar.cost import CostConfig, RobotSpec, costmap
+from riskcvar.cost import CostConfig, costmap, with_kitti_sensor
 from riskcvar.grid import GridSpec
 from riskcvar.mapping import MappingConfig, build_map
-from riskcvar.pointcloud import PointCloud, aggregate, pose_from_rpy
+from riskcvar.pointcloud import (
+    KITTI_SENSOR_HEIGHT,
+    PointCloud,
+    aggregate,
+    pose_from_rpy,
+    read_points,
+    to_robot_frame,
+)
 
 PAPER_MS = {  # Table computation_time: (mean, std) ms over N = 250 samples
     "ground segmentation": (13.97, 3.88),
@@ -41,7 +47,6 @@ PAPER_MS = {  # Table computation_time: (mean, std) ms over N = 250 samples
 VLP16_ELEVATIONS = np.radians(np.arange(-15.0, 15.1, 2.0))
 VLP16_COLUMNS = 1800
 SENSOR_HEIGHT = 0.6
-KITTI = {"sensor_height": 1.73, "sensor_beam_spacing_deg": 0.4}
 
 
 def hall_scene(seed: int = 0):
@@ -161,14 +166,20 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
 
-    from figure_kitti import kitti_robot_frame  # same folder
-
     print("casting 10 VLP-16 scans ...", flush=True)
     synthetic = synthetic_cloud()
     spot = CostConfig()
-    kitti_cost = CostConfig(robot=replace(RobotSpec(), **KITTI))
+    kitti_robot = with_kitti_sensor()
+    kitti_cost = CostConfig(robot=kitti_robot)
     cases = [("synthetic, 10 VLP-16 scans", synthetic, spot)]
-    cases += [(f"KITTI {p.name}", kitti_robot_frame(p), kitti_cost) for p in args.kitti]
+    cases += [
+        (
+            f"KITTI {p.name}",
+            to_robot_frame(read_points(p), base_height=KITTI_SENSOR_HEIGHT),
+            kitti_cost,
+        )
+        for p in args.kitti
+    ]
     grids = [GridSpec(400, 0.1), GridSpec(160, 0.25)]
 
     tables, summary = [], []

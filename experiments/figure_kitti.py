@@ -11,7 +11,6 @@ Gaussian CVaR_0.9). The Velodyne sits 1.73 m above the road: the robot frame lif
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 from pathlib import Path
 
 import matplotlib
@@ -21,21 +20,16 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from riskcvar.channels import FEATURE_CHANNELS
-from riskcvar.cost import COMPONENTS, CostConfig, RobotSpec, costmap
+from riskcvar.cost import COMPONENTS, CostConfig, costmap, with_kitti_sensor
 from riskcvar.grid import GridSpec
 from riskcvar.mapping import CLASS_NAMES, MappingConfig, build_map
-from riskcvar.pointcloud import aggregate, read_points
+from riskcvar.pointcloud import (
+    KITTI_SENSOR_HEIGHT,
+    read_points,
+    to_robot_frame,
+)
 
-KITTI_SENSOR_HEIGHT = 1.73
-KITTI_BEAM_SPACING_DEG = 0.4  # HDL-64E: 64 beams over 26.9 deg
 CLASS_COLOURS = ("#4daf4a", "#e41a1c", "#377eb8")
-
-
-def kitti_robot_frame(path: Path, sensor_height: float = KITTI_SENSOR_HEIGHT):
-    """A KITTI scan in the robot frame: the sensor pose is the robot pose, 1.73 m up."""
-    scan = read_points(path)
-    eye = np.eye(4)
-    return aggregate([scan], [eye], eye, base_height=sensor_height)
 
 
 def _imshow(ax, img, grid: GridSpec, title: str, **kw):
@@ -59,13 +53,9 @@ def main(argv: list[str] | None = None) -> None:
 
     grid = GridSpec(args.size, args.resolution)
     mcfg = MappingConfig(grid=grid)
-    robot = replace(
-        RobotSpec(),
-        sensor_height=KITTI_SENSOR_HEIGHT,
-        sensor_beam_spacing_deg=KITTI_BEAM_SPACING_DEG,
-    )
+    robot = with_kitti_sensor()
     ccfg = CostConfig(robot=robot)
-    cloud = kitti_robot_frame(args.scan)
+    cloud = to_robot_frame(read_points(args.scan), base_height=KITTI_SENSOR_HEIGHT)
     maps = build_map(cloud, mcfg)
     cost = costmap(maps.elevation, maps.obstacles, ccfg)
     half = grid.extent / 2

@@ -28,6 +28,9 @@ NPZ_OPTIONAL = ("intensity", "age", "ranges")
 #: Attribute names (lower case) that PCD / PLY writers use for LiDAR intensity.
 INTENSITY_NAMES = ("intensity", "intensities", "reflectance", "remission", "scalar_intensity")
 SUFFIXES = (".bin", ".pcd", ".ply", ".npz", ".npy")
+#: KITTI's Velodyne HDL-64E: 1.73 m above the road, about 0.4 deg between its beams.
+KITTI_SENSOR_HEIGHT = 1.73
+KITTI_BEAM_SPACING_DEG = 0.4
 
 
 @dataclass
@@ -395,6 +398,17 @@ def aggregate(
             age = scan.age
         out.append(replace(moved, ranges=ranges, age=age))
     return PointCloud.concat(out)
+
+
+def to_robot_frame(
+    cloud: PointCloud, sensor_pose: np.ndarray | None = None, *, base_height: float = 0.0
+) -> PointCloud:
+    """One scan (sensor frame) in the robot frame, the sensor at ``sensor_pose`` (world_T_sensor,
+    identity by default) taken as the robot, ``base_height`` above the ground; roll and pitch
+    of the pose are removed. A KITTI scan: ``to_robot_frame(read_points(p),
+    base_height=KITTI_SENSOR_HEIGHT)``."""
+    pose = np.eye(4) if sensor_pose is None else sensor_pose
+    return aggregate([cloud], [pose], pose, base_height=base_height)
 
 
 def _check_pose(T: np.ndarray, name: str) -> np.ndarray:

@@ -28,14 +28,17 @@ Windows are squares of half-width ``*_radius`` (at least one cell). Defaults in 
   linear in between.
 
 **mu** combines the components of the elevation mean (the best guess, which is also what a
-training label is): ``noisy_or`` ``1 - prod(1 - c_k)`` by default, or ``max``. **sigma**
-propagates the elevation variance: each geometric quantity gets a variance (plane fit:
-``A^-1 V A^-1``; window extremes ``2 max var`` over the window, a conservative bound; the seen
-drop ``var_z + max var``, the depth bound ``(d depth / dz)^2 var_z``; collision is certain),
-the ramp's exact Gaussian moments turn it into the component's E[c] and E[c^2], and the
-combination's variance follows for independent components. The slope angle's std is
-``std(|grad z|) / (1 + |grad z|^2)`` (the derivative of atan). Unknown cells are NaN in mu,
-sigma and every component.
+training label is): ``noisy_or`` ``1 - prod(1 - c_k)`` by default, or ``max``. **sigma** is
+the std of the cost of the true map when each cell's height is ``N(mean, var)``, independent:
+each geometric quantity of the true map is taken as Gaussian with its posterior mean and std
+(the plane fit's covariance ``A^-1 V A^-1`` for the slope, with ``std(angle) = std(|grad z|) /
+(1 + |grad z|^2)``; the noise's share of the roughness; the order statistics of the window's
+noise for the step and the seen drop, whose noise alone makes a flat window's range about
+``2 e(n) sigma``; the derivative of the depth bound; collision is certain), the ramp's exact
+Gaussian moments give each component's ``E[c]`` and ``E[c^2]``, and the combination's variance
+follows for independent components (``_moments``). Checked against sampled elevation maps in
+the tests: correlation ~0.98, about 0.8 of the sampled std (the components share the noise, so
+their independence understates it). Unknown cells are NaN in mu, sigma and every component.
 
 The Gaussian VaR / CVaR baseline of the paper is ``CostMap.var(alpha)`` / ``.cvar(alpha)``:
 ``riskcvar.risk.gaussian_var / gaussian_cvar`` of (mu, sigma), unclipped.
@@ -43,6 +46,7 @@ The Gaussian VaR / CVaR baseline of the paper is ``CostMap.var(alpha)`` / ``.cva
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -203,21 +207,9 @@ def costmap(
     costs = {name: ramp(q, safe, lethal) for name, (q, safe, lethal) in quantities.items()}
     moments = None
     if with_sigma:
-        seen = take(drop_seen) >= take(depth)
-        sd = {
-            "slope": np.degrees(np.sqrt(take(plane.slope_var)) / (1.0 + take(plane.slope) ** 2)),
-            "step": np.sqrt(2.0 * take(terrain.window_max(var, k_step))),
-            "roughness": np.sqrt(take(plane.roughness_var)),
-            "negative": np.sqrt(
-                np.where(
-                    seen,
-                    take(var) + take(terrain.window_max(var, k_neg)),
-                    take(terrain.window_max(ddepth_dz**2 * var, k_neg)),
-                )
-            ),
-            "collision": np.zeros(len(at)),
-        }
-        moments = [ramp_moments(q, sd[n], s, le) for n, (q, s, le) in quantities.items()]
+        moments = _moments(
+            quantities, plane, step, drop_seen, depth, ddepth_dz, var, known, (k_step, k_neg), take
+        )
     mu, sigma = combine(list(costs.values()), moments, cfg.combine)
 
     def full(values: np.ndarray) -> np.ndarray:
@@ -245,3 +237,48 @@ def costmap(
         {name: full(c) for name, c in costs.items()},
         geometry,
     )
+
+
+def _moments(quantities, plane, step, drop_seen, depth, ddepth_dz, var, known, windows, take):
+    """(E[c], E[c^2]) of each component when the true map is N(mean, var) cell by cell.
+
+    Each geometric quantity of the true map is taken as Gaussian with its posterior mean and
+    std: the slope from the plane fit's covariance; the roughness with the noise's share
+    (``PlaneFit``); the window extremes from the order statistics of the n known cells'
+    noise (``e(n)``, ``s(n)``: mean and std of the largest of n standard normals, sigma the
+    window's largest std): ``step ~ N(sqrt(step^2 + (2 e(n) sigma)^2), 2 s(n)^2 sigma^2)``, the
+    seen drop ``~ N(sqrt(drop^2 + (e(n) sigma)^2), (1 + s(n)^2) sigma^2)`` (noise alone makes a
+    flat window's range about 2 e(n) sigma, a real step adds to it), the depth bound with its
+    derivative, collision certain.
+    """
+    k_step, k_neg = windows
+    e, s = terrain.gaussian_extremes(max(k_step, k_neg) ** 2)
+    n_step = take(terrain.window_count(known, k_step))
+    sd_step = np.sqrt(take(terrain.window_max(var, k_step)))
+    n_neg = take(terrain.window_count(known, k_neg))
+    sd_neg = np.sqrt(take(terrain.window_max(var, k_neg)))
+    seen = take(drop_seen) >= take(depth)
+    drop_centre = np.where(seen, np.hypot(take(drop_seen), e[n_neg] * sd_neg), take(depth))
+    drop_sd = np.where(
+        seen,
+        sd_neg * np.sqrt(1.0 + s[n_neg] ** 2),
+        np.sqrt(take(terrain.window_max(ddepth_dz**2 * var, k_neg))),
+    )
+    slope = take(plane.slope)
+    gaussians = {  # name: (centre, sd)
+        "slope": (
+            quantities["slope"][0],
+            np.degrees(np.sqrt(take(plane.slope_var)) / (1.0 + slope**2)),
+        ),
+        "step": (
+            np.hypot(take(step), 2.0 * e[n_step] * sd_step),
+            math.sqrt(2.0) * s[n_step] * sd_step,
+        ),
+        "roughness": (take(plane.roughness_mean), np.sqrt(take(plane.roughness_var))),
+        "negative": (drop_centre, drop_sd),
+        "collision": (quantities["collision"][0], np.zeros(len(slope))),
+    }
+    return [
+        ramp_moments(*gaussians[name], safe, lethal)
+        for name, (_, safe, lethal) in quantities.items()
+    ]

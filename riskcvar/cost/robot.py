@@ -8,7 +8,7 @@ height it clears, say) replaces fields here: ``dataclasses.replace(robot, max_st
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 
 @dataclass(frozen=True)
@@ -55,3 +55,15 @@ class RobotSpec:
     def circumscribed_radius(self) -> float:
         """An obstacle further than this from the centre misses it whatever its heading."""
         return 0.5 * math.hypot(self.length, self.width)
+
+
+def with_kitti_sensor(robot: RobotSpec | None = None) -> RobotSpec:
+    """The robot seeing through KITTI's Velodyne (1.73 m up, ~0.4 deg between beams): the
+    sensor geometry the negative-obstacle bound needs on real KITTI scans."""
+    from riskcvar.pointcloud import KITTI_BEAM_SPACING_DEG, KITTI_SENSOR_HEIGHT
+
+    return replace(
+        robot or RobotSpec(),
+        sensor_height=KITTI_SENSOR_HEIGHT,
+        sensor_beam_spacing_deg=KITTI_BEAM_SPACING_DEG,
+    )

@@ -7,11 +7,14 @@ All of them work on whole (H, W) grids with scipy.ndimage filters; unknown cells
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
+from scipy.special import log_ndtr
+from scipy.stats import norm
 
 from riskcvar.grid import GridSpec
 
@@ -26,13 +29,16 @@ class PlaneFit:
     """Least-squares plane ``z = b0 + b1 dx + b2 dy`` over each cell's window.
 
     ``slope``: ``|(b1, b2)|`` (m/m); ``roughness``: the residual standard deviation
-    ``sqrt(RSS / (n - 3))`` (m); ``*_var``: their variances propagated from the elevation
-    variance; ``valid``: at least 3 known, not collinear cells (elsewhere all are 0).
+    ``sqrt(RSS / (n - 3))`` (m), both of the mean map. Under the elevation uncertainty:
+    ``slope_var``; ``roughness_mean``, ``roughness_var`` the true map's expected roughness
+    (noise adds to it) and its variance. ``valid``: at least 3 known, not collinear cells
+    (elsewhere all are 0).
     """
 
     slope: np.ndarray
     slope_var: np.ndarray
     roughness: np.ndarray
+    roughness_mean: np.ndarray
     roughness_var: np.ndarray
     valid: np.ndarray
 
@@ -67,9 +73,10 @@ def plane_fit(
     ``beta = A^-1 b``: ``RSS = z^T W z - beta^T b``. The gradient's variance is
     ``r^T V r`` with ``r`` the gradient's row of ``A^-1`` and ``V = sum var_n phi_n phi_n^T``
     (independent cells); the slope magnitude takes the mean of the two gradient variances.
-    The roughness variance uses ``Var(RSS) ~ 4 v RSS + 2 v^2 (n - 3)`` (``v``: the window's
-    mean cell variance) through ``rho^2 = RSS / (n - 3)`` and a square root that stays finite
-    at ``rho = 0``: an approximation, documented as such.
+    For the roughness of the true map ``z + e`` (``e`` independent, variance ``v``: the
+    window's mean cell variance), ``E[RSS] = RSS + v (n - 3)`` and ``Var(RSS) = 4 v RSS +
+    2 v^2 (n - 3)`` (a Gaussian quadratic form), so ``E[rho^2] = rho^2 + v`` and, by the delta
+    method, ``Var(rho) = Var(rho^2) / (4 E[rho^2])``.
     """
     at = np.flatnonzero(known)  # the algebra runs on known cells only
     w = known.astype(np.float64)
@@ -90,7 +97,7 @@ def plane_fit(
     fitted = valid & (dof > 0)
     rho2 = np.where(fitted, rss / np.maximum(dof, 1.0), 0.0)
     slope = np.hypot(b1, b2) / resolution
-    slope_var = rough_var = np.zeros_like(slope)
+    slope_var = rough_var = rough_mean = np.zeros_like(slope)
 
     if var is not None:
         v00, v10, v01, v20, v11, v02 = _moments(w * np.where(known, var, 0.0), k, _SECOND, at)
@@ -106,9 +113,8 @@ def plane_fit(
         slope_var = 0.5 * (quad(C01, C11, C12) + quad(C02, C12, C22)) / resolution**2
         mean_var = v00 / np.maximum(a, 1.0)
         var_rho2 = (4.0 * mean_var * rss + 2.0 * mean_var**2 * dof) / np.maximum(dof, 1.0) ** 2
-        sd_rho2 = np.sqrt(var_rho2)
-        sd_rho = sd_rho2 / (2.0 * np.sqrt(rho2 + sd_rho2) + 1e-12)
-        rough_var = np.where(fitted, sd_rho**2, 0.0)
+        rough_mean = np.where(fitted, np.sqrt(rho2 + mean_var), 0.0)
+        rough_var = np.where(fitted, var_rho2 / (4.0 * np.maximum(rho2 + mean_var, 1e-18)), 0.0)
 
     def full(values: np.ndarray, fill=0.0) -> np.ndarray:
         out = np.full(known.size, fill, dtype=values.dtype)
@@ -116,8 +122,35 @@ def plane_fit(
         return out.reshape(known.shape)
 
     return PlaneFit(
-        full(slope), full(slope_var), full(np.sqrt(rho2)), full(rough_var), full(valid, False)
+        full(slope),
+        full(slope_var),
+        full(np.sqrt(rho2)),
+        full(rough_mean),
+        full(rough_var),
+        full(valid, False),
     )
+
+
+@functools.cache
+def gaussian_extremes(n_max: int) -> tuple[np.ndarray, np.ndarray]:
+    """(e, s): mean and std of the largest of n independent N(0, 1), for n = 0 .. n_max
+    (numerical integration of ``n phi(x) Phi(x)^(n-1)``; n = 0 gives 0, 0)."""
+    x = np.linspace(-9.0, 9.0, 6001)
+    dx = x[1] - x[0]
+    n = np.arange(1, n_max + 1)[:, None]
+    log_pdf = np.log(n) + norm.logpdf(x) + (n - 1) * log_ndtr(x)
+    pdf = np.exp(log_pdf)
+    m1 = (pdf * x).sum(1) * dx
+    m2 = (pdf * x * x).sum(1) * dx
+    e = np.concatenate([[0.0], m1])
+    s = np.concatenate([[0.0], np.sqrt(np.maximum(m2 - m1 * m1, 0.0))])
+    return e, s
+
+
+def window_count(known: np.ndarray, k: int) -> np.ndarray:
+    """Number of known cells in each ``k`` x ``k`` window."""
+    f = ndimage.uniform_filter(known.astype(np.float64), size=k, mode="constant")
+    return np.rint(f * (k * k)).astype(np.int64)
 
 
 def window_max(a: np.ndarray, k: int, outside: float = 0.0) -> np.ndarray:
