@@ -18,6 +18,7 @@ says how much.
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import time
 from pathlib import Path
@@ -128,32 +129,38 @@ def synthetic_cloud(n_scans: int = 10, seed: int = 0) -> PointCloud:
     return aggregate(scans, poses, poses[-1], times, base_height=SENSOR_HEIGHT)
 
 
+def _now() -> np.ndarray:
+    return np.array([time.perf_counter(), time.process_time()])
+
+
 def time_runs(cloud: PointCloud, mcfg: MappingConfig, ccfg: CostConfig, runs: int, label: str):
-    """Per-stage times (ms) of ``runs`` repetitions (after a warm-up)."""
-    rows = []
+    """Per-stage (wall, CPU) times in ms of ``runs`` repetitions (after a warm-up): two frames,
+    rows = runs, columns = stages."""
+    wall, cpu = [], []
     for k in tqdm(range(runs + 1), desc=label, leave=False):
-        stages: dict[str, float] = {}
-        t0 = time.perf_counter()
-        maps = build_map(cloud, mcfg, timings=stages)
-        t1 = time.perf_counter()
+        st: dict[str, float] = {}
+        t0 = _now()
+        maps = build_map(cloud, mcfg, timings=st)
+        t1 = _now()
         costmap(maps.elevation, maps.obstacles, ccfg)
-        t2 = time.perf_counter()
+        t2 = _now()
         maps = build_map(cloud, mcfg, features=False, voxels=False)
         costmap(maps.elevation, maps.obstacles, ccfg, with_sigma=False)
-        t3 = time.perf_counter()
+        t3 = _now()
         if k == 0:
             continue
-        rows.append(
-            {
-                "ground segmentation": stages["prepare"] + stages["segmentation"],
-                "elevation mapping": stages["elevation"],
-                "handcrafted costmap (mu, sigma)": t2 - t1,
-                "BEV features + voxels": stages["features"] + stages["voxels"],
-                "full realisation (map + features + voxels + mu, sigma)": t2 - t0,
-                "label realisation (map + mu only)": t3 - t2,
-            }
-        )
-    return pd.DataFrame(rows) * 1e3
+        for out, sfx, i in ((wall, "", 0), (cpu, "_cpu", 1)):
+            out.append(
+                {
+                    "ground segmentation": st["prepare" + sfx] + st["segmentation" + sfx],
+                    "elevation mapping": st["elevation" + sfx],
+                    "handcrafted costmap (mu, sigma)": t2[i] - t1[i],
+                    "BEV features + voxels": st["features" + sfx] + st["voxels" + sfx],
+                    "full realisation (map + features + voxels + mu, sigma)": t2[i] - t0[i],
+                    "label realisation (map + mu only)": t3[i] - t2[i],
+                }
+            )
+    return pd.DataFrame(wall) * 1e3, pd.DataFrame(cpu) * 1e3
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -188,19 +195,22 @@ def main(argv: list[str] | None = None) -> None:
             if grid.size != 400 and not name.startswith("synthetic"):
                 continue
             label = f"{name} @ {grid.size}x{grid.size}, {grid.resolution} m"
-            ms = time_runs(cloud, MappingConfig(grid=grid), ccfg, args.runs, label)
+            wall, cpu = time_runs(cloud, MappingConfig(grid=grid), ccfg, args.runs, label)
             n_in = int(np.sum(np.all(np.abs(cloud.xyz[:, :2]) < grid.extent / 2, axis=1)))
             rows = []
-            for stage in ms.columns:
+            for stage in wall.columns:
                 paper = PAPER_MS.get(stage, (None, None))
-                rows.append([stage, ms[stage].mean(), ms[stage].std(), paper[0], paper[1]])
+                w, c = wall[stage], cpu[stage]
+                rows.append([stage, w.mean(), w.std(), c.mean(), c.std(), *paper])
                 summary.append(
                     {
                         "input": name,
                         "grid": grid.size,
                         "stage": stage,
-                        "mean_ms": ms[stage].mean(),
-                        "std_ms": ms[stage].std(),
+                        "wall_mean_ms": w.mean(),
+                        "wall_std_ms": w.std(),
+                        "cpu_mean_ms": c.mean(),
+                        "cpu_std_ms": c.std(),
                         "points": n_in,
                     }
                 )
@@ -208,7 +218,9 @@ def main(argv: list[str] | None = None) -> None:
 
     print(
         f"\nmachine: {platform.processor() or platform.machine()}, "
-        f"{len(__import__('os').sched_getaffinity(0))} cores (shared), {args.runs} runs each"
+        f"{len(os.sched_getaffinity(0))} cores shared with other jobs (load average "
+        f"{os.getloadavg()[0]:.1f}), {args.runs} runs each; mu, sigma: wall time; CPU: this "
+        "process's CPU time (steadier when the cores are shared)"
     )
     for label, n_in, rows in tables:
         print(f"\n{label}: {n_in} points in the grid")
@@ -219,6 +231,8 @@ def main(argv: list[str] | None = None) -> None:
                     "Computation Time",
                     "mu (ms)",
                     "sigma (ms)",
+                    "CPU mu (ms)",
+                    "CPU sigma (ms)",
                     "paper mu (ms)",
                     "paper sigma (ms)",
                 ],

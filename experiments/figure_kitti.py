@@ -124,7 +124,13 @@ def main(argv: list[str] | None = None) -> None:
     for k, ax in enumerate(axes.ravel()[: spec.n_layers]):
         lo = spec.z_min + k * spec.voxel_size
         _imshow(
-            ax, np.log1p(vox[k]), grid, f"z {lo:.1f}..{lo + spec.voxel_size:.1f} m", cmap="viridis"
+            ax,
+            np.log1p(vox[k]),
+            grid,
+            f"z {lo:.1f}..{lo + spec.voxel_size:.1f} m",
+            cmap="viridis",
+            vmin=0,
+            vmax=max(1.0, float(np.log1p(vox[k]).max())),
         )
     fig.suptitle(f"{name}: voxel grid log(1 + points) per {spec.voxel_size} m layer")
     fig.tight_layout()

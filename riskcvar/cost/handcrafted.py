@@ -259,11 +259,12 @@ def _moments(quantities, plane, step, drop_seen, depth, ddepth_dz, var, known, w
     sd_neg = np.sqrt(take(terrain.window_max(var, k_neg)))
     seen = take(drop_seen) >= take(depth)
     drop_centre = np.where(seen, np.hypot(take(drop_seen), e[n_neg] * sd_neg), take(depth))
-    drop_sd = np.where(
-        seen,
-        sd_neg * np.sqrt(1.0 + s[n_neg] ** 2),
-        np.sqrt(take(terrain.window_max(ddepth_dz**2 * var, k_neg))),
+    depth_var = (
+        take(terrain.window_max(ddepth_dz**2 * var, k_neg))
+        if (~seen).any()
+        else np.zeros(len(seen))
     )
+    drop_sd = np.where(seen, sd_neg * np.sqrt(1.0 + s[n_neg] ** 2), np.sqrt(depth_var))
     slope = take(plane.slope)
     gaussians = {  # name: (centre, sd)
         "slope": (

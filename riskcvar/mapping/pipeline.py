@@ -85,7 +85,8 @@ def build_map(
     carries. Points outside the grid are left out; NaN / inf points are dropped with a warning.
     ``features=False`` / ``voxels=False`` skip what a caller (a label realisation) does not need.
     An empty cloud gives an all-unknown map. ``timings``, when given, receives each stage's
-    wall time in seconds (prepare, segmentation, elevation, features, voxels).
+    wall time in seconds (prepare, segmentation, elevation, features, voxels) and, under
+    ``<stage>_cpu``, its CPU time.
     """
     clock = _Clock(timings)
     grid = cfg.grid
@@ -126,13 +127,15 @@ def build_map(
 
 
 class _Clock:
-    """Stage wall times into a dict (or nowhere)."""
+    """Stage wall times (``name``) and CPU times (``name_cpu``) into a dict, or nowhere. On a
+    shared machine the CPU time is the steadier figure."""
 
     def __init__(self, out: dict[str, float] | None) -> None:
-        self.out, self.last = out, time.perf_counter()
+        self.out, self.last = out, (time.perf_counter(), time.process_time())
 
     def lap(self, name: str) -> None:
         if self.out is not None:
-            now = time.perf_counter()
-            self.out[name] = now - self.last
+            now = (time.perf_counter(), time.process_time())
+            self.out[name] = now[0] - self.last[0]
+            self.out[f"{name}_cpu"] = now[1] - self.last[1]
             self.last = now
