@@ -64,7 +64,10 @@ COMPONENTS = ("slope", "step", "roughness", "negative", "collision")
 
 @dataclass(frozen=True)
 class CostConfig:
-    """The robot, the safe thresholds and window half-widths (m, deg); see the module table."""
+    """The robot (whose limits are the lethal thresholds), the safe thresholds, the window
+    half-widths and the combination (m, deg); each is described in the module docstring.
+    A label realisation with another robot-ground interaction:
+    ``replace(cfg, robot=replace(cfg.robot, max_step=0.25))``."""
 
     robot: RobotSpec = field(default_factory=RobotSpec)
     slope_radius: float = 0.3
@@ -104,7 +107,7 @@ class CostMap:
     """``mu``, ``sigma`` (H, W) float32, NaN where unknown (``sigma`` None when skipped);
     ``known`` (H, W) bool; ``components`` the five component costs; ``geometry`` the raw
     quantities they came from (slope_deg, step, roughness, drop in m, obstacle_distance in m,
-    plane_valid)."""
+    plane_valid, collision_cells)."""
 
     grid: GridSpec
     mu: np.ndarray
