@@ -8,12 +8,14 @@ STAMP  := $(VENV)/.riskcvar-installed
 TORCH_SPEC ?= torch==2.13.0
 ARGS ?=
 
-.PHONY: help venv train toy test test-slow lint format tensorboard clean
+.PHONY: help venv train toy test test-slow lint format tensorboard clean figure-kitti bench-mapping
 
 help:
 	@echo "make train        main job (see README)"
 	@echo "make test         fast test suite"
 	@echo "make toy          the paper's toy 1-D experiment (figure + table in outputs/toy_1d)"
+	@echo "make figure-kitti every mapping stage of a real KITTI scan (outputs/kitti)"
+	@echo "make bench-mapping stage times at 400 x 400 next to the paper's"
 	@echo "make lint         ruff"
 	@echo "make tensorboard  serve logs/"
 	@echo "make clean        remove caches and outputs (keeps .venv and data)"
@@ -42,6 +44,12 @@ train: $(STAMP)
 
 toy: $(STAMP)
 	$(PY) experiments/toy_1d.py $(ARGS)
+
+figure-kitti: $(STAMP)
+	$(PY) experiments/figure_kitti.py $(ARGS)
+
+bench-mapping: $(STAMP)
+	$(PY) experiments/bench_mapping.py $(ARGS)
 
 test: $(STAMP)
 	$(PY) -m pytest -q $(ARGS)
