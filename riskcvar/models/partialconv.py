@@ -23,15 +23,25 @@ caller then guarantees that the unknown channels of ``x`` are already 0.
 
 from __future__ import annotations
 
+from contextlib import AbstractContextManager, nullcontext
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 
+def fp32(like: Tensor) -> AbstractContextManager:
+    """Autocast switched off on ``like``'s device (a no-op where autocast does not exist)."""
+    kind = like.device.type
+    if torch.amp.is_autocast_available(kind):
+        return torch.autocast(kind, enabled=False)
+    return nullcontext()
+
+
 def window_coverage(mask: Tensor, kernel_size: int, stride: int = 1) -> Tensor:
     """``sum(M) / sum(1)`` over every ``kernel_size`` window (zero padding counts as unknown),
     in fp32 whatever the autocast state. Shape (B, 1, H', W') of the convolution's output."""
-    with torch.autocast(mask.device.type, enabled=False):
+    with fp32(mask):
         return F.avg_pool2d(
             mask.float(), kernel_size, stride, padding=kernel_size // 2, count_include_pad=True
         )
@@ -83,7 +93,7 @@ class PartialConv2d(nn.Module):
         known pixel, else 0; and the new mask."""
         coverage = window_coverage(mask, self.kernel_size, self.stride)
         known = coverage > 0
-        with torch.autocast(mask.device.type, enabled=False):
+        with fp32(mask):
             # sum(1)/sum(M) = 1/coverage where the window holds a known pixel; at most k*k.
             ratio = torch.where(known, 1.0 / coverage.clamp(min=1e-12), torch.zeros_like(coverage))
         out = out * ratio.to(out.dtype)
@@ -167,7 +177,7 @@ class UpConcatPartialConv2d(PartialConv2d):
             raise ValueError(
                 f"skip {tuple(skip.shape)} must be twice the size of deep {tuple(deep.shape)}"
             )
-        with torch.autocast(deep_mask.device.type, enabled=False):
+        with fp32(deep_mask):
             up_mask = F.interpolate(deep_mask.float(), scale_factor=2.0, mode="nearest")
             share = (self.deep_channels * up_mask + self.skip_channels * skip_mask.float()) / (
                 self.deep_channels + self.skip_channels
