@@ -8,9 +8,10 @@ at 160 x 160, batch 4, without and with (+shift) the monotonicity term's second 
 pass; the machine's fp32 matmul GFLOP/s, timed in the same rounds; and the
 paper's figure (48.94 ms).
 
-Stages are timed round-robin (one call of each per round), so machine noise hits them alike
-and their ratios are fair. To add a stage (e.g. the handcrafted costmap), add a function
-returning a zero-argument callable to ``stages`` below; it is timed with the others.
+Stages are timed in rounds (a few calls of each stage per round), so slow spells of this
+shared machine hit them alike and their ratios are fair. To add a stage (e.g. the
+handcrafted costmap), add a function returning a zero-argument callable to ``stages`` below;
+it is timed with the others.
 
     python experiments/bench_models.py [--repeats 30] [--size 400] [--no-onnx]
 """
@@ -141,17 +142,19 @@ def stages(args, workdir: Path) -> tuple[dict[str, Stage], dict[str, int], dict[
     return timed, flops, params
 
 
-def time_round_robin(timed: dict[str, Stage], repeats: int, warmup: int = 3) -> dict[str, list]:
-    """Milliseconds of each call, ``repeats`` rounds of one call per stage, after a warm-up."""
-    for fn in timed.values():
-        for _ in range(warmup):
-            fn()
+def time_round_robin(timed: dict[str, Stage], repeats: int, block: int = 5) -> dict[str, list]:
+    """Milliseconds per call: rounds of ``block`` timed calls of each stage in turn, each block
+    after one untimed call (so one stage's idle threads, caches and allocations do not land in
+    the next one's figures), until every stage has ``repeats`` calls."""
     times: dict[str, list] = {k: [] for k in timed}
-    for _ in tqdm(range(repeats), desc="timing rounds", leave=False):
+    rounds = -(-repeats // block)
+    for _ in tqdm(range(rounds), desc="timing rounds", leave=False):
         for name, fn in timed.items():
-            t = time.perf_counter()
             fn()
-            times[name].append((time.perf_counter() - t) * 1e3)
+            for _ in range(block):
+                t = time.perf_counter()
+                fn()
+                times[name].append((time.perf_counter() - t) * 1e3)
     return times
 
 
@@ -181,14 +184,15 @@ def main(argv: list[str] | None = None) -> None:
         )
     vox = voxel_shape(GridSpec(args.size, 40.0 / args.size))
     print(
-        f"\ninference: batch 1 at {args.size} x {args.size} (voxels {vox}); {args.repeats} rounds"
+        f"\ninference: batch 1 at {args.size} x {args.size} (voxels {vox}); "
+        f"{args.repeats} calls of each stage"
     )
     heads = ["stage", "median ms", "mean +- std ms", "GFLOP / call", "GFLOP/s"]
     print(tabulate(rows, headers=heads, tablefmt="github"))
     for backbone, n in params.items():
         print(f"{backbone}: {n:,} parameters")
     mm = flops[MATMUL] / statistics.median(times[MATMUL]) / 1e6
-    print(f"machine: fp32 matmul {mm:.1f} GFLOP/s (median over the same rounds)")
+    print(f"machine: fp32 matmul {mm:.1f} GFLOP/s (median, timed in the same rounds)")
     unet = statistics.median(times["pconv_unet eager"])
     verdict = "met" if unet <= TARGET_UNET_MS else "NOT met"
     print(

@@ -136,12 +136,18 @@ def export_onnx(
 
 
 def onnx_session(path: str | Path, threads: int | None = None):  # -> ort.InferenceSession
-    """An onnxruntime CPU session for ``path`` (``threads`` intra-op threads; None = default)."""
+    """An onnxruntime CPU session for ``path`` (``threads`` intra-op threads; None = default).
+
+    Idle worker threads sleep instead of spinning (onnxruntime's default is to spin): in a
+    pipeline that maps, computes costs and runs the network on the same cores, spinning
+    threads steal the CPU from the stages in between.
+    """
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
     if threads:
         opts.intra_op_num_threads = threads
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
 
 
