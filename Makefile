@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.riskcvar-installed
 TORCH_SPEC ?= torch==2.13.0
 ARGS ?=
 
-.PHONY: help venv train toy test test-slow lint format tensorboard clean figure-kitti bench-mapping
+.PHONY: help venv train toy test test-slow lint format tensorboard clean figure-kitti bench-mapping bench-models
 
 help:
 	@echo "make train        main job (see README)"
@@ -16,6 +16,7 @@ help:
 	@echo "make toy          the paper's toy 1-D experiment (figure + table in outputs/toy_1d)"
 	@echo "make figure-kitti every mapping stage of a real KITTI scan (outputs/kitti)"
 	@echo "make bench-mapping stage times at 400 x 400 next to the paper's"
+	@echo "make bench-models timings and FLOPs of the costmap networks"
 	@echo "make lint         ruff"
 	@echo "make tensorboard  serve logs/"
 	@echo "make clean        remove caches and outputs (keeps .venv and data)"
@@ -50,6 +51,9 @@ figure-kitti: $(STAMP)
 
 bench-mapping: $(STAMP)
 	$(PY) experiments/bench_mapping.py $(ARGS)
+
+bench-models: $(STAMP)
+	$(PY) experiments/bench_models.py $(ARGS)
 
 test: $(STAMP)
 	$(PY) -m pytest -q $(ARGS)
