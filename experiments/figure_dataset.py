@@ -21,11 +21,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.colors import LightSource, ListedColormap  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.colors import LightSource, ListedColormap
 
-from riskcvar.data.generate import (  # noqa: E402
+from riskcvar.data.generate import (
     DataConfig,
     Task,
     WorldContext,
@@ -33,9 +33,9 @@ from riskcvar.data.generate import (  # noqa: E402
     data_config,
     sample_time,
 )
-from riskcvar.data.store import Dataset, load_sample  # noqa: E402
-from riskcvar.mapping import GROUND  # noqa: E402
-from riskcvar.sim.environments import ENVIRONMENTS  # noqa: E402
+from riskcvar.data.store import Dataset, load_sample
+from riskcvar.mapping import GROUND
+from riskcvar.sim.environments import ENVIRONMENTS
 
 
 def risk_cmap() -> ListedColormap:

@@ -42,9 +42,8 @@ def test_worlds_are_seeded_closed_and_walkable(env):
     w = make_world(env, 3)
     again = make_world(env, 3)
     assert np.array_equal(w.ground, again.ground) and np.array_equal(w.nodes, again.nodes)
-    assert not np.array_equal(w.ground.shape, make_world(env, 4).ground.shape) or not np.allclose(
-        w.ground, make_world(env, 4).ground
-    )
+    other = make_world(env, 4).ground
+    assert other.shape != w.ground.shape or not np.allclose(other, w.ground)
     # every node of the passage graph stands in the open with headroom for the robot
     assert (w.headroom(w.nodes) > 0.95).all(), env
     # rays in all directions from the sensor at every node hit something: no leaks

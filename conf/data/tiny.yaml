@@ -13,6 +13,8 @@ label_draws: 4
 workers: 1
 sim:
   history_s: 1.0
+  lidar:
+    n_columns: 900  # half the VLP-16's columns: faster, still 16 beams
   cameras:
     enabled: false
 labels:

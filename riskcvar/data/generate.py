@@ -39,6 +39,7 @@ from riskcvar.data.store import (
     as_float16,
     atomic_write,
     completed,
+    repair_journal,
     sample_path,
     write_manifest,
     write_sample,
@@ -265,6 +266,7 @@ def generate(cfg: DataConfig | Any, progress: bool = True, limit: int | None = N
     root = Path(cfg.root)
     root.mkdir(parents=True, exist_ok=True)
     _check_config(cfg, root)
+    repair_journal(root)
     wanted = tasks(cfg)
     done = completed(root)
     todo = [t for t in wanted if sample_path(t.env, t.world, t.local) not in done]

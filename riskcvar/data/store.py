@@ -154,6 +154,15 @@ def read_journal(root: str | Path) -> list[dict[str, Any]]:
     return list(rows.values())
 
 
+def repair_journal(root: str | Path) -> None:
+    """Rewrite the journal without a last line that a crash cut short, so that appending to
+    it again keeps every line whole."""
+    path = Path(root) / JOURNAL
+    if path.is_file() and not path.read_bytes().endswith(b"\n") and path.stat().st_size:
+        rows = read_journal(root)
+        atomic_write(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows).encode())
+
+
 def completed(root: str | Path, verify: bool = True) -> dict[str, dict[str, Any]]:
     """Journal rows whose files exist and (with ``verify``) match their checksums: what a
     resumed run does not write again."""

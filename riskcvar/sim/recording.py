@@ -149,7 +149,14 @@ def realisation(
             sl = ret.scan(k)
             inten = None if ret.intensity is None else ret.intensity[sl]
             scans.append(
-                Scan(ret.points[sl], inten, ret.ranges[sl], float(t), believed[index[t]], g.group.name)
+                Scan(
+                    ret.points[sl],
+                    inten,
+                    ret.ranges[sl],
+                    float(t),
+                    believed[index[t]],
+                    g.group.name,
+                )
             )
     return Realisation(scans, believed[index[rec.now]], rec.now)
 
