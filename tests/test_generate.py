@@ -127,5 +127,5 @@ def test_configs_compose(name, size, counts):
     with initialize_config_dir(config_dir=CONF, version_base=None):
         cfg = compose("generate", overrides=[f"data={name}", "+data.batch_size=4"])
     assert data_config(cfg.data).grid.size == size  # foreign (DataModule) keys are ignored
-    with pytest.raises(ValueError, match="mapping.grid"):
+    with pytest.raises(ValueError, match=r"mapping\.grid"):
         data_config({"grid": {"size": 64}, "mapping": {"grid": {"size": 32}}})
