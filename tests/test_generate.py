@@ -1,4 +1,7 @@
 import json
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -129,3 +132,27 @@ def test_configs_compose(name, size, counts):
     assert data_config(cfg.data).grid.size == size  # foreign (DataModule) keys are ignored
     with pytest.raises(ValueError, match=r"mapping\.grid"):
         data_config({"grid": {"size": 64}, "mapping": {"grid": {"size": 32}}})
+
+
+@pytest.mark.slow
+def test_killed_generator_process_resumes(full, tmp_path):
+    """The entry point itself, killed with SIGKILL mid-run, then run again."""
+    _, manifest, _ = full
+    cmd = [sys.executable, "-m", "riskcvar.data.generate", "data=tiny", f"data.root={tmp_path}",
+           f"hydra.run.dir={tmp_path / 'hydra'}"]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    journal = tmp_path / JOURNAL
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        if journal.is_file() and len(journal.read_text().splitlines()) >= 3:
+            break
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    assert 3 <= len(completed(tmp_path)) < 12
+    assert not (tmp_path / "manifest.csv").exists()
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "LC" in done.stdout  # the per-environment summary
+    _same(Dataset(tmp_path).manifest, manifest)

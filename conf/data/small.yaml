@@ -1,6 +1,12 @@
 # The default dataset: 1/20 of the paper's samples per environment, 160 x 160 cells of 0.25 m
 # (40 m, the paper's extent), K = 8 label draws. Mirrors riskcvar.data.generate.DataConfig;
-# paper.yaml and tiny.yaml start from this file.
+# paper.yaml and tiny.yaml start from this file. The mapping and the nominal robot's cost come
+# from conf/mapping/default.yaml and conf/cost/spot.yaml (one grid: mapping.grid is `grid`).
+defaults:
+  - /mapping@mapping: default
+  - /cost@cost: spot
+  - _self_
+
 root: data/small
 grid:
   size: 160
@@ -82,10 +88,10 @@ sim:  # riskcvar.sim.recording.SimConfig
     bob: 0.01
     step: 0.05
 
-mapping:  # riskcvar.mapping.MappingConfig (defaults for what is not set here)
+mapping:  # riskcvar.mapping.MappingConfig, from conf/mapping/default.yaml
   grid: ${..grid}
 
-cost: {}  # riskcvar.cost.CostConfig: the nominal robot and thresholds (input, truth)
+# cost: riskcvar.cost.CostConfig, from conf/cost/spot.yaml: the nominal robot (input, truth)
 
 labels:  # riskcvar.data.sample.LabelConfig
   interaction:  # per label draw, uniform in [low, high]
