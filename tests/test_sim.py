@@ -44,8 +44,10 @@ def test_worlds_are_seeded_closed_and_walkable(env):
     assert np.array_equal(w.ground, again.ground) and np.array_equal(w.nodes, again.nodes)
     other = make_world(env, 4).ground
     assert other.shape != w.ground.shape or not np.allclose(other, w.ground)
-    # every node of the passage graph stands in the open with headroom for the robot
+    # the passage graph and the smoothed traverse stay in the open with room for the robot
     assert (w.headroom(w.nodes) > 0.95).all(), env
+    traverse = Trajectory(w, 150.0, TrajectoryConfig(), seed=3)
+    assert w.headroom(traverse.xy).min() > 0.95, env
     # rays in all directions from the sensor at every node hit something: no leaks
     scene = Scene(w, nthreads=1)
     d = np.random.default_rng(0).standard_normal((2000, 3))

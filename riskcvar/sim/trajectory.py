@@ -80,7 +80,8 @@ class Trajectory:
         self.world, self.cfg = world, cfg
         cruise = rng.uniform(cfg.speed_min, cfg.speed_max)
         route = explore_route(world, cruise * duration + 10.0, rng)
-        path = densify(chaikin(route, cfg.smoothing), cfg.step)
+        # corners are rounded over ~0.3 m only (cutting them wider would cut through walls)
+        path = densify(chaikin(densify(route, 0.5), cfg.smoothing), cfg.step)
         seg = np.diff(path, axis=0)
         ds = np.linalg.norm(seg, axis=1)
         keep = np.concatenate([[True], ds > 1e-6])
