@@ -114,8 +114,10 @@ def test_traverse_speed_and_realisations():
     b = to_map_frame(realisation(rec, tr, cfg, np.random.default_rng(0)))[0]
     c = to_map_frame(realisation(rec, tr, cfg, np.random.default_rng(1)))[0]
     assert np.array_equal(a, b) and len(a) != len(c)
-    # with perfect odometry the floor around the robot lies at z = 0 in the robot frame
+    # with perfect odometry every point lies on the world's surface (range noise aside)
     cfg.odometry.scale = 0.0
     a = to_map_frame(realisation(rec, tr, cfg, np.random.default_rng(0)))[0]
-    near = (np.hypot(a[:, 0], a[:, 1]) < 3) & (np.abs(a[:, 2]) < 0.3)
-    assert abs(np.median(a[near, 2])) < 0.025  # gait bob and floor texture
+    world = a @ rec.map_frame[:3, :3].T + rec.map_frame[:3, 3]
+    low = a[:, 2] < 0.3
+    err = world[low, 2] - w.elevation(world[low, :2])
+    assert np.median(np.abs(err)) < 0.01
