@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from riskcvar.sim.environments import ENVIRONMENTS, make_world
 from riskcvar.sim.odometry import OdometryConfig, registration_errors
@@ -114,10 +115,11 @@ def test_traverse_speed_and_realisations():
     b = to_map_frame(realisation(rec, tr, cfg, np.random.default_rng(0)))[0]
     c = to_map_frame(realisation(rec, tr, cfg, np.random.default_rng(1)))[0]
     assert np.array_equal(a, b) and len(a) != len(c)
-    # with perfect odometry every point lies on the world's surface (range noise aside)
+    # with perfect odometry, points on flat floor lie on the world's surface (range noise aside)
     cfg.odometry.scale = 0.0
     a = to_map_frame(realisation(rec, tr, cfg, np.random.default_rng(0)))[0]
     world = a @ rec.map_frame[:3, :3].T + rec.map_frame[:3, 3]
-    low = a[:, 2] < 0.3
-    err = world[low, 2] - w.elevation(world[low, :2])
-    assert np.median(np.abs(err)) < 0.01
+    flat = (ndimage.maximum_filter(w.ground, 5) - ndimage.minimum_filter(w.ground, 5)) < 0.02
+    on = w.raster.sample(flat.astype(float), world[:, :2], 0.0, order=0) > 0.5
+    err = world[on, 2] - w.elevation(world[on, :2])
+    assert on.sum() > 5000 and np.median(np.abs(err)) < 0.005
