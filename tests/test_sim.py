@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from riskcvar.sim.environments import ENVIRONMENTS, make_world
 from riskcvar.sim.odometry import OdometryConfig, registration_errors
@@ -42,11 +43,12 @@ def test_worlds_are_seeded_closed_and_walkable(env):
     w = make_world(env, 3)
     again = make_world(env, 3)
     assert np.array_equal(w.ground, again.ground) and np.array_equal(w.nodes, again.nodes)
-    assert not np.array_equal(w.ground.shape, make_world(env, 4).ground.shape) or not np.allclose(
-        w.ground, make_world(env, 4).ground
-    )
-    # every node of the passage graph stands in the open with headroom for the robot
+    other = make_world(env, 4).ground
+    assert other.shape != w.ground.shape or not np.allclose(other, w.ground)
+    # the passage graph and the smoothed traverse stay in the open with room for the robot
     assert (w.headroom(w.nodes) > 0.95).all(), env
+    traverse = Trajectory(w, 150.0, TrajectoryConfig(), seed=3)
+    assert w.headroom(traverse.xy).min() > 0.95, env
     # rays in all directions from the sensor at every node hit something: no leaks
     scene = Scene(w, nthreads=1)
     d = np.random.default_rng(0).standard_normal((2000, 3))
@@ -113,8 +115,11 @@ def test_traverse_speed_and_realisations():
     b = to_map_frame(realisation(rec, tr, cfg, np.random.default_rng(0)))[0]
     c = to_map_frame(realisation(rec, tr, cfg, np.random.default_rng(1)))[0]
     assert np.array_equal(a, b) and len(a) != len(c)
-    # with perfect odometry the floor around the robot lies at z = 0 in the robot frame
+    # with perfect odometry, points on flat floor lie on the world's surface (range noise aside)
     cfg.odometry.scale = 0.0
     a = to_map_frame(realisation(rec, tr, cfg, np.random.default_rng(0)))[0]
-    near = (np.hypot(a[:, 0], a[:, 1]) < 3) & (np.abs(a[:, 2]) < 0.3)
-    assert abs(np.median(a[near, 2])) < 0.025  # gait bob and floor texture
+    world = a @ rec.map_frame[:3, :3].T + rec.map_frame[:3, 3]
+    flat = (ndimage.maximum_filter(w.ground, 5) - ndimage.minimum_filter(w.ground, 5)) < 0.02
+    on = w.raster.sample(flat.astype(float), world[:, :2], 0.0, order=0) > 0.5
+    err = world[on, 2] - w.elevation(world[on, :2])
+    assert on.sum() > 5000 and np.median(np.abs(err)) < 0.005

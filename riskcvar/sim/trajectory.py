@@ -80,7 +80,8 @@ class Trajectory:
         self.world, self.cfg = world, cfg
         cruise = rng.uniform(cfg.speed_min, cfg.speed_max)
         route = explore_route(world, cruise * duration + 10.0, rng)
-        path = densify(chaikin(route, cfg.smoothing), cfg.step)
+        # corners are rounded over ~0.3 m only (cutting them wider would cut through walls)
+        path = densify(chaikin(densify(route, 0.5), cfg.smoothing), cfg.step)
         seg = np.diff(path, axis=0)
         ds = np.linalg.norm(seg, axis=1)
         keep = np.concatenate([[True], ds > 1e-6])
@@ -155,8 +156,14 @@ def rotation(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray
     return r
 
 
-def pose_matrix(x, y, z, roll, pitch, yaw) -> np.ndarray:
-    """4 x 4 transforms from position and Z-Y-X Euler angles (arrays of one shape)."""
+ArrayLike = np.ndarray | float
+
+
+def pose_matrix(
+    x: ArrayLike, y: ArrayLike, z: ArrayLike, roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike
+) -> np.ndarray:
+    """4 x 4 transforms from position and Z-Y-X Euler angles (arrays of one shape), batched:
+    ``riskcvar.pointcloud.pose_from_rpy`` builds one pose, this builds a trajectory's worth."""
     roll = np.asarray(roll, dtype=np.float64)
     t = np.zeros((*roll.shape, 4, 4))
     t[..., :3, :3] = rotation(roll, np.asarray(pitch, float), np.asarray(yaw, float))
