@@ -128,7 +128,7 @@ def test_configs_compose(name, size, counts):
     assert dc.grid.size == size and dc.mapping.grid == dc.grid and dc.label_draws == 8
     assert list(dc.environments.values()) == counts
     with initialize_config_dir(config_dir=CONF, version_base=None):
-        cfg = compose("generate", overrides=[f"data={name}", "+data.batch_size=4"])
+        cfg = compose("generate", overrides=[f"data={name}", "data.batch_size=8"])
     assert data_config(cfg.data).grid.size == size  # foreign (DataModule) keys are ignored
     with pytest.raises(ValueError, match=r"mapping\.grid"):
         data_config({"grid": {"size": 64}, "mapping": {"grid": {"size": 32}}})
