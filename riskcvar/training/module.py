@@ -43,7 +43,9 @@ VAL_ALPHAS = (0.1, 0.5, 0.9)
 class CostmapModule(L.LightningModule):
     """Costmap network + loss. ``model`` (a ``ModelConfig`` dict), ``loss`` (a ``_target_``
     dict), ``optimizer``/``scheduler`` (``_target_`` dicts) and ``voxels`` (the data's
-    ``VoxelSpec``) are plain dicts, so checkpoints hold no objects."""
+    ``VoxelSpec``) are plain dicts, so checkpoints hold no objects. ``mapping`` (the data's
+    ``MappingConfig``) is only recorded: deployment maps a robot's clouds exactly as the
+    training data were mapped."""
 
     def __init__(
         self,
@@ -56,6 +58,7 @@ class CostmapModule(L.LightningModule):
         eval_alphas: tuple[float, ...] = EVAL_ALPHAS,
         seed: int = 0,
         voxels: dict[str, Any] | None = None,
+        mapping: dict[str, Any] | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters(logger=False)
