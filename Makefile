@@ -8,10 +8,17 @@ STAMP  := $(VENV)/.riskcvar-installed
 TORCH_SPEC ?= torch==2.13.0
 ARGS ?=
 
-.PHONY: help venv train toy test test-slow lint format tensorboard clean figure-kitti bench-mapping bench-models
+.PHONY: help venv train toy test test-slow lint format tensorboard clean figure-kitti bench-mapping \
+	bench-models data figure-dataset bench-sim sweep compare report
 
 help:
-	@echo "make train        main job (see README)"
+	@echo "make train        main job: small data, PartialConv U-Net CVaR model, ID test vs handcrafted"
+	@echo "make data         generate the synthetic dataset (ARGS=\"data=tiny|paper\")"
+	@echo "make sweep        leave-one-environment-out holdouts (all six), then the report"
+	@echo "make compare      loss=cvar,l1,gaussian_nll on the random split, then the report"
+	@echo "make report       figures + summary of every run under DIR (default logs)"
+	@echo "make figure-dataset  the paper's Figure dataset from data/small"
+	@echo "make bench-sim    one paper-sized and one small sample, stage by stage"
 	@echo "make test         fast test suite"
 	@echo "make toy          the paper's toy 1-D experiment (figure + table in outputs/toy_1d)"
 	@echo "make figure-kitti every mapping stage of a real KITTI scan (outputs/kitti)"
@@ -39,9 +46,34 @@ system-deps:
 	  { $$SUDO apt-get update -q >/dev/null && $$SUDO apt-get install -y -q libusb-1.0-0 >/dev/null; } || \
 	  { echo "error: open3d needs the system library libusb-1.0 (Debian/Ubuntu: apt-get install libusb-1.0-0)"; exit 1; }
 
-# Until the training framework lands, the main job is the toy 1-D experiment.
+# The main job: data=small (generated first if missing), the PartialConv U-Net CVaR model,
+# ID test against the handcrafted baseline, TensorBoard logs under logs/.
 train: $(STAMP)
-	$(PY) experiments/toy_1d.py $(ARGS)
+	$(PY) -m riskcvar.train $(ARGS)
+
+data: $(STAMP)
+	$(PY) -m riskcvar.data.generate $(ARGS)
+
+# Sweeps generate the data once up front, so parallel jobs never race to write it.
+sweep: $(STAMP)
+	$(PY) -m riskcvar.data.generate
+	$(PY) -m riskcvar.train -m experiment=sweep_ood $(ARGS)
+	$(PY) -m riskcvar.report logs/sweeps/ood
+
+compare: $(STAMP)
+	$(PY) -m riskcvar.data.generate
+	$(PY) -m riskcvar.train -m experiment=compare $(ARGS)
+	$(PY) -m riskcvar.report logs/sweeps/compare
+
+DIR ?= logs
+report: $(STAMP)
+	$(PY) -m riskcvar.report $(DIR) $(ARGS)
+
+figure-dataset: $(STAMP)
+	$(PY) experiments/figure_dataset.py --root data/small $(ARGS)
+
+bench-sim: $(STAMP)
+	$(PY) experiments/bench_sim.py $(ARGS)
 
 toy: $(STAMP)
 	$(PY) experiments/toy_1d.py $(ARGS)

@@ -17,6 +17,7 @@ seed: 0
 deterministic: false   # torch deterministic algorithms (slower); runs are seeded either way
 ckpt_path: null        # `last` resumes from <run dir>/checkpoints/last.ckpt (set hydra.run.dir)
 test: true             # ID / OOD / baseline test metrics at the end of every run
+threads: null          # torch CPU threads (null: torch's default); sweeps set 1 per job
 
 # CostmapModule's arguments besides model and loss
 module:
@@ -32,5 +33,6 @@ module:
     scale_max: 1.1
     shear_deg: 5.0
     flip: true
-  alpha_scale_px: [4.0, 32.0]
+  alpha_scale_px: [4.0, 32.0]   # correlation length of the random training alpha images
+  monotonic_every: 1   # the monotonicity term's extra forward pass every N steps (1: paper)
   eval_alphas: [0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95]

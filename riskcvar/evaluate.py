@@ -20,6 +20,7 @@ from riskcvar.metrics import (
     cvar_r2_terms,
     implied_alpha_terms,
     r2_from_terms,
+    randomized_below,
     safe_ratio,
     var_r2_terms,
 )
@@ -27,11 +28,15 @@ from riskcvar.risk import empirical_cvar, empirical_var
 
 #: Columns of every metrics row, after the identifying ones (method, split, env, sample, alpha).
 METRIC_COLUMNS: tuple[str, ...] = (
-    "n_known", "implied_alpha", "n_below",
+    "n_known", "implied_alpha", "n_below", "implied_alpha_rand", "n_below_rand",
     "var_r2", "var_r2_num", "var_r2_den",
     "cvar_r2", "cvar_r2_num", "cvar_r2_den",
     "var_oracle_mae", "cvar_oracle_mae", "truth_above_cvar", "cvar_truth_mae",
 )  # fmt: skip
+
+
+#: Costs closer than this (in cost units, 0..1) count as tied in ``implied_alpha_rand``.
+TIE_TOLERANCE = 0.01
 
 
 @dataclass(frozen=True)
@@ -63,11 +68,14 @@ def sample_metrics(
     alphas: np.ndarray,
     ref: RiskReference,
     truth: np.ndarray | None = None,
+    tie_tolerance: float = TIE_TOLERANCE,
 ) -> dict[str, np.ndarray]:
     """Metrics of one sample, one entry per alpha.
 
     labels (K, H, W) draws (NaN where a draw saw nothing); mask (H, W) the input's known mask;
-    var, cvar (A, H, W) predictions at constant ``alphas`` (A,); truth (H, W) or None.
+    var, cvar (A, H, W) predictions at constant, sorted ``alphas`` (A,); truth (H, W) or None.
+    ``implied_alpha_rand`` breaks ties ``|R - V| <= tie_tolerance`` at random
+    (``metrics.randomized_below``): costs have atoms at 0 and 1.
     """
     labels = np.asarray(labels, np.float64)
     if labels.ndim == 2:
@@ -86,11 +94,14 @@ def sample_metrics(
     vbar4, cbar4 = vbar[None, :, None, None], cbar[None, :, None, None]
     axes = (0, 2, 3)
     below, n_known = implied_alpha_terms(r, var[None], kmask, axes)
+    rand = randomized_below(r, var[None], alphas, tie_tolerance, alpha_axis=1)
+    below_rand = np.where(kmask, rand, 0.0).sum(axis=axes)
     v_num, v_den = var_r2_terms(r, var[None], a4, vbar4, kmask, axes)
     c_num, c_den = cvar_r2_terms(r, var[None], cvar[None], a4, vbar4, cbar4, kmask, axes)
     out = {
         "n_known": n_known, "implied_alpha": safe_ratio(below, n_known),
-        "n_below": below,
+        "n_below": below, "implied_alpha_rand": safe_ratio(below_rand, n_known),
+        "n_below_rand": below_rand,
         "var_r2": r2_from_terms(v_num, v_den), "var_r2_num": v_num, "var_r2_den": v_den,
         "cvar_r2": r2_from_terms(c_num, c_den), "cvar_r2_num": c_num, "cvar_r2_den": c_den,
     }  # fmt: skip
@@ -137,11 +148,13 @@ def pooled(rows: pd.DataFrame, by: list[str]) -> pd.DataFrame:
         _w_var=rows["var_oracle_mae"] * rows["n_known"],
         _w_cvar=rows["cvar_oracle_mae"] * rows["n_known"],
     ).groupby(by, sort=True, dropna=False)
-    s = g[["n_known", "n_below", "var_r2_num", "var_r2_den", "cvar_r2_num", "cvar_r2_den",
-           "_w_var", "_w_cvar"]].sum(min_count=1)  # fmt: skip
+    summed = ["n_known", "n_below", "n_below_rand", "var_r2_num", "var_r2_den", "cvar_r2_num",
+              "cvar_r2_den", "_w_var", "_w_cvar"]  # fmt: skip
+    s = g[summed].sum(min_count=1)
     out = pd.DataFrame(index=s.index)
     out["n_samples"] = g.size()
     out["implied_alpha"] = safe_ratio(s["n_below"].to_numpy(), s["n_known"].to_numpy())
+    out["implied_alpha_rand"] = safe_ratio(s["n_below_rand"].to_numpy(), s["n_known"].to_numpy())
     out["var_r2"] = r2_from_terms(s["var_r2_num"].to_numpy(), s["var_r2_den"].to_numpy())
     out["cvar_r2"] = r2_from_terms(s["cvar_r2_num"].to_numpy(), s["cvar_r2_den"].to_numpy())
     out["var_oracle_mae"] = safe_ratio(s["_w_var"].to_numpy(), s["n_known"].to_numpy())

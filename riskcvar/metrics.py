@@ -49,6 +49,55 @@ def implied_alpha_terms(
     return _sum((r <= var).astype(float), known, axis), known.sum(axis=axis).astype(float)
 
 
+def randomized_below(r: Any, var: Any, alphas: Any, tol: float, alpha_axis: int) -> np.ndarray:
+    """``1[R <= V]`` with ties broken at random: the implied-alpha indicator for costs with atoms.
+
+    Costs pile up at exactly 0 (flat floor) and 1 (walls). Where R has an atom, even the true
+    quantile has ``P(R <= VaR_a) > a``, so the paper's implied alpha cannot equal alpha there.
+    The randomized PIT (Czado et al. 2009) fixes it: where ``|R - V(a)| <= tol`` over an interval
+    ``[a_lo, a_hi]`` of alphas, R is placed uniformly in that interval and counts as below with
+    probability ``(a - a_lo) / (a_hi - a_lo)``; elsewhere it is ``1[R < V]``. For continuous
+    costs this is the paper's indicator. ``var`` holds V at the sorted ``alphas`` along
+    ``alpha_axis``; the interval's ends are where V, linear between grid alphas, leaves
+    ``R +- tol`` (0 or 1 where the tie reaches the end of the grid).
+    """
+    r, var = np.broadcast_arrays(_np(r), _np(var))
+    a = np.asarray(alphas, np.float64)
+    n = a.size
+    shape = [1] * r.ndim
+    shape[alpha_axis] = n
+    ties = np.abs(r - var) <= tol
+    first = np.expand_dims(np.argmax(ties, axis=alpha_axis), alpha_axis)
+    last = n - 1 - np.expand_dims(np.argmax(np.flip(ties, axis=alpha_axis), axis=alpha_axis),
+                                  alpha_axis)  # fmt: skip
+    r1 = np.take(r, [0], axis=alpha_axis)
+    lo = _crossing(var, a, first - 1, first, r1 - tol, alpha_axis, outside=0.0)
+    hi = _crossing(var, a, last, last + 1, r1 + tol, alpha_axis, outside=1.0)
+    frac = np.clip((a.reshape(shape) - lo) / np.maximum(hi - lo, 1e-12), 0.0, 1.0)
+    return np.where(ties, frac, (r < var).astype(np.float64))
+
+
+def _crossing(
+    var: np.ndarray,
+    a: np.ndarray,
+    i0: np.ndarray,
+    i1: np.ndarray,
+    level: np.ndarray,
+    axis: int,
+    outside: float,
+) -> np.ndarray:
+    """The alpha between grid indices i0 and i1 where V, linear in between, crosses ``level``;
+    ``outside`` where the pair leaves the grid (the tie reaches alpha = 0 or 1)."""
+    n = a.size
+    j0, j1 = np.clip(i0, 0, n - 1), np.clip(i1, 0, n - 1)
+    v0, v1 = np.take_along_axis(var, j0, axis), np.take_along_axis(var, j1, axis)
+    a0, a1 = a[j0], a[j1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.clip(np.where(v1 != v0, (level - v0) / (v1 - v0), 0.5), 0.0, 1.0)
+    inside = (i0 >= 0) & (i1 <= n - 1)
+    return np.where(inside, a0 + t * (a1 - a0), outside)
+
+
 def var_r2_terms(
     r: Any, var: Any, alpha: Any, var_bar: Any, mask: Any = None, axis: Axis = None
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -18,7 +18,8 @@ import pandas as pd
 import seaborn as sns
 from matplotlib.colors import LinearSegmentedColormap
 
-METRICS = (("implied_alpha", "implied α"), ("var_r2", "VaR R²"), ("cvar_r2", "CVaR R²"))
+METRICS = (("implied_alpha", "implied α"), ("implied_alpha_rand", "implied α, ties at random"),
+           ("var_r2", "VaR R²"), ("cvar_r2", "CVaR R²"))  # fmt: skip
 #: The paper's risk colours: white <= 0.1, yellow to red, black > 0.9.
 RISK_CMAP = LinearSegmentedColormap.from_list(
     "risk", [(0.0, "white"), (0.1, "white"), (0.1001, "yellow"), (0.9, "red"),
@@ -27,7 +28,7 @@ RISK_CMAP = LinearSegmentedColormap.from_list(
 
 def _alpha_axis(ax: plt.Axes, metric: str, alphas: Sequence[float]) -> None:
     ax.set_xlabel("α")
-    if metric == "implied_alpha":
+    if metric.startswith("implied_alpha"):
         ax.plot(range(len(alphas)), alphas, ":", c="k", lw=1.5, label="ideal")
         ax.set_ylim(-0.02, 1.02)
     else:
@@ -41,7 +42,7 @@ def metric_boxplots(rows: pd.DataFrame, hue: str | None = None, title: str = "")
     alphas = sorted(rows["alpha"].unique())
     order = [f"{a:g}" for a in alphas]
     rows = rows.assign(alpha_label=rows["alpha"].map("{:g}".format))  # categorical x axis
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(5 * len(METRICS), 4.2))
     for ax, (metric, name) in zip(axes, METRICS, strict=True):
         sns.boxplot(data=rows, x="alpha_label", y=metric, hue=hue, ax=ax, fliersize=1.5,
                     linewidth=0.8, order=order)  # fmt: skip
@@ -59,7 +60,7 @@ def method_comparison(table: pd.DataFrame, title: str = "") -> plt.Figure:
     """Pooled metrics against alpha, one line per method (the paper's baseline comparison:
     CVaR model, handcrafted, L1, NLL); the ideal implied alpha dotted. ``table`` is
     ``evaluate.pooled(rows, ["label", "alpha"])``."""
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(5 * len(METRICS), 4.2))
     alphas = sorted(table["alpha"].unique())
     for ax, (metric, name) in zip(axes, METRICS, strict=True):
         for label, part in table.groupby("label", sort=False):

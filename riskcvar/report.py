@@ -113,7 +113,8 @@ def summary_markdown(rows: pd.DataFrame) -> str:
     table = pooled(rows, ["label", "split", "alpha"])
     for (label, split), part in table.groupby(["label", "split"]):
         lines += [f"## {label}, {split} test (pooled)", "",
-                  part[["alpha", "n_samples", "implied_alpha", "var_r2", "cvar_r2",
+                  part[["alpha", "n_samples", "implied_alpha", "implied_alpha_rand", "var_r2",
+                        "cvar_r2",
                         "var_oracle_mae", "cvar_oracle_mae"]].to_markdown(
                       index=False, floatfmt=".3f"), ""]  # fmt: skip
     return "\n".join(lines)

@@ -45,19 +45,22 @@ def _container(node: Any) -> Any:
     return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
 
 
+LOSS_NAMES = {"CVaRLoss": "cvar", "L1Loss": "l1", "GaussianNLLLoss": "gaussian_nll"}
+
+
+def loss_name(loss: Any) -> str:
+    """``cvar`` / ``cvar_mean`` / ``l1`` / ``gaussian_nll``, from the loss config itself."""
+    cls = str(loss.get("_target_", "?")).rsplit(".", 1)[-1]
+    name = LOSS_NAMES.get(cls, cls)
+    return f"{name}_mean" if name == "cvar" and loss.get("fit") == "mean" else name
+
+
 def run_info(cfg: DictConfig) -> dict[str, Any]:
     """Columns that identify a run in the collected metrics tables."""
-    choices = {}
-    try:
-        from hydra.core.hydra_config import HydraConfig
-
-        choices = dict(HydraConfig.get().runtime.choices)
-    except ValueError:  # composed without @hydra.main (tests)
-        pass
     return {
         "run": str(cfg.run_name),
-        "model_name": choices.get("model", str(cfg.model.get("backbone", "?"))),
-        "loss_name": choices.get("loss", str(cfg.loss.get("_target_", "?")).rsplit(".", 1)[-1]),
+        "model_name": str(cfg.model.get("backbone", "?")),
+        "loss_name": loss_name(cfg.loss),
         "holdout": str(cfg.data.get("holdout") or ""),
         "seed": int(cfg.seed),
     }
@@ -97,6 +100,8 @@ def build(cfg: DictConfig) -> tuple[CostmapDataModule, CostmapModule, L.Trainer,
 def run(cfg: DictConfig) -> pd.DataFrame | None:
     """Fit, then test; returns the test rows (also in ``<run dir>/metrics.parquet``)."""
     L.seed_everything(int(cfg.seed), workers=True)
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
     if cfg.get("deterministic"):
         torch.use_deterministic_algorithms(True, warn_only=True)
     out_dir = Path(cfg.paths.output_dir)
@@ -119,8 +124,11 @@ def print_summary(rows: pd.DataFrame, out_dir: Path) -> None:
     """A short pooled table per split: model against the handcrafted baseline."""
     table = pooled(rows, ["split", "method", "alpha"])
     for split, part in table.groupby("split"):
-        wide = part.pivot(index="alpha", columns="method",
-                          values=["implied_alpha", "var_r2", "cvar_r2"])  # fmt: skip
+        wide = part.pivot(
+            index="alpha",
+            columns="method",
+            values=["implied_alpha", "implied_alpha_rand", "var_r2", "cvar_r2"],
+        )
         wide.columns = [f"{m}[{meth}]" for m, meth in wide.columns]
         print(f"\n{split} test ({int(part['n_samples'].max())} samples), pooled:")
         print(wide.to_markdown(floatfmt=".3f"))

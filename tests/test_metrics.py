@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from sklearn.metrics import d2_pinball_score
 
-from riskcvar.metrics import constant_risk, cvar_r2, implied_alpha, var_r2
+from riskcvar.metrics import constant_risk, cvar_r2, implied_alpha, randomized_below, var_r2
 from riskcvar.risk import empirical_cvar, empirical_var
 
 
@@ -71,3 +71,22 @@ def test_constant_risk_matches_empirical():
     for a, vb, cb in zip(alphas, vbar, cbar, strict=True):
         assert vb == empirical_var(flat, a)
         assert cb == pytest.approx(empirical_cvar(flat, a), rel=1e-12)
+
+
+def test_randomized_implied_alpha_is_alpha_for_true_quantiles_of_costs_with_an_atom():
+    # half the mass exactly at 0 (a flat floor), the rest uniform on (0, 1)
+    rng = np.random.default_rng(4)
+    r = np.where(rng.uniform(size=200_000) < 0.5, 0.0, rng.uniform(size=200_000))
+    alphas = np.array([0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95])
+    true_var = np.maximum(2 * (alphas - 0.5), 0.0)  # VaR_a = 0 up to a = 0.5
+    var = np.broadcast_to(true_var[:, None], (alphas.size, r.size))
+    paper = (r[None] <= var).mean(axis=1)
+    rand = randomized_below(r[None], var, alphas, tol=1e-9, alpha_axis=0).mean(axis=1)
+    assert paper[1] == pytest.approx(0.5, abs=0.01)  # the paper's: 0.5 at alpha = 0.1
+    np.testing.assert_allclose(rand, alphas, atol=0.03)
+    # a deterministic cell predicted exactly: the tie spans every alpha
+    det = randomized_below(np.zeros((1, 1)), np.zeros((alphas.size, 1)), alphas, 0.01, 0)
+    np.testing.assert_allclose(det[:, 0], alphas)
+    # no ties: the strict indicator
+    strict = randomized_below(np.array([[0.5]]), np.array([[0.2], [0.9]]), [0.1, 0.9], 0.01, 0)
+    assert strict[:, 0].tolist() == [0.0, 1.0]

@@ -19,6 +19,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from riskcvar.data.datamodule import CostmapDataModule, split_rows
 from riskcvar.data.generate import generate
 from riskcvar.evaluate import METRIC_COLUMNS
+from riskcvar.report import main as report_main
 from riskcvar.train import CONF_DIR, run
 
 REPO = Path(__file__).resolve().parents[1]
@@ -48,8 +49,15 @@ def _cfg(root: Path, out: Path, *overrides: str):
         ])  # fmt: skip
 
 
-def test_tiny_fit_writes_parquet_and_tensorboard(tiny_root, tmp_path):
-    rows = run(_cfg(tiny_root, tmp_path, "data.holdout=LC"))
+@pytest.fixture(scope="module")
+def tiny_run(tiny_root, tmp_path_factory) -> tuple[Path, pd.DataFrame]:
+    """One tiny fit + test with the limestone cave held out."""
+    out = tmp_path_factory.mktemp("run")
+    return out, run(_cfg(tiny_root, out, "data.holdout=LC"))
+
+
+def test_tiny_fit_writes_parquet_and_tensorboard(tiny_run):
+    tmp_path, rows = tiny_run
     table = pd.read_parquet(tmp_path / "metrics.parquet")
     assert len(table) == len(rows) > 0
     ident = {"method", "split", "env", "sample", "alpha", "run", "model_name", "loss_name",
@@ -120,3 +128,15 @@ def test_two_job_multirun_through_a_subprocess(tiny_root, tmp_path):
     runs = sorted((tmp_path / "train" / "multiruns").glob("*/*/run.json"))
     assert len(runs) == 2
     assert {p.parent.name.split("_")[0] for p in runs} == {"0", "1"}
+
+
+def test_report_collects_runs_and_renders_the_figures(tiny_run, tmp_path):
+    run_dir, _ = tiny_run
+    out = report_main([str(run_dir), "--out", str(tmp_path)])
+    for name in ("id_boxplots.png", "id_per_env.png", "ood_LC.png", "baselines.png",
+                 "network_outputs.png", "summary.md", "metrics.parquet"):  # fmt: skip
+        assert (out / name).stat().st_size > 500, name
+    summary = (out / "summary.md").read_text()
+    assert "CVaR model (l1 fit), ood test" in summary and "handcrafted, id test" in summary
+    with pytest.raises(FileNotFoundError, match=r"no metrics\.parquet"):
+        report_main([str(tmp_path / "empty")])

@@ -184,17 +184,25 @@ class CostmapDataModule(L.LightningDataModule):
 
     def risk_reference(self, alphas: tuple[float, ...]) -> RiskReference:
         """The constant alpha-VaR / alpha-CVaR of the training labels (all draws, known
-        cells): the pseudo-R2 reference, computed once per set of alphas."""
+        cells, pooled: every value weighs the same, a sample with more known cells more):
+        the pseudo-R2 reference, computed once per set of alphas."""
         key = tuple(alphas)
         if key not in self._reference:
             self.setup()
-            per_sample = max(1, self.reference_values // max(1, len(self.rows["train"])))
+            train = self.rows["train"]
+            manifest = self.data.manifest
+            frac = 1.0
+            if "known" in manifest.columns:  # known share per sample: subsample every value alike
+                first = self.data[int(train[0])]
+                per_known = np.asarray(first["labels"]).shape[0] * first["known"].size
+                total = float(manifest["known"].iloc[train].sum()) * per_known
+                frac = min(1.0, self.reference_values / max(total, 1.0))
             rng = np.random.default_rng(self.seed)
             values = []
-            for row in self.rows["train"]:
+            for row in train:
                 s = self.data[int(row)]
                 v = np.asarray(s["labels"], np.float32)[:, np.asarray(s["known"]) > 0.5].ravel()
                 v = v[np.isfinite(v)]
-                values.append(rng.choice(v, min(per_sample, v.size), replace=False))
+                values.append(v[rng.random(v.size) < frac] if frac < 1.0 else v)
             self._reference[key] = RiskReference.from_labels(np.concatenate(values), None, key)
         return self._reference[key]

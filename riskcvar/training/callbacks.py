@@ -15,13 +15,11 @@ from lightning.pytorch.loggers import TensorBoardLogger
 from riskcvar import plots
 from riskcvar.evaluate import pooled
 
-#: The run-level numbers shown in the HPARAMS tab (pooled over the split's samples).
-HP_METRICS = ("implied_alpha_mae", "var_r2_mean", "cvar_r2_mean")
-
 
 def summary_metrics(rows: pd.DataFrame) -> dict[str, float]:
-    """Per split and method: mean |implied alpha - alpha| and the mean over alpha of the
-    pooled VaR / CVaR pseudo-R2 (alpha in 0.1..0.9, where the paper's claims are made)."""
+    """The run-level numbers of TensorBoard's HPARAMS tab, per split and method: mean
+    |implied alpha - alpha| (both forms) and the mean over alpha of the pooled VaR / CVaR
+    pseudo-R2 (alpha in 0.1..0.9, where the paper's claims are made)."""
     table = pooled(rows, ["split", "method", "alpha"])
     table = table[(table["alpha"] >= 0.1 - 1e-9) & (table["alpha"] <= 0.9 + 1e-9)]
     out = {}
@@ -92,8 +90,8 @@ class TestReport(L.Callback):
         table = pooled(rows, ["split", "method", "alpha"])
         for rec in table.to_dict("records"):
             step = round(100 * rec["alpha"])  # x axis of these curves: alpha in percent
-            for metric in ("implied_alpha", "var_r2", "cvar_r2", "var_oracle_mae",
-                           "cvar_oracle_mae"):  # fmt: skip
+            for metric in ("implied_alpha", "implied_alpha_rand", "var_r2", "cvar_r2",
+                           "var_oracle_mae", "cvar_oracle_mae"):  # fmt: skip
                 value = rec[metric]
                 if np.isfinite(value):
                     writer.add_scalar(f"test/{rec['split']}/{rec['method']}/{metric}", value, step)

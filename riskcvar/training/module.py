@@ -32,6 +32,7 @@ from riskcvar.channels import VoxelSpec
 from riskcvar.config import to_dataclass
 from riskcvar.data.augment import AugmentConfig, random_affine, warp
 from riskcvar.evaluate import RiskReference, sample_metrics
+from riskcvar.metrics import r2_from_terms, safe_ratio
 from riskcvar.models import ModelConfig, build_model
 from riskcvar.risk import gaussian_cvar, gaussian_var
 
@@ -59,6 +60,7 @@ class CostmapModule(L.LightningModule):
         seed: int = 0,
         voxels: dict[str, Any] | None = None,
         mapping: dict[str, Any] | None = None,
+        monotonic_every: int = 1,
     ) -> None:
         super().__init__()
         self.save_hyperparameters(logger=False)
@@ -68,6 +70,9 @@ class CostmapModule(L.LightningModule):
         self.alpha_scale_px = tuple(alpha_scale_px)
         self.eval_alphas = tuple(float(a) for a in eval_alphas)
         self.seed = int(seed)
+        if monotonic_every < 1:
+            raise ValueError(f"monotonic_every must be >= 1, got {monotonic_every}")
+        self.monotonic_every = int(monotonic_every)
         self.reference: RiskReference | None = None  # from the training labels, at fit/test
         self.test_rows: list[dict[str, Any]] = []
         self.test_previews: list[dict[str, Any]] = []
@@ -101,12 +106,14 @@ class CostmapModule(L.LightningModule):
         label = labels[torch.arange(labels.shape[0]), idx.to(labels.device)][:, None]
         return {**batch, "label": label}
 
-    def _loss(self, batch: dict[str, Any], alpha: Tensor) -> dict[str, Tensor]:
+    def _loss(
+        self, batch: dict[str, Any], alpha: Tensor, monotonic: bool = True
+    ) -> dict[str, Tensor]:
         label = batch["label"]
         mask = batch["mask"] * torch.isfinite(label)
         out = self(batch, alpha)
         shifted = None
-        if self.loss_fn.needs_shift:
+        if self.loss_fn.needs_shift and monotonic:
 
             def shifted(delta: float) -> dict[str, Tensor]:
                 return self(batch, torch.clamp(alpha + delta, max=1.0))
@@ -118,7 +125,7 @@ class CostmapModule(L.LightningModule):
         batch = self._pick_draw(self._augment(batch, gen), gen)
         b, _, h, w = batch["features"].shape
         alpha = random_alpha(b, h, w, self.alpha_scale_px, gen).to(self.device)
-        terms = self._loss(batch, alpha)
+        terms = self._loss(batch, alpha, self.global_step % self.monotonic_every == 0)
         self.log_dict({f"train/{k}": v for k, v in terms.items()}, batch_size=b)
         self.log("train_loss", terms["loss"], prog_bar=True, batch_size=b, logger=False)
         return terms["loss"]
@@ -149,10 +156,9 @@ class CostmapModule(L.LightningModule):
         t = self._val_terms
         if "n_known" not in t:
             return
-        with np.errstate(divide="ignore", invalid="ignore"):
-            implied = t["n_below"] / t["n_known"]
-            var_r2 = 1 - t["var_r2_num"] / t["var_r2_den"]
-            cvar_r2 = 1 - t["cvar_r2_num"] / t["cvar_r2_den"]
+        implied = safe_ratio(t["n_below"], t["n_known"])
+        var_r2 = r2_from_terms(t["var_r2_num"], t["var_r2_den"])
+        cvar_r2 = r2_from_terms(t["cvar_r2_num"], t["cvar_r2_den"])
         for i, a in enumerate(VAL_ALPHAS):
             self.log(f"val/implied_alpha_{a}", float(implied[i]))
             self.log(f"val/var_r2_{a}", float(var_r2[i]))
