@@ -181,6 +181,19 @@ def test_heads_var_cvar():
         assert torch.allclose(c9, out["mu"] + 1.7550 * sigma, atol=1e-3 * sigma.max().item())
 
 
+def test_support_projects_var_and_cvar_onto_the_cost_range():
+    f, m, a, _ = inputs(1, 16, 16)
+    with torch.no_grad():
+        raw_var, raw_cvar = tiny(head="cvar").var_cvar(f, m, a)
+        var, cvar = tiny(head="cvar", support=[0.0, 1.0]).var_cvar(f, m, a)
+    assert raw_var.min() < 0 or raw_cvar.max() > 1  # the tiny random model leaves the range
+    torch.testing.assert_close(var, raw_var.clamp(0, 1))
+    torch.testing.assert_close(cvar, raw_cvar.clamp(0, 1))
+    assert (cvar >= var).all()
+    with pytest.raises(ValueError, match="support"):
+        tiny(support=[1.0, 0.0])
+
+
 def test_feature_and_voxel_norm_known_values():
     x = torch.zeros(1, N_FEATURES, 1, 1)
     x[0, FEATURE_CHANNELS.index("elevation")] = -1.5

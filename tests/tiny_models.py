@@ -10,8 +10,11 @@ TINY_LINKNET = LinkNetConfig(width_mult=0.0625, refine_channels=4)
 VOXELS = VoxelSpec(z_min=-1.0, z_max=1.0)  # 4 layers, 8 channels: small and quick
 
 
-def tiny(backbone="pconv_unet", head="cvar"):
-    cfg = ModelConfig(backbone, head, pconv_unet=TINY_UNET, linknet_voxel=TINY_LINKNET)
+def tiny(backbone="pconv_unet", head="cvar", support=None):
+    """A tiny model; unbounded outputs unless ``support`` is given (the heads' raw forms)."""
+    cfg = ModelConfig(
+        backbone, head, support=support, pconv_unet=TINY_UNET, linknet_voxel=TINY_LINKNET
+    )
     torch.manual_seed(0)
     return build_model(cfg, voxels=VOXELS)
 

@@ -30,6 +30,10 @@ class ModelConfig:
 
     backbone: str = "pconv_unet"
     head: str = "cvar"
+    #: Costs live in [low, high] (0 safe .. 1 lethal), so VaR and CVaR do too: ``var_cvar``
+    #: projects onto it, which can only bring a prediction closer to any cost in the range.
+    #: ``null`` leaves outputs unbounded.
+    support: list[float] | None = field(default_factory=lambda: [0.0, 1.0])
     norm: InputNormConfig = field(default_factory=InputNormConfig)
     pconv_unet: PConvUNetConfig = field(default_factory=PConvUNetConfig)
     linknet_voxel: LinkNetConfig = field(default_factory=LinkNetConfig)
@@ -38,7 +42,9 @@ class ModelConfig:
 class CostmapNet(nn.Module):
     """Backbone (raw channels on the costmap grid) + head (named maps, VaR / CVaR)."""
 
-    def __init__(self, backbone: nn.Module, head: Head) -> None:
+    def __init__(
+        self, backbone: nn.Module, head: Head, support: tuple[float, float] | None = None
+    ) -> None:
         super().__init__()
         if getattr(backbone, "out_channels", None) != head.n_outputs:
             raise ValueError(
@@ -46,6 +52,9 @@ class CostmapNet(nn.Module):
                 f"head {type(head).__name__} needs {head.n_outputs}"
             )
         self.backbone, self.head = backbone, head
+        if support is not None and not support[0] < support[1]:
+            raise ValueError(f"support must be [low, high] with low < high, got {support}")
+        self.support = None if support is None else (float(support[0]), float(support[1]))
 
     @property
     def needs_voxels(self) -> bool:
@@ -62,8 +71,12 @@ class CostmapNet(nn.Module):
     def var_cvar(
         self, features: Tensor, mask: Tensor, alpha: Tensor, voxels: Tensor | None = None
     ) -> tuple[Tensor, Tensor]:
-        """(VaR, CVaR), each (B, 1, H, W), at the alpha image (one forward pass)."""
-        return self.head.var_cvar(self(features, mask, alpha, voxels), alpha)
+        """(VaR, CVaR), each (B, 1, H, W), at the alpha image (one forward pass), projected
+        onto the cost support when the model has one."""
+        var, cvar = self.head.var_cvar(self(features, mask, alpha, voxels), alpha)
+        if self.support is not None:
+            var, cvar = var.clamp(*self.support), cvar.clamp(*self.support)
+        return var, cvar
 
 
 def build_model(cfg: ModelConfig | None = None, voxels: VoxelSpec | None = None) -> CostmapNet:
@@ -80,7 +93,7 @@ def build_model(cfg: ModelConfig | None = None, voxels: VoxelSpec | None = None)
         raise ValueError(f"unknown backbone {cfg.backbone!r}; expected one of {BACKBONES}")
     if isinstance(backbone, LinkNetVoxel) and cfg.linknet_voxel.pretrained:
         backbone.load_vgg19(cfg.linknet_voxel.pretrained)
-    return CostmapNet(backbone, head)
+    return CostmapNet(backbone, head, cfg.support)
 
 
 def n_parameters(model: nn.Module) -> int:
