@@ -133,7 +133,32 @@ def _read_kitti(path: Path) -> PointCloud:
             "bytes each): truncated or not a KITTI .bin file"
         )
     data = np.fromfile(path, dtype="<f4").reshape(-1, 4)
+    _check_float32(path, data)
     return PointCloud(data[:, :3], intensity=data[:, 3])
+
+
+#: No LiDAR coordinate lies beyond 100 km or, unless exactly 0, within a micrometre of 0: values
+#: outside mean the bytes are not float32 (float32 data saved as float64 reads as ~1e-19, 2, 4e19).
+_ABSURD_RANGE = (1e-6, 1e5)
+
+
+def _check_float32(path: Path, data: np.ndarray) -> None:
+    """Refuse a .bin whose bytes are not float32 points (float64, integers): read as float32
+    their coordinates are mostly absurd (``_ABSURD_RANGE``, NaN). A few NaN points of a real
+    scan are fine (``sanitize`` drops them, counted)."""
+    xyz = data[:, :3]
+    if not len(xyz):
+        return
+    with np.errstate(invalid="ignore", over="ignore"):
+        mag = np.abs(xyz)
+        lo, hi = _ABSURD_RANGE
+        absurd = ~np.isfinite(xyz) | (mag > hi) | ((mag > 0) & (mag < lo))
+    share = float(absurd.any(axis=1).mean())
+    if share > 0.5:
+        raise ValueError(
+            f"{path}: {share:.0%} of the points have absurd coordinates when read as KITTI "
+            "float32 x, y, z, reflectance: wrong dtype (float64 or integer data?)"
+        )
 
 
 def _from_array(path: Path, points: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
@@ -286,19 +311,25 @@ def _read_open3d(path: Path) -> PointCloud:
     return PointCloud(xyz, intensity)
 
 
-def sanitize(cloud: PointCloud, *, source: str = "point cloud") -> PointCloud:
-    """Drop points with a NaN / inf coordinate or attribute, warning how many went."""
+def drop_nonfinite(cloud: PointCloud) -> tuple[PointCloud, int]:
+    """The cloud without points that have a NaN / inf coordinate or attribute, and how many
+    went (for callers that report the count themselves)."""
     keep = np.isfinite(cloud.xyz).all(axis=1)
     for value in (cloud.intensity, cloud.age, cloud.ranges):
         if value is not None:
             keep &= np.isfinite(value)
     dropped = int(len(keep) - keep.sum())
-    if not dropped:
-        return cloud
-    warnings.warn(
-        f"{source}: dropped {dropped} of {len(keep)} points with NaN/inf values", stacklevel=2
-    )
-    return cloud.select(keep)
+    return (cloud.select(keep) if dropped else cloud), dropped
+
+
+def sanitize(cloud: PointCloud, *, source: str = "point cloud") -> PointCloud:
+    """Drop points with a NaN / inf coordinate or attribute, warning how many went."""
+    clean, dropped = drop_nonfinite(cloud)
+    if dropped:
+        warnings.warn(
+            f"{source}: dropped {dropped} of {len(cloud)} points with NaN/inf values", stacklevel=2
+        )
+    return clean
 
 
 # ---------------------------------------------------------------------------------------------

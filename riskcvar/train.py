@@ -76,12 +76,13 @@ def build(cfg: DictConfig) -> tuple[CostmapDataModule, CostmapModule, L.Trainer,
     out_dir = Path(cfg.paths.output_dir)
     data = _container(cfg.data)
     datamodule = CostmapDataModule(**data, split_seed=int(cfg.seed))
-    voxels = to_dict(data_config(data).mapping.voxels)
+    mapping = data_config(data).mapping
     module = CostmapModule(
         model=_container(cfg.model),
         loss=_container(cfg.loss),
         seed=int(cfg.seed),
-        voxels=voxels,
+        voxels=to_dict(mapping.voxels),
+        mapping=to_dict(mapping),  # deployment maps a robot's clouds as these data were
         **_container(cfg.module),
     )
     report = TestReport(out_dir, run_info(cfg), flat_hparams(cfg))

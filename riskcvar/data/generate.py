@@ -30,15 +30,11 @@ from riskcvar.config import to_dataclass, to_dict
 from riskcvar.cost import CostConfig
 from riskcvar.data.sample import LabelConfig, Timer, make_sample, pose_columns
 from riskcvar.data.store import (
-    CONFIG,
-    JOURNAL,
-    MANIFEST,
-    SAMPLES,
     DatasetError,
     append_journal,
     as_float16,
-    atomic_write,
     completed,
+    prepare_root,
     repair_journal,
     sample_path,
     write_manifest,
@@ -238,25 +234,7 @@ def run_task(task: Task, cfg: DataConfig | None = None) -> dict[str, Any]:
 
 def _check_config(cfg: DataConfig, root: Path) -> None:
     """Refuse to resume into a dataset generated with other settings; write dataset.yaml."""
-    mine = to_dict(cfg)
-    path = root / CONFIG
-    if path.is_file() and not cfg.overwrite:
-        theirs = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
-        differ = sorted(
-            k for k in set(mine) | set(theirs)
-            if k not in RUNTIME_KEYS and mine.get(k) != theirs.get(k)
-        )  # fmt: skip
-        if differ:
-            raise DatasetError(
-                f"{root} holds a dataset generated with other settings ({', '.join(differ)} "
-                "differ): choose another root, or pass overwrite=true to start it afresh"
-            )
-    if cfg.overwrite:
-        for f in (root / JOURNAL, root / MANIFEST):
-            f.unlink(missing_ok=True)
-        for f in sorted((root / SAMPLES).rglob("*.npz")) if (root / SAMPLES).is_dir() else []:
-            f.unlink()
-    atomic_write(path, OmegaConf.to_yaml(OmegaConf.create(mine)).encode())
+    prepare_root(root, to_dict(cfg), cfg.overwrite, RUNTIME_KEYS)
 
 
 def generate(cfg: DataConfig | Any, progress: bool = True, limit: int | None = None) -> pd.DataFrame:

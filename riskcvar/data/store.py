@@ -180,6 +180,37 @@ def completed(root: str | Path, verify: bool = True) -> dict[str, dict[str, Any]
     return out
 
 
+def prepare_root(
+    root: str | Path,
+    config: Mapping[str, Any],
+    overwrite: bool = False,
+    runtime_keys: Iterable[str] = (),
+) -> None:
+    """Make ``root`` ready for (more) samples made with ``config``: refuse a ``dataset.yaml``
+    with other settings (keys in ``runtime_keys`` may differ) unless ``overwrite``, which
+    deletes the old samples, journal and manifest; then write ``dataset.yaml``."""
+    root = Path(root)
+    mine = dict(config)
+    path = root / CONFIG
+    if path.is_file() and not overwrite:
+        theirs = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+        skip = set(runtime_keys)
+        differ = sorted(
+            k for k in set(mine) | set(theirs) if k not in skip and mine.get(k) != theirs.get(k)
+        )
+        if differ:
+            raise DatasetError(
+                f"{root} holds a dataset generated with other settings ({', '.join(differ)} "
+                "differ): choose another root, or pass overwrite=true to start it afresh"
+            )
+    if overwrite:
+        for f in (root / JOURNAL, root / MANIFEST):
+            f.unlink(missing_ok=True)
+        for f in sorted((root / SAMPLES).rglob("*.npz")) if (root / SAMPLES).is_dir() else []:
+            f.unlink()
+    atomic_write(path, OmegaConf.to_yaml(OmegaConf.create(mine)).encode())
+
+
 def write_manifest(root: str | Path, rows: Iterable[Mapping[str, Any]]) -> pd.DataFrame:
     """Write ``manifest.csv`` (sorted by environment, sample) atomically; returns it. Columns
     beyond ``COLUMNS`` (per-sample summaries) follow them."""
