@@ -9,12 +9,13 @@ from dataclasses import replace
 import numpy as np
 import pandas as pd
 import pytest
+from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from riskcvar.config import to_dataclass
 from riskcvar.cost import CostConfig, costmap
 from riskcvar.data.datamodule import CostmapDataModule
-from riskcvar.data.generate import SAMPLE_ARRAYS
+from riskcvar.data.generate import SAMPLE_ARRAYS, data_config
 from riskcvar.data.store import Dataset, DatasetError
 from riskcvar.deploy import costmap as costmap_cmd
 from riskcvar.deploy.bag_import import BagImportConfig, import_bag, nominal_interaction
@@ -22,9 +23,10 @@ from riskcvar.deploy.bag_import import main as import_main
 from riskcvar.deploy.costmap import risk_costmap
 from riskcvar.deploy.predictor import load_predictor
 from riskcvar.deploy.rosbag import BagConfig, BagError, BagLog, Odometry, decode_pointcloud2
-from riskcvar.mapping import build_map
+from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.pointcloud import PointCloud, aggregate, pose_from_rpy, robot_frame
 from riskcvar.sim.sensors import LidarConfig
+from riskcvar.train import CONF_DIR
 from tests.conftest import BAG_DRAWS
 from tests.sim_bag import T0, empty_bag, write_bag
 
@@ -225,3 +227,10 @@ def test_import_command_and_its_config(sim_bag, tmp_path, capsys):
     with pytest.raises(SystemExit):
         import_main([str(sim_bag), str(tmp_path / "x"), "--cloud-topic", "/nope", "-q"])
     assert "no topic '/nope'" in capsys.readouterr().err
+
+
+def test_data_bag_config_matches_the_imports_default_mapping():
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose("train", overrides=["data=bag"])
+    assert cfg.data.generate_if_missing is False and cfg.data.root == "data/bag"
+    assert data_config(cfg.data).mapping == MappingConfig()  # import_bag's default

@@ -8,15 +8,23 @@ from pathlib import Path
 
 import lightning as L
 import numpy as np
+import open3d as o3d
 import pytest
 import torch
 
+from riskcvar.channels import VoxelSpec
 from riskcvar.config import to_dict
+from riskcvar.cost import CostConfig
 from riskcvar.deploy.costmap import alpha_image, parse_alpha
 from riskcvar.deploy.costmap import main as costmap_main
 from riskcvar.deploy.export import export_checkpoint
 from riskcvar.deploy.export import main as export_main
-from riskcvar.deploy.predictor import ModelFileError, load_checkpoint, load_predictor
+from riskcvar.deploy.predictor import (
+    ModelFileError,
+    load_checkpoint,
+    load_predictor,
+    load_section,
+)
 from riskcvar.deploy.sources import SensorPose, cloud_from_file
 from riskcvar.grid import GridSpec
 from riskcvar.mapping import MappingConfig, build_map
@@ -109,31 +117,64 @@ def test_onnx_metadata_and_radial_alpha(kitti_maps, checkpoint, tmp_path):
         np.testing.assert_allclose(a, b, atol=1e-4)
 
 
-def _gaussian_checkpoint(path: Path) -> Path:
-    mapping = MappingConfig(grid=GridSpec(48, 0.25))
-    model = {"head": "gaussian", "pconv_unet": {"depth": 2, "widths": [4, 8], "kernels": [3, 3]}}
+def _saved_checkpoint(path: Path, model: dict, mapping: MappingConfig) -> Path:
+    """An untrained CostmapModule saved by a Trainer (the checkpoint format of training)."""
     torch.manual_seed(0)
-    module = CostmapModule(model=model, loss={"_target_": "riskcvar.losses.GaussianNLLLoss"},
-                           voxels=to_dict(mapping.voxels), mapping=to_dict(mapping))  # fmt: skip
-    trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False,
-                        enable_model_summary=False)  # fmt: skip
+    gaussian = model.get("head") == "gaussian"
+    loss = {"_target_": f"riskcvar.losses.{'GaussianNLLLoss' if gaussian else 'CVaRLoss'}"}
+    module = CostmapModule(
+        model=model, loss=loss, voxels=to_dict(mapping.voxels), mapping=to_dict(mapping)
+    )
+    trainer = L.Trainer(
+        logger=False, enable_checkpointing=False, enable_progress_bar=False,
+        enable_model_summary=False,
+    )  # fmt: skip
     trainer.strategy.connect(module)
     trainer.save_checkpoint(path)
     return path
 
 
-def test_gaussian_head_exports_maps_and_applies_the_risk_outside(tmp_path):
-    ckpt = _gaussian_checkpoint(tmp_path / "gaussian.ckpt")
-    path, error = export_checkpoint(ckpt, tmp_path / "gaussian.onnx")
+TINY_UNET = {"pconv_unet": {"depth": 2, "widths": [4, 8], "kernels": [3, 3]}}
+TINY_LINKNET = {
+    "backbone": "linknet_voxel",
+    "linknet_voxel": {"width_mult": 0.0625, "refine_channels": 4},
+}
+SMALL = MappingConfig(grid=GridSpec(48, 0.25), voxels=VoxelSpec(z_min=-1.0, z_max=2.0))
+
+
+@pytest.mark.parametrize(
+    ("name", "model"),
+    [("gaussian", {"head": "gaussian", **TINY_UNET}), ("linknet", TINY_LINKNET)],
+)
+def test_other_heads_and_backbones_through_onnx(tmp_path, name, model):
+    """The gaussian head exports its maps (ONNX has no Phi^-1) and the risk is applied
+    outside; LinkNet takes the voxel grid. Both give the checkpoint's VaR / CVaR."""
+    ckpt = _saved_checkpoint(tmp_path / f"{name}.ckpt", model, SMALL)
+    path, error = export_checkpoint(ckpt, tmp_path / f"{name}.onnx")
     assert error < 1e-4
     onnx, eager = load_predictor(path), load_predictor(ckpt)
-    assert onnx.outputs == "maps" and onnx.head == "gaussian"
+    assert onnx.outputs == ("maps" if name == "gaussian" else "var_cvar")
+    assert onnx.needs_voxels == eager.needs_voxels == (name == "linknet")
     cloud = cloud_from_file(KITTI / "000001.bin", SensorPose.kitti()).cloud
     maps = build_map(cloud, onnx.mapping, 0.05)
     for alpha in (0.1, 0.9, "radial"):
-        args = (maps.features, maps.elevation.known, alpha_image(alpha, onnx.mapping.grid))
+        img = alpha_image(alpha, onnx.mapping.grid)
+        args = (maps.features, maps.elevation.known, img, maps.voxels)
         for a, b in zip(onnx.var_cvar(*args), eager.var_cvar(*args), strict=True):
             np.testing.assert_allclose(a, b, atol=1e-4)
+
+
+def test_configs_from_checkpoints_and_datasets(checkpoint, bag_dataset, tiny_mapping):
+    """Training records the data's mapping in the checkpoint; --mapping / --cost read a
+    checkpoint, a dataset.yaml's section, or a conf file."""
+    assert load_checkpoint(checkpoint).mapping == tiny_mapping
+    assert load_section(MappingConfig, checkpoint, "mapping") == tiny_mapping
+    assert load_section(MappingConfig, bag_dataset / "dataset.yaml", "mapping") == tiny_mapping
+    assert load_section(CostConfig, bag_dataset / "dataset.yaml", "cost") == CostConfig()
+    assert load_section(CostConfig, "conf/cost/spot.yaml", "cost") == CostConfig()
+    assert load_section(MappingConfig, MAPPING, "mapping") == MappingConfig()
+    with pytest.raises(ValueError, match="not a MappingConfig config"):
+        load_section(MappingConfig, "conf/cost/spot.yaml", "mapping")
 
 
 def test_sensor_pose_levels_a_tilted_scan(checkpoint, tmp_path):
@@ -223,3 +264,20 @@ def test_bad_model_files(checkpoint, tmp_path, capsys):
     export_main([str(checkpoint), "-o", str(small), "-q"])  # 32 x 32, as trained
     with pytest.raises(ModelFileError, match="exported for a 32 x 32 grid"):
         load_predictor(small, MappingConfig(grid=GRID))
+
+
+@pytest.mark.parametrize("suffix", [".pcd", ".ply", ".npz"])
+def test_every_file_format_gives_the_same_cloud(tmp_path, suffix):
+    raw = read_points(KITTI / "000000.bin")
+    path = tmp_path / f"scan{suffix}"
+    if suffix == ".npz":
+        np.savez(path, points=np.column_stack([raw.xyz, raw.intensity]))
+    else:
+        pcd = o3d.t.geometry.PointCloud(o3d.core.Tensor(raw.xyz))
+        pcd.point["intensity"] = o3d.core.Tensor(raw.intensity[:, None])
+        o3d.t.io.write_point_cloud(str(path), pcd)
+    a = cloud_from_file(path, SensorPose.kitti())
+    b = cloud_from_file(KITTI / "000000.bin", SensorPose.kitti())
+    assert a.points == b.points == len(raw) and a.dropped == 0
+    np.testing.assert_allclose(a.cloud.xyz, b.cloud.xyz, atol=1e-5)
+    np.testing.assert_allclose(a.cloud.intensity, b.cloud.intensity, atol=1e-6)

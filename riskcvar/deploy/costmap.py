@@ -271,9 +271,10 @@ def parser() -> argparse.ArgumentParser:
         action="store_true",
         help="KITTI's Velodyne: 1.73 m above the road, 0.4 deg between beams",
     )
-    add_bag_arguments(p.add_argument_group("ROS bag"))
-    p.add_argument("--time", type=float, help="end of the bag's scan window, seconds after "
-                   "the first scan (default: the last scan)")  # fmt: skip
+    bag = p.add_argument_group("ROS bag")
+    bag.add_argument("--time", type=float, help="end of the scan window, seconds after the "
+                     "first scan (default: the last scan)")  # fmt: skip
+    add_bag_arguments(bag)
     return p
 
 

@@ -43,7 +43,8 @@ def costmap_figure(result: RiskCostmap, title: str = "") -> plt.Figure:
     for ax in axes.flat[len(panels) :]:
         ax.axis("off")
     for ax, (name, img, cmap, vmin, vmax) in zip(axes.flat, panels, strict=False):
-        shown = np.ma.masked_where(unknown | ~np.isfinite(img), img)
+        hide = ~np.isfinite(img) if name.startswith("α") else unknown | ~np.isfinite(img)
+        shown = np.ma.masked_where(hide, img)
         im = ax.imshow(
             shown,
             origin="lower",
