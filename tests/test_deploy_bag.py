@@ -11,6 +11,7 @@ import pandas as pd
 import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
+from rosbags.typesys import Stores, get_typestore
 
 from riskcvar.config import to_dataclass
 from riskcvar.cost import CostConfig, costmap
@@ -234,3 +235,45 @@ def test_data_bag_config_matches_the_imports_default_mapping():
         cfg = compose("train", overrides=["data=bag"])
     assert cfg.data.generate_if_missing is False and cfg.data.root == "data/bag"
     assert data_config(cfg.data).mapping == MappingConfig()  # import_bag's default
+
+
+def test_pointcloud2_layouts():
+    """An organised (2 x 3), big-endian cloud with row padding, float64 x, y, z at odd offsets
+    and a uint16 'reflectance' decodes to the points it holds."""
+    types = get_typestore(Stores.ROS2_HUMBLE).types
+    PF = types["sensor_msgs/msg/PointField"]
+    xyz = np.arange(18, dtype=np.float64).reshape(6, 3) - 4.5
+    refl = np.arange(6, dtype=np.uint16) * 100
+    step, pad = 30, 6  # 3 x 8 bytes + 2 bytes + 4 unused; 6 bytes of padding per row
+    row = np.zeros((2, 3 * step + pad), np.uint8)
+    for i in range(6):
+        r, c = divmod(i, 3)
+        cell = row[r, c * step : (c + 1) * step]
+        cell[:24] = np.frombuffer(xyz[i].astype(">f8").tobytes(), np.uint8)
+        cell[24:26] = np.frombuffer(refl[i : i + 1].astype(">u2").tobytes(), np.uint8)
+    fields = [PF(name="x", offset=0, datatype=PF.FLOAT64, count=1),
+              PF(name="y", offset=8, datatype=PF.FLOAT64, count=1),
+              PF(name="z", offset=16, datatype=PF.FLOAT64, count=1),
+              PF(name="reflectance", offset=24, datatype=PF.UINT16, count=1)]  # fmt: skip
+    header = types["std_msgs/msg/Header"](
+        stamp=types["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id="os"
+    )
+    msg = types["sensor_msgs/msg/PointCloud2"](
+        header=header, height=2, width=3, fields=fields, is_bigendian=True, point_step=step,
+        row_step=3 * step + pad, data=row.reshape(-1), is_dense=True,
+    )  # fmt: skip
+    cloud = decode_pointcloud2(msg, "bag:/os")
+    np.testing.assert_array_equal(cloud.xyz, xyz.astype(np.float32))
+    np.testing.assert_array_equal(cloud.intensity, refl.astype(np.float32))
+    msg.fields[3] = PF(name="reflectance", offset=24, datatype=9, count=1)
+    with pytest.raises(BagError, match="unknown PointField datatype 9"):
+        decode_pointcloud2(msg, "bag:/os")
+
+
+def test_unreadable_bags(tmp_path):
+    junk = tmp_path / "junk.bag"
+    junk.write_bytes(b"#ROSBAG V1.0 but not really")
+    with pytest.raises(BagError, match=f"{junk}: cannot read the bag"):
+        BagLog(junk)
+    with pytest.raises(FileNotFoundError, match="no bag at"):
+        BagLog(tmp_path / "missing.bag")

@@ -8,9 +8,9 @@ aggregated with the odometry), one window every ``period_s`` seconds from the fi
 written with ``riskcvar.data.store`` exactly as ``riskcvar.data.generate`` writes simulated
 samples (the arrays, dtypes and shapes of ``SAMPLE_ARRAYS``, a checksummed manifest, a
 ``dataset.yaml`` with the mapping, cost and label settings), so ``Dataset`` and the training
-DataModule read it: ``riskcvar-train data.root=data/myrobot data.generate_if_missing=false``
-(with the data config of the same grid). An interrupted import run again does only what is
-missing.
+DataModule read it: ``riskcvar-train data=bag data.root=data/myrobot`` (conf/data/bag.yaml:
+the default mapping's 160 x 160 grid, nothing generated; its grid must be the import's). An
+interrupted import run again does only what is missing.
 
 Labels follow the paper: the handcrafted mean cost ``mu`` of the sample's own map is draw 0.
 With ``label_draws`` K > 1, draws 1 .. K-1 repeat the mapping and cost with what the
