@@ -9,7 +9,7 @@ TORCH_SPEC ?= torch==2.13.0
 ARGS ?=
 
 .PHONY: help venv train toy test test-slow lint format tensorboard clean figure-kitti bench-mapping \
-	bench-models data figure-dataset bench-sim sweep compare report
+	bench-models data figure-dataset bench-sim sweep compare report timing
 
 help:
 	@echo "make train        main job: small data, PartialConv U-Net CVaR model, ID test vs handcrafted"
@@ -19,6 +19,7 @@ help:
 	@echo "make report       figures + summary of every run under DIR (default logs)"
 	@echo "make figure-dataset  the paper's Figure dataset from data/small"
 	@echo "make bench-sim    one paper-sized and one small sample, stage by stage"
+	@echo "make timing       the paper's Table computation_time at 400 x 400, N = 250"
 	@echo "make test         fast test suite"
 	@echo "make toy          the paper's toy 1-D experiment (figure + table in outputs/toy_1d)"
 	@echo "make figure-kitti every mapping stage of a real KITTI scan (outputs/kitti)"
@@ -68,6 +69,9 @@ compare: $(STAMP)
 DIR ?= logs
 report: $(STAMP)
 	$(PY) -m riskcvar.report $(DIR) $(ARGS)
+
+timing: $(STAMP)
+	$(PY) experiments/timing.py $(ARGS)
 
 figure-dataset: $(STAMP)
 	$(PY) experiments/figure_dataset.py --root data/small $(ARGS)

@@ -27,6 +27,7 @@ from riskcvar.config import to_dataclass, to_dict
 from riskcvar.mapping import MappingConfig
 from riskcvar.models import HEADS, CostmapNet, ModelConfig, build_head, build_model
 from riskcvar.models.export import onnx_session, run_onnx
+from riskcvar.models.heads import project
 
 log = logging.getLogger("riskcvar.deploy")
 
@@ -176,6 +177,8 @@ class OnnxPredictor(Predictor):
             if self.head not in HEADS:
                 raise ModelFileError(f"{path}: outputs {names} match no head ({sorted(HEADS)})")
             self.head_module = build_head(self.head)
+        support = json.loads(meta.get("riskcvar.model", "{}")).get("support")
+        self.support = None if support is None else tuple(support)
         if mapping is None:
             if "riskcvar.mapping" not in meta:
                 raise ModelFileError(
@@ -197,7 +200,8 @@ class OnnxPredictor(Predictor):
         if self.outputs == "var_cvar":
             return out[0], out[1]
         maps = {k: torch.from_numpy(v) for k, v in zip(self.head_module.keys, out, strict=True)}
-        var, cvar = self.head_module.var_cvar(maps, torch.from_numpy(inputs[2]))
+        var, cvar = project(*self.head_module.var_cvar(maps, torch.from_numpy(inputs[2])),
+                            self.support)  # fmt: skip
         return var.numpy(), cvar.numpy()
 
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from torch import Tensor, nn
 
 from riskcvar.channels import VoxelSpec
-from riskcvar.models.heads import Head, build_head
+from riskcvar.models.heads import Head, build_head, project
 from riskcvar.models.inputs import InputNormConfig
 from riskcvar.models.linknet import LinkNetConfig, LinkNetVoxel
 from riskcvar.models.unet import PConvUNet, PConvUNetConfig
@@ -73,10 +73,8 @@ class CostmapNet(nn.Module):
     ) -> tuple[Tensor, Tensor]:
         """(VaR, CVaR), each (B, 1, H, W), at the alpha image (one forward pass), projected
         onto the cost support when the model has one."""
-        var, cvar = self.head.var_cvar(self(features, mask, alpha, voxels), alpha)
-        if self.support is not None:
-            var, cvar = var.clamp(*self.support), cvar.clamp(*self.support)
-        return var, cvar
+        return project(*self.head.var_cvar(self(features, mask, alpha, voxels), alpha),
+                       self.support)  # fmt: skip
 
 
 def build_model(cfg: ModelConfig | None = None, voxels: VoxelSpec | None = None) -> CostmapNet:

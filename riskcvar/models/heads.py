@@ -110,6 +110,16 @@ class GaussianHead(Head):
         return gaussian_var(mu, sigma, alpha), gaussian_cvar(mu, sigma, alpha)
 
 
+def project(
+    var: Tensor, cvar: Tensor, support: tuple[float, float] | None
+) -> tuple[Tensor, Tensor]:
+    """VaR and CVaR clamped onto the cost support ``(low, high)`` (``None``: unchanged).
+    Costs lie in it, so the projection can only bring a prediction closer to any of them."""
+    if support is None:
+        return var, cvar
+    return var.clamp(*support), cvar.clamp(*support)
+
+
 HEADS: dict[str, type[Head]] = {"cvar": CVaRHead, "point": PointHead, "gaussian": GaussianHead}
 
 
