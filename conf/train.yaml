@@ -23,8 +23,12 @@ threads: null          # torch CPU threads (null: torch's default); sweeps set 1
 module:
   optimizer:
     _target_: torch.optim.Adam
-    lr: 5.0e-4         # the paper's
-  scheduler: null
+    lr: 2.0e-3         # the paper's 5e-4 at batch 1 for 16 GPU-hours; we have minutes on a CPU
+  scheduler:           # one warm-up and anneal over the run (total_steps: null = the run's)
+    _target_: torch.optim.lr_scheduler.OneCycleLR
+    max_lr: ${module.optimizer.lr}
+    total_steps: null
+    pct_start: 0.1
   augment:
     enabled: true
     rotation_deg: 180.0

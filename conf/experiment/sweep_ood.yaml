@@ -4,6 +4,8 @@
 defaults:
   - override /hydra/launcher: joblib
 threads: 1
+trainer:
+  max_epochs: 20     # two jobs share the two cores: shorter runs
 hydra:
   sweep:
     dir: ${paths.log_dir}/sweeps/ood

@@ -30,10 +30,11 @@ class ModelConfig:
 
     backbone: str = "pconv_unet"
     head: str = "cvar"
-    #: Costs live in [low, high] (0 safe .. 1 lethal), so VaR and CVaR do too: ``var_cvar``
-    #: projects onto it, which can only bring a prediction closer to any cost in the range.
-    #: ``null`` leaves outputs unbounded.
-    support: list[float] | None = field(default_factory=lambda: [0.0, 1.0])
+    #: ``[low, high]``: ``var_cvar`` projects VaR and CVaR onto the costs' range, which can
+    #: only bring a prediction closer to any cost in it (VaR / CVaR R2 rise) -- but it piles
+    #: predictions onto the atoms at 0 and 1, where the paper's implied alpha counts every
+    #: tie as "below". ``None`` (the default, as the paper) leaves outputs unbounded.
+    support: list[float] | None = None
     norm: InputNormConfig = field(default_factory=InputNormConfig)
     pconv_unet: PConvUNetConfig = field(default_factory=PConvUNetConfig)
     linknet_voxel: LinkNetConfig = field(default_factory=LinkNetConfig)

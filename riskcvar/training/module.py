@@ -244,9 +244,14 @@ class CostmapModule(L.LightningModule):
         }  # fmt: skip
 
     def configure_optimizers(self) -> Any:
+        """Adam (the paper's) unless configured otherwise; a per-step scheduler whose
+        ``total_steps`` is null gets the run's number of optimizer steps (e.g. OneCycleLR)."""
         opt_cfg = dict(self.hparams.optimizer or {"_target_": "torch.optim.Adam", "lr": 5e-4})
         opt = instantiate(opt_cfg, params=self.parameters())
         if not self.hparams.scheduler:
             return opt
-        sched = instantiate(dict(self.hparams.scheduler), optimizer=opt)
+        sched_cfg = dict(self.hparams.scheduler)
+        if "total_steps" in sched_cfg and sched_cfg["total_steps"] is None:
+            sched_cfg["total_steps"] = int(self.trainer.estimated_stepping_batches)
+        sched = instantiate(sched_cfg, optimizer=opt)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
