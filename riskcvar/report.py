@@ -56,13 +56,18 @@ def _label(method: str, loss: str) -> str:
     return LOSS_LABELS.get(str(loss), f"{loss} model")
 
 
-def _baselines(rows: pd.DataFrame) -> pd.DataFrame:
-    """ID rows of every model plus one copy of the handcrafted baseline per split."""
-    rows = rows[rows["split"] == "id"]
-    model = rows[rows["method"] == "model"]
+def one_handcrafted(rows: pd.DataFrame) -> pd.DataFrame:
+    """Every model row, and the handcrafted baseline's rows of one run per (split, holdout):
+    all runs on the same split score it on the same samples, so copies would only repeat."""
     hand = rows[rows["method"] == "handcrafted"]
-    hand = hand[hand["run_dir"] == hand["run_dir"].iloc[0]] if len(hand) else hand
-    return pd.concat([model, hand], ignore_index=True)
+    first = hand.groupby(["split", "holdout"])["run_dir"].transform("first")
+    return pd.concat([rows[rows["method"] != "handcrafted"], hand[hand["run_dir"] == first]],
+                     ignore_index=True)  # fmt: skip
+
+
+def _baselines(rows: pd.DataFrame) -> pd.DataFrame:
+    """ID rows of every model plus one copy of the handcrafted baseline."""
+    return one_handcrafted(rows[rows["split"] == "id"])
 
 
 def render(rows: pd.DataFrame, out: Path) -> list[Path]:
@@ -110,7 +115,7 @@ def summary_markdown(rows: pd.DataFrame) -> str:
         fit_seconds=("fit_seconds", "first"),
     )
     lines = ["# riskcvar report", "", "## Runs", "", runs.to_markdown(index=False), ""]
-    table = pooled(rows, ["label", "split", "alpha"])
+    table = pooled(one_handcrafted(rows), ["label", "split", "alpha"])
     for (label, split), part in table.groupby(["label", "split"]):
         lines += [f"## {label}, {split} test (pooled)", "",
                   part[["alpha", "n_samples", "implied_alpha", "implied_alpha_rand", "var_r2",

@@ -9,6 +9,7 @@ baseline; print a short table. Multirun works for any key:
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -18,6 +19,7 @@ import hydra
 import lightning as L
 import pandas as pd
 import torch
+from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import LearningRateMonitor
 from omegaconf import DictConfig, OmegaConf
@@ -57,9 +59,12 @@ def loss_name(loss: Any) -> str:
 
 def run_info(cfg: DictConfig) -> dict[str, Any]:
     """Columns that identify a run in the collected metrics tables."""
+    model = str(cfg.model.get("backbone", "?"))
+    with contextlib.suppress(ValueError):  # composed without @hydra.main (tests): no choices
+        model = HydraConfig.get().runtime.choices.get("model", model)
     return {
         "run": str(cfg.run_name),
-        "model_name": str(cfg.model.get("backbone", "?")),
+        "model_name": model,
         "loss_name": loss_name(cfg.loss),
         "holdout": str(cfg.data.get("holdout") or ""),
         "seed": int(cfg.seed),

@@ -108,7 +108,10 @@ def _weights(out: Path) -> dict[str, torch.Tensor]:
 def test_resume_from_last_checkpoint_matches_an_uninterrupted_run(tiny_root, tmp_path):
     common = ("test=false", "logger=none")
     run(_cfg(tiny_root, tmp_path / "full", *common))
-    run(_cfg(tiny_root, tmp_path / "split", *common, "trainer.max_epochs=1"))
+    stop = "+callbacks.stop={_target_:riskcvar.training.callbacks.StopAfterEpochs,epochs:1}"
+    run(_cfg(tiny_root, tmp_path / "split", *common, stop))
+    last = tmp_path / "split" / "checkpoints" / "last.ckpt"
+    assert torch.load(last, weights_only=False)["epoch"] == 0  # it stopped after one epoch
     run(_cfg(tiny_root, tmp_path / "split", *common, "ckpt_path=last"))
     full, resumed = _weights(tmp_path / "full"), _weights(tmp_path / "split")
     assert full.keys() == resumed.keys()

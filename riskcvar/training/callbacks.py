@@ -100,3 +100,18 @@ class TestReport(L.Callback):
         # also writes the metrics as scalars under the same tags, as the HPARAMS tab needs
         tb.log_hyperparams(self.hparams, metrics=summary_metrics(rows))
         writer.flush()
+
+
+class StopAfterEpochs(L.Callback):
+    """Ends a fit after ``epochs`` epochs while the schedule still spans ``max_epochs``, so
+    a long run can be split across jobs with a wall-clock limit and resumed with
+    ``ckpt_path=last`` (lowering ``max_epochs`` instead would change OneCycleLR's length)."""
+
+    def __init__(self, epochs: int) -> None:
+        if epochs < 1:
+            raise ValueError(f"StopAfterEpochs needs epochs >= 1, got {epochs}")
+        self.epochs = epochs
+
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if trainer.current_epoch + 1 >= self.epochs:
+            trainer.should_stop = True
