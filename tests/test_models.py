@@ -80,9 +80,12 @@ def reference_unet(net, features, mask, alpha):
     return x[..., :h_in, :w_in]
 
 
-def test_unet_equals_the_plain_formulation():
-    """Fused upsample-concat layers, fractional masks and zeroed holes change nothing."""
-    net = tiny().backbone.eval()
+@pytest.mark.parametrize("train", [False, True])
+@pytest.mark.parametrize("final_kernel", [1, 3])
+def test_unet_equals_the_plain_formulation(train, final_kernel):
+    """Fused upsample-concat layers, fractional masks, zeroed holes and (eval) batch norm
+    folded into the convolutions change nothing."""
+    net = tiny(final_kernel=final_kernel).backbone.train(train)
     g = torch.Generator().manual_seed(3)
     for mod in net.modules():  # non-trivial batch norms: their shift must not leak into holes
         if isinstance(mod, torch.nn.BatchNorm2d):
@@ -92,7 +95,8 @@ def test_unet_equals_the_plain_formulation():
     f, m, a, _ = inputs(2, 37, 45)
     m[:, :, 5:25, 5:30] = 0
     with torch.no_grad():
-        assert torch.allclose(net(f, m, a), reference_unet(net, f, m, a), atol=1e-4)
+        out = net(f, m, a)  # in train mode: batch statistics (the reference sees the same)
+        assert torch.allclose(out, reference_unet(net, f, m, a), atol=1e-4)
 
 
 @pytest.mark.parametrize("train", [False, True])

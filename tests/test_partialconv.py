@@ -4,7 +4,14 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from riskcvar.models.partialconv import PartialConv2d, UpConcatPartialConv2d
+from riskcvar.models.partialconv import (
+    PartialConv2d,
+    UpConcatPartialConv2d,
+    add_pixel_shuffled,
+    add_upsampled,
+    window_sum,
+    zero_holes,
+)
 from tests.pconv_reference import reference
 
 
@@ -129,3 +136,50 @@ def test_bad_input_is_an_error():
         pc(torch.zeros(1, 2, 4, 4), torch.ones(1, 2, 4, 4))
     with pytest.raises(ValueError, match="differ"):
         pc(torch.zeros(1, 2, 4, 4), torch.ones(1, 1, 5, 4))
+
+
+@pytest.mark.parametrize(("k", "stride"), [(1, 1), (1, 2), (3, 1), (3, 2), (5, 2), (7, 2)])
+@pytest.mark.parametrize(("h", "w"), [(11, 13), (16, 16)])
+def test_window_sum_equals_a_box_convolution(k, stride, h, w):
+    g = torch.Generator().manual_seed(k + stride)
+    mask = (torch.rand(2, 1, h, w, generator=g) > 0.4).float() * 3.0  # integer counts
+    ref = F.conv2d(mask, torch.ones(1, 1, k, k), stride=stride, padding=k // 2)  # exact sums
+    assert torch.equal(window_sum(mask, k, stride), ref)
+
+
+def test_zero_holes_removes_nan_and_inf_in_holes_only():
+    x = torch.tensor([[1.5, float("nan"), float("inf"), -2.0], [float("-inf"), 3.0, 4.0, 5.0]])
+    known = torch.tensor([[1.0, 0.0, 0.0, 1.0], [0.0, 1.0, 1.0, 0.0]])
+    expect = torch.tensor([[1.5, 0.0, 0.0, -2.0], [0.0, 3.0, 4.0, 0.0]])
+    out = zero_holes(x.view(1, 1, 2, 4), known.view(1, 1, 2, 4)).flatten(0, 2)
+    assert torch.equal(out, expect)
+    y = x.clone().view(1, 1, 2, 4)
+    assert zero_holes(y, known.view(1, 1, 2, 4), inplace=True) is y
+
+
+def test_affine_folds_into_the_partial_convolution():
+    """``affine=(scale, shift)`` is ``scale * pconv(x) + shift`` on known pixels, 0 elsewhere."""
+    g = torch.Generator().manual_seed(5)
+    pc = PartialConv2d(3, 4, 3, stride=2)
+    with torch.no_grad():
+        pc.bias.normal_(generator=g)
+    x = torch.randn(1, 3, 12, 12, generator=g)
+    mask = torch.zeros(1, 1, 12, 12)
+    mask[..., :6, :7] = 1.0
+    scale, shift = torch.rand(4, generator=g) + 0.5, torch.randn(4, generator=g)
+    plain, m = pc(x, mask)
+    folded, m2 = pc(x, mask, affine=(scale, shift))
+    expect = (plain * scale.view(1, -1, 1, 1) + shift.view(1, -1, 1, 1)) * m
+    assert torch.equal(m, m2)
+    assert torch.allclose(folded, expect, atol=1e-5)
+    assert torch.all(folded[..., 5:, 5:] == 0)
+
+
+def test_upsampling_additions():
+    g = torch.Generator().manual_seed(2)
+    x = torch.randn(2, 3, 8, 10, generator=g)
+    phases = torch.randn(2, 12, 4, 5, generator=g)
+    low = torch.randn(2, 3, 4, 5, generator=g)
+    assert torch.equal(add_pixel_shuffled(x, phases), x + F.pixel_shuffle(phases, 2))
+    up = F.interpolate(low, scale_factor=2.0, mode="nearest")
+    assert torch.equal(add_upsampled(x, low), x + up)

@@ -1,5 +1,7 @@
 """Tiny models and inputs for the model tests: small widths, small grids, fixed seeds."""
 
+import dataclasses
+
 import torch
 
 from riskcvar.channels import N_FEATURES, VoxelSpec
@@ -10,10 +12,15 @@ TINY_LINKNET = LinkNetConfig(width_mult=0.0625, refine_channels=4)
 VOXELS = VoxelSpec(z_min=-1.0, z_max=1.0)  # 4 layers, 8 channels: small and quick
 
 
-def tiny(backbone="pconv_unet", head="cvar", support=None):
-    """A tiny model; unbounded outputs unless ``support`` is given (the heads' raw forms)."""
+def tiny(backbone="pconv_unet", head="cvar", support=None, **unet):
+    """A tiny model; unbounded outputs unless ``support`` is given (the heads' raw forms);
+    ``unet`` overrides fields of ``TINY_UNET``."""
     cfg = ModelConfig(
-        backbone, head, support=support, pconv_unet=TINY_UNET, linknet_voxel=TINY_LINKNET
+        backbone,
+        head,
+        support=support,
+        pconv_unet=dataclasses.replace(TINY_UNET, **unet),
+        linknet_voxel=TINY_LINKNET,
     )
     torch.manual_seed(0)
     return build_model(cfg, voxels=VOXELS)

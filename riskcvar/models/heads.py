@@ -51,6 +51,14 @@ class Head(nn.Module):
             )
 
 
+def softplus(x: Tensor) -> Tensor:
+    """``log(1 + exp(x))``; in ONNX as ``relu(x) + log1p(exp(-|x|))`` (the same function, the
+    stable form): onnxruntime's Softplus kernel takes ~5x as long (~1.8 ms at 400 x 400)."""
+    if torch.onnx.is_in_onnx_export():
+        return torch.relu(x) + torch.log1p(torch.exp(-x.abs()))
+    return F.softplus(x)
+
+
 class CVaRHead(Head):
     """VaR and the CVaR excess ``softplus(raw) >= 0`` (CVaR >= VaR by construction)."""
 
@@ -59,7 +67,7 @@ class CVaRHead(Head):
 
     def forward(self, raw: Tensor) -> dict[str, Tensor]:
         self._check(raw)
-        return {"var": raw[:, :1], "cvar_excess": F.softplus(raw[:, 1:])}
+        return {"var": raw[:, :1], "cvar_excess": softplus(raw[:, 1:])}
 
     def var_cvar(self, out: dict[str, Tensor], alpha: Tensor) -> tuple[Tensor, Tensor]:
         return out["var"], out["var"] + out["cvar_excess"]

@@ -39,25 +39,46 @@ class InputNormConfig:
 
 
 class _ChannelTransform(nn.Module):
-    """``log1p(max(x, 0))`` on count channels, ``x * scale`` on the others; (B, C, H, W)."""
+    """``log1p(max(x, 0))`` on count channels, ``x * scale`` on the others; (B, C, H, W).
+
+    Computed run by run of consecutive channels of one kind (slices, no select over all
+    channels): the logarithm only where it is needed, no product where the scale is 1."""
 
     def __init__(self, is_count: list[bool], scale: list[float], what: str) -> None:
         super().__init__()
         self.what = what
-        self.register_buffer("is_count", torch.tensor(is_count).view(1, -1, 1, 1), False)
         self.register_buffer("scale", torch.tensor(scale).view(1, -1, 1, 1), False)
+        #: (first, stop, kind) of every run of consecutive channels of one kind
+        self.runs: list[tuple[int, int, str]] = []
+        for c, (count, s) in enumerate(zip(is_count, scale, strict=True)):
+            kind = "count" if count else ("same" if s == 1.0 else "scaled")
+            if self.runs and self.runs[-1][2] == kind:
+                self.runs[-1] = (self.runs[-1][0], c + 1, kind)
+            else:
+                self.runs.append((c, c + 1, kind))
 
     @property
     def n_channels(self) -> int:
         return self.scale.shape[1]
 
-    def forward(self, x: Tensor) -> Tensor:
+    def parts(self, x: Tensor) -> list[Tensor]:
+        """The transformed channels as consecutive pieces, to concatenate (with more maps)."""
         if x.dim() != 4 or x.shape[1] != self.n_channels:
             raise ValueError(
                 f"{self.what}: expected (B, {self.n_channels}, H, W), got {tuple(x.shape)}"
             )
-        counts = torch.clamp(x, min=0.0).log1p_()
-        return torch.where(self.is_count, counts, x * self.scale.to(x.dtype))
+        parts = []
+        for first, stop, kind in self.runs:
+            part = x[:, first:stop]
+            if kind == "count":
+                part = torch.clamp(part, min=0.0).log1p_()
+            elif kind == "scaled":
+                part = part * self.scale[:, first:stop].to(x.dtype)
+            parts.append(part)
+        return parts
+
+    def forward(self, x: Tensor) -> Tensor:
+        return torch.cat(self.parts(x), dim=1)
 
 
 class FeatureNorm(_ChannelTransform):

@@ -23,11 +23,14 @@ caller then guarantees that the unknown channels of ``x`` are already 0.
 
 from __future__ import annotations
 
+import math
 from contextlib import AbstractContextManager, nullcontext
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+
+from riskcvar.models.layers import conv2d
 
 
 def fp32(like: Tensor) -> AbstractContextManager:
@@ -38,13 +41,52 @@ def fp32(like: Tensor) -> AbstractContextManager:
     return nullcontext()
 
 
+def window_sum(mask: Tensor, kernel_size: int, stride: int = 1) -> Tensor:
+    """``sum(M)`` over every ``kernel_size`` window ('same' zero padding, which counts as
+    unknown), in fp32 whatever the autocast state. Shape (B, 1, H', W') of the convolution's
+    output. A box sum, separable: k shifted (strided) row slices, then k column slices; for
+    0/1 or integer count masks every sum is exact (and ~8x faster in eager PyTorch than
+    ``avg_pool2d`` at 400 x 400)."""
+    with fp32(mask):
+        m = mask.float()
+        if kernel_size == 1:
+            return m[..., ::stride, ::stride]
+        r = kernel_size // 2
+        h_out, w_out = (m.shape[-2] - 1) // stride + 1, (m.shape[-1] - 1) // stride + 1
+        p = F.pad(m, (r, r, r, r))
+        span = (h_out - 1) * stride + 1
+        rows = p[..., 0:span:stride, :]
+        for i in range(1, kernel_size):
+            rows = rows + p[..., i : i + span : stride, :]
+        span = (w_out - 1) * stride + 1
+        total = rows[..., 0:span:stride]
+        for j in range(1, kernel_size):
+            total = total + rows[..., j : j + span : stride]
+        return total
+
+
 def window_coverage(mask: Tensor, kernel_size: int, stride: int = 1) -> Tensor:
     """``sum(M) / sum(1)`` over every ``kernel_size`` window (zero padding counts as unknown),
     in fp32 whatever the autocast state. Shape (B, 1, H', W') of the convolution's output."""
-    with fp32(mask):
-        return F.avg_pool2d(
-            mask.float(), kernel_size, stride, padding=kernel_size // 2, count_include_pad=True
-        )
+    return window_sum(mask, kernel_size, stride) / kernel_size**2
+
+
+def zero_holes(x: Tensor, known: Tensor, inplace: bool = False) -> Tensor:
+    """``x`` where the 0/1 map ``known`` is 1, else 0 -- also where a hole holds NaN or inf;
+    ``inplace`` overwrites ``x`` (a tensor of the caller's own, saving a 400 x 400 pass).
+
+    A product and a NaN replacement: ``torch.where`` on a broadcast boolean mask is ~8x slower
+    (eager and onnxruntime alike: ~4 ms for 11 channels at 400 x 400 on one core). A NaN in a
+    known cell reads as 0 (infinities there stay)."""
+    y = x.mul_(known.to(x.dtype)) if inplace else x * known.to(x.dtype)
+    if torch.onnx.is_in_onnx_export():  # ONNX has no nan_to_num; IsNaN + Where is its form
+        return torch.where(torch.isnan(y), torch.zeros((), dtype=y.dtype), y)
+    return torch.nan_to_num_(y, nan=0.0, posinf=math.inf, neginf=-math.inf)
+
+
+#: ``(scale, shift)`` per output channel: an affine map folded into a partial convolution
+#: (batch norm in eval mode), applied to the known pixels of its output.
+Affine = tuple[Tensor, Tensor]
 
 
 class PartialConv2d(nn.Module):
@@ -80,27 +122,53 @@ class PartialConv2d(nn.Module):
     def weight(self) -> Tensor:
         return self.conv.weight
 
-    def forward(self, x: Tensor, mask: Tensor, x_is_masked: bool = False) -> tuple[Tensor, Tensor]:
+    def folded(self, affine: Affine | None = None) -> tuple[Tensor, Tensor | None]:
+        """Weight and bias of ``scale * pconv(x) + shift``: the scale goes into the weight (it
+        commutes with the renormalisation), ``bias * scale + shift`` is the new bias."""
+        weight, bias = self.conv.weight, self.bias
+        if affine is None:
+            return weight, bias
+        scale, shift = affine
+        weight = weight * scale.to(weight.dtype).view(-1, 1, 1, 1)
+        return weight, shift if bias is None else bias * scale + shift
+
+    def forward(
+        self, x: Tensor, mask: Tensor, x_is_masked: bool = False, affine: Affine | None = None
+    ) -> tuple[Tensor, Tensor]:
         """``x_is_masked=True`` promises that ``x`` is already 0 wherever ``mask`` is 0 and
-        skips one pass over ``x`` (the U-Net uses it for inputs it has zeroed itself)."""
+        skips one pass over ``x`` (the U-Net uses it for inputs it has zeroed itself).
+        ``affine`` gives ``scale * x' + shift`` on the known pixels (0 elsewhere)."""
         _check_mask(x, mask)
         if not x_is_masked:
-            x = torch.where(mask > 0, x, torch.zeros((), dtype=x.dtype, device=x.device))
-        return self.renormalise(self.conv(x), mask)
+            with fp32(mask):
+                x = zero_holes(x, (mask > 0).float())
+        weight, bias = self.folded(affine)
+        if self.stride == 1:
+            out = conv2d(x, weight)
+        else:
+            out = F.conv2d(x, weight, None, self.stride, self.kernel_size // 2)
+        return self.renormalise(out, mask, bias=bias)
 
-    def renormalise(self, out: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
+    def renormalise(
+        self, out: Tensor, mask: Tensor, full: float = 1.0, bias: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
         """``W^T (X * M)`` (``out``) -> ``out * sum(1) / sum(M) + b`` where the window holds a
-        known pixel, else 0; and the new mask."""
-        coverage = window_coverage(mask, self.kernel_size, self.stride)
-        known = coverage > 0
+        known pixel, else 0; and the new mask. ``full`` is the value of ``mask`` at a fully
+        known pixel (1, or a channel count); ``bias`` replaces the layer's own (``folded``).
+
+        ``out`` is 0 in windows without a known pixel (its input is 0 in its holes), so the
+        products by ``ratio`` (0 there) and by the new mask keep it 0 without a select."""
+        bias = self.bias if bias is None else bias
+        total = window_sum(mask, self.kernel_size, self.stride)
         with fp32(mask):
-            # sum(1)/sum(M) = 1/coverage where the window holds a known pixel; at most k*k.
-            ratio = torch.where(known, 1.0 / coverage.clamp(min=1e-12), torch.zeros_like(coverage))
+            known = (total > 0).float()
+            # sum(1)/sum(M) = k*k full / total where the window holds a known pixel; at most
+            # k*k full / min(mask > 0), which fits every float type.
+            ratio = known * (self.kernel_size**2 * full) / total.clamp(min=1e-12)
         out = out * ratio.to(out.dtype)
-        if self.bias is not None:
-            out = out + self.bias.to(out.dtype).view(1, -1, 1, 1)
-        out = torch.where(known, out, torch.zeros((), dtype=out.dtype, device=out.device))
-        return out, known.float()
+        if bias is not None:
+            out = torch.addcmul(out, bias.to(out.dtype).view(1, -1, 1, 1), known.to(out.dtype))
+        return out, known
 
     def extra_repr(self) -> str:
         return (
@@ -160,16 +228,22 @@ class UpConcatPartialConv2d(PartialConv2d):
         self.deep_channels, self.skip_channels = deep_channels, skip_channels
         self.register_buffer("fold", _fold_matrix(kernel_size), persistent=False)
 
-    def phase_weight(self) -> Tensor:
-        """The low-resolution weight (4 C_out, C_up, K, K), in pixel-shuffle channel order."""
-        w = self.conv.weight[:, : self.deep_channels]
+    def phase_weight(self, weight: Tensor | None = None) -> Tensor:
+        """The low-resolution weight (4 C_out, C_up, K, K), in pixel-shuffle channel order, of
+        ``weight`` (default: the layer's)."""
+        w = (self.conv.weight if weight is None else weight)[:, : self.deep_channels]
         f = self.fold.to(w.dtype)
         w = torch.einsum("ayt,bxs,octs->oabcyx", f, f, w)
         k_low = f.shape[1]
         return w.reshape(4 * self.out_channels, self.deep_channels, k_low, k_low)
 
     def forward(  # type: ignore[override]
-        self, deep: Tensor, deep_mask: Tensor, skip: Tensor, skip_mask: Tensor
+        self,
+        deep: Tensor,
+        deep_mask: Tensor,
+        skip: Tensor,
+        skip_mask: Tensor,
+        affine: Affine | None = None,
     ) -> tuple[Tensor, Tensor]:
         _check_mask(deep, deep_mask)
         _check_mask(skip, skip_mask)
@@ -178,12 +252,33 @@ class UpConcatPartialConv2d(PartialConv2d):
                 f"skip {tuple(skip.shape)} must be twice the size of deep {tuple(deep.shape)}"
             )
         with fp32(deep_mask):
+            # known channels per pixel of the concatenation: integer counts, exact box sums
             up_mask = F.interpolate(deep_mask.float(), scale_factor=2.0, mode="nearest")
-            share = (self.deep_channels * up_mask + self.skip_channels * skip_mask.float()) / (
-                self.deep_channels + self.skip_channels
-            )
-        w = self.phase_weight()
-        up = F.pixel_shuffle(F.conv2d(deep, w, padding=w.shape[-1] // 2), 2)
-        w_skip = self.conv.weight[:, self.deep_channels :]
-        out = up + F.conv2d(skip, w_skip, padding=self.kernel_size // 2).to(up.dtype)
-        return self.renormalise(out, share)
+            count = self.deep_channels * up_mask + self.skip_channels * skip_mask.float()
+        weight, bias = self.folded(affine)
+        out = conv2d(skip, weight[:, self.deep_channels :])
+        if self.kernel_size == 1:  # the four phases are one: a 1x1 convolution, upsampled
+            out = add_upsampled(out, conv2d(deep, weight[:, : self.deep_channels]))
+        else:
+            w = self.phase_weight(weight)
+            out = add_pixel_shuffled(out, F.conv2d(deep, w, padding=w.shape[-1] // 2))
+        return self.renormalise(out, count, self.deep_channels + self.skip_channels, bias)
+
+
+def add_upsampled(x: Tensor, low: Tensor) -> Tensor:
+    """``x + up2(low)`` (nearest; x (B, C, 2h, 2w), low (B, C, h, w)) in one pass: ``low`` is
+    read through a broadcast view."""
+    b, c, h, w = low.shape
+    up = low.reshape(b, c, h, 1, w, 1).to(x.dtype)
+    return (x.reshape(b, c, h, 2, w, 2) + up).reshape(x.shape)
+
+
+def add_pixel_shuffled(x: Tensor, phases: Tensor) -> Tensor:
+    """``x + pixel_shuffle(phases, 2)`` (x (B, C, 2h, 2w), phases (B, 4C, h, w)); in eager
+    PyTorch in one pass: the shuffle is a permuted view of ``phases`` read by the addition."""
+    if torch.onnx.is_in_onnx_export():  # onnxruntime's DepthToSpace beats its 6-D Transpose
+        return x + F.pixel_shuffle(phases, 2).to(x.dtype)
+    b, c, h2, w2 = x.shape
+    h, w = h2 // 2, w2 // 2
+    shuffled = phases.reshape(b, c, 2, 2, h, w).permute(0, 1, 4, 2, 5, 3)
+    return (x.reshape(b, c, h, 2, w, 2) + shuffled.to(x.dtype)).reshape(b, c, h2, w2)

@@ -26,7 +26,7 @@ from torch import Tensor, nn
 from riskcvar.channels import N_FEATURES
 from riskcvar.models.init import xavier_init
 from riskcvar.models.inputs import FeatureNorm, InputNormConfig
-from riskcvar.models.partialconv import PartialConv2d, UpConcatPartialConv2d
+from riskcvar.models.partialconv import PartialConv2d, UpConcatPartialConv2d, zero_holes
 
 
 @dataclass
@@ -67,7 +67,11 @@ def _extend(values: list[int], n: int) -> list[int]:
 
 class _PConvBlock(nn.Module):
     """Partial convolution, then (optional) batch norm and activation; the output stays 0
-    wherever the new mask is 0 (batch norm's shift would otherwise leak into the holes)."""
+    wherever the new mask is 0 (batch norm's shift would otherwise leak into the holes).
+
+    In eval mode batch norm is an affine map per channel and is folded into the partial
+    convolution (``PartialConv2d.folded``): its output is then already 0 in the holes, and the
+    activations (ReLU, LeakyReLU) keep 0 at 0, so no pass of its own is left."""
 
     def __init__(
         self,
@@ -81,15 +85,30 @@ class _PConvBlock(nn.Module):
         self.act = activation
 
     def forward(self, *inputs: Tensor | bool) -> tuple[Tensor, Tensor]:
-        h, mask = self.pconv(*inputs)
-        if self.bn is not None:
-            h = self.bn(h)
-            if self.act is not None:
-                h = self.act(h)
-            h = torch.where(mask > 0, h, torch.zeros((), dtype=h.dtype, device=h.device))
-        elif self.act is not None:
+        bn = self.bn
+        if bn is not None and not bn.training and bn.running_var is not None:
+            h, mask = self.pconv(*inputs, affine=_bn_affine(bn))
+        else:
+            h, mask = self.pconv(*inputs)
+            if bn is not None:
+                h = bn(h)
+                if self.act is not None:
+                    h = self.act(h)
+                return h * mask.to(h.dtype), mask
+        if self.act is not None:
             h = self.act(h)  # ReLU / LeakyReLU keep the zeros of the holes
         return h, mask
+
+
+def _bn_affine(bn: nn.BatchNorm2d) -> tuple[Tensor, Tensor]:
+    """Eval-mode batch norm as ``(scale, shift)``: ``bn(x) = scale * x + shift`` per channel."""
+    scale = torch.rsqrt(bn.running_var + bn.eps)
+    if bn.weight is not None:
+        scale = scale * bn.weight
+    shift = -bn.running_mean * scale
+    if bn.bias is not None:
+        shift = shift + bn.bias
+    return scale, shift
 
 
 class PConvUNet(nn.Module):
@@ -151,12 +170,11 @@ class PConvUNet(nn.Module):
         h_in, w_in = features.shape[-2:]
         multiple = 2**self.cfg.depth
         pad = (0, (-w_in) % multiple, 0, (-h_in) % multiple)
-        known_b = mask > 0.5
-        known = known_b.to(features.dtype)
+        known = (mask > 0.5).to(features.dtype)
         # zero the holes (and the padding) once, NaN included; every partial convolution below
         # is told so
-        x = torch.cat([self.norm(features), alpha.to(features.dtype)], dim=1)
-        x = torch.where(known_b, x, torch.zeros((), dtype=x.dtype, device=x.device))
+        x = torch.cat([*self.norm.parts(features), alpha.to(features.dtype)], dim=1)
+        x = zero_holes(x, known, inplace=True)  # the concatenation is ours
         if any(pad):
             x, known = F.pad(x, pad), F.pad(known, pad)
 
