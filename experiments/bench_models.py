@@ -30,7 +30,8 @@ from tabulate import tabulate
 from torch.utils.flop_counter import FlopCounterMode
 from tqdm import tqdm
 
-from riskcvar.config import to_dataclass
+from riskcvar.config import compose_yaml, to_dataclass
+from riskcvar.deploy.runtime import keep_freed_memory
 from riskcvar.grid import GridSpec
 from riskcvar.losses import CVaRLoss
 from riskcvar.models import ModelConfig, build_model, n_parameters
@@ -48,9 +49,7 @@ def model_config(backbone: str) -> ModelConfig:
     """The default config of ``backbone``: conf/model/<backbone>.yaml when present."""
     path = Path(__file__).resolve().parents[1] / "conf" / "model" / f"{backbone}.yaml"
     if path.is_file():
-        from omegaconf import OmegaConf
-
-        return to_dataclass(ModelConfig, OmegaConf.load(path))
+        return to_dataclass(ModelConfig, compose_yaml(path))
     return ModelConfig(backbone=backbone)
 
 
@@ -165,7 +164,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--no-onnx", action="store_true", help="skip onnxruntime")
     args = p.parse_args(argv)
 
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    kept = keep_freed_memory()  # as the deployment's repeated inference runs (see its docs)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, malloc keeps freed "
+          f"memory: {kept}")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         timed, flops, params = stages(args, Path(tmp))
         times = time_round_robin(timed, args.repeats)

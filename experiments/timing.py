@@ -27,6 +27,8 @@ every sample).
 Idle OpenMP threads sleep instead of spinning (``OMP_WAIT_POLICY=PASSIVE``, set before torch
 loads; ``onnx_session`` does the same for onnxruntime): on a machine shared with other jobs,
 threads spinning while they wait for a descheduled one made the eager forward pass ~15x slower.
+glibc's malloc keeps freed memory for reuse (``riskcvar.deploy.runtime.keep_freed_memory``):
+otherwise every eager forward pass page-faults its large maps in afresh.
 """
 
 from __future__ import annotations
@@ -43,17 +45,17 @@ from pathlib import Path
 import numpy as np
 import torch
 from hydra import compose, initialize_config_dir
-from omegaconf import OmegaConf
 from tabulate import tabulate
 from torch.utils.flop_counter import FlopCounterMode
 from tqdm import tqdm
 
-from riskcvar.config import to_dataclass
+from riskcvar.config import compose_yaml, to_dataclass
 from riskcvar.cost import CostConfig, costmap, with_kitti_sensor
 from riskcvar.data.generate import Task, WorldContext, data_config, sample_rng, sample_time
 from riskcvar.data.sample import cloud_of
 from riskcvar.deploy.costmap import POSE_SIGMA, alpha_image
 from riskcvar.deploy.predictor import load_checkpoint
+from riskcvar.deploy.runtime import keep_freed_memory
 from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.models import CostmapNet, ModelConfig, build_model, n_parameters
 from riskcvar.models.export import export_onnx, onnx_session, run_onnx
@@ -112,7 +114,7 @@ def network(checkpoint: Path | None, model: str) -> tuple[CostmapNet, str]:
             raise ValueError(f"{checkpoint}: a voxel model; the table times the U-Net")
         return ckpt.net, f"{checkpoint} ({ckpt.model.backbone}, {ckpt.model.head} head)"
     path = Path(model) if model.endswith(".yaml") else ROOT / "conf" / "model" / f"{model}.yaml"
-    cfg = to_dataclass(ModelConfig, OmegaConf.load(path))
+    cfg = to_dataclass(ModelConfig, compose_yaml(path))
     if cfg.backbone != "pconv_unet":
         raise ValueError(f"{path}: the table times the PartialConv U-Net on BEV features")
     torch.manual_seed(0)
@@ -188,7 +190,7 @@ def report(times: dict[str, list[float]], info: dict, n: int) -> dict[str, float
     print(f"\nmachine: {platform.processor() or platform.machine()}, "
           f"{len(os.sched_getaffinity(0))} cores shared with other jobs (load average "
           f"{os.getloadavg()[0]:.1f}), torch {torch.__version__}, {torch.get_num_threads()} "
-          f"threads")  # fmt: skip
+          f"threads, malloc {info.get('malloc', 'as it is')}")  # fmt: skip
     print(f"grid {g.size} x {g.size} at {g.resolution} m; N = {n} samples cycling through "
           f"{len(info['inputs'])} clouds ({', '.join(info['inputs'])}), {info['points']:,} "
           "points on average")  # fmt: skip
@@ -228,7 +230,9 @@ def main(argv: list[str] | None = None) -> int:
         p.error("need --n >= 2 and --clouds >= 1")
     if args.threads:
         torch.set_num_threads(args.threads)
+    info_malloc = "keeps freed memory" if keep_freed_memory() else "as it is (not glibc)"
     times, info = measure(args)
+    info["malloc"] = info_malloc
     report(times, info, args.n)
     return 0
 

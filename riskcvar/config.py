@@ -8,6 +8,7 @@ node onto the dataclass defaults, so unknown keys and wrong types fail loudly, a
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import Any, TypeVar
 
 from omegaconf import DictConfig, OmegaConf
@@ -44,3 +45,16 @@ def _writable(node: DictConfig) -> None:
 def to_dict(obj: Any) -> dict[str, Any]:
     """Plain-dict form of a config dataclass (for saving with a dataset or a checkpoint)."""
     return OmegaConf.to_container(OmegaConf.structured(obj), resolve=True)
+
+
+def compose_yaml(path: str | Path) -> DictConfig:
+    """The config of one YAML file of a Hydra group (``conf/model/pconv_unet_paper.yaml``), its
+    ``defaults`` list resolved within the file's directory -- what ``OmegaConf.load`` alone
+    does not do (it keeps ``defaults`` as a key)."""
+    from hydra import compose, initialize_config_dir
+
+    path = Path(path).resolve()
+    if not path.is_file():
+        raise FileNotFoundError(f"no config file {path}")
+    with initialize_config_dir(config_dir=str(path.parent), version_base=None):
+        return compose(config_name=path.stem)

@@ -267,7 +267,10 @@ class UpConcatPartialConv2d(PartialConv2d):
 
 def add_upsampled(x: Tensor, low: Tensor) -> Tensor:
     """``x + up2(low)`` (nearest; x (B, C, 2h, 2w), low (B, C, h, w)) in one pass: ``low`` is
-    read through a broadcast view."""
+    read through a broadcast view (in ONNX a Resize: onnxruntime's broadcasting 6-D Add is
+    ~10x slower)."""
+    if torch.onnx.is_in_onnx_export():
+        return x + F.interpolate(low, scale_factor=2.0, mode="nearest").to(x.dtype)
     b, c, h, w = low.shape
     up = low.reshape(b, c, h, 1, w, 1).to(x.dtype)
     return (x.reshape(b, c, h, 2, w, 2) + up).reshape(x.shape)
