@@ -106,11 +106,12 @@ def test_no_nan_under_autocast(dtype):
 
 
 @pytest.mark.parametrize("k", [1, 3, 5, 7])
-def test_up_concat_equals_partial_conv_of_concatenation(k):
+@pytest.mark.parametrize("c_out", [4, 9])  # phase convolution + shuffle | transposed convolution
+def test_up_concat_equals_partial_conv_of_concatenation(k, c_out):
     """The fused layer equals Liu et al.'s formula on cat(up2(deep), skip) with the
     concatenation's multi-channel mask."""
     g = torch.Generator().manual_seed(k)
-    layer = UpConcatPartialConv2d(3, 2, 4, k)
+    layer = UpConcatPartialConv2d(3, 2, c_out, k)
     with torch.no_grad():
         layer.weight.normal_(generator=g)
         layer.bias.normal_(generator=g)

@@ -30,7 +30,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from riskcvar.models.layers import conv2d
+from riskcvar.models.layers import FEW_OUTPUTS, conv2d
 
 
 def fp32(like: Tensor) -> AbstractContextManager:
@@ -199,17 +199,34 @@ def _fold_matrix(kernel_size: int) -> Tensor:
     return fold
 
 
+def _transposed_matrix(kernel_size: int) -> Tensor:
+    """(k + 1, k) 0/1 matrix: which taps ``t`` of a ``k``-tap kernel (radius r) after nearest 2x
+    upsampling fall on tap ``u`` of the equivalent stride-2 transposed convolution (padding
+    r): full-resolution row ``Y = 2i - r + u`` reads ``up(d)[Y + t - r]``, low-resolution row
+    ``i`` exactly when ``t`` is ``2r - u`` or ``2r - u + 1``."""
+    r = kernel_size // 2
+    m = torch.zeros(kernel_size + 1, kernel_size)
+    for u in range(kernel_size + 1):
+        for t in (2 * r - u, 2 * r - u + 1):
+            if 0 <= t < kernel_size:
+                m[u, t] = 1.0
+    return m
+
+
 class UpConcatPartialConv2d(PartialConv2d):
     """``PartialConv2d(cat(up2(deep), skip))`` (stride 1, nearest 2x upsampling), computed
     without forming the upsampled map or the concatenation.
 
-    A ``k``-tap convolution of a nearest-upsampled map equals, in each of the four output
-    phases, a small convolution of the low-resolution map whose taps are sums of the full
-    kernel's; all four phases are one low-resolution convolution with 4x the output channels,
-    then a pixel shuffle. The parameters are the plain layer's (one weight over the
-    concatenated channels), so the model is the U-Net of Liu et al.; only the arithmetic is
-    arranged so that no full-resolution tensor with ``C_up + C_skip`` channels exists (on two
-    CPU cores that saved ~12 ms of the 400 x 400 forward pass).
+    A ``k``-tap convolution of a nearest-upsampled map is a stride-2 transposed convolution
+    of the low-resolution map with ``k + 1`` taps that are sums of the full kernel's
+    (``transposed_weight``; (k + 1)^2 instead of 4 k^2 multiply-adds per low-resolution pixel).
+    Equivalently, in each of the four output phases it is a small convolution of the
+    low-resolution map: all four phases are one low-resolution convolution with 4x the output
+    channels, then a pixel shuffle (``phase_weight``), which oneDNN runs faster for few output
+    channels. The parameters are the plain layer's (one weight over the concatenated
+    channels), so the model is the U-Net of Liu et al.; only the arithmetic is arranged so
+    that no full-resolution tensor with ``C_up + C_skip`` channels exists (on two CPU cores
+    that saved ~12 ms of the 400 x 400 forward pass).
 
     ``forward(deep, deep_mask, skip, skip_mask)``: ``deep`` (B, C_up, h, w), ``skip``
     (B, C_skip, 2h, 2w), each 0 wherever its mask is 0 (the caller guarantees it). The mask of
@@ -227,6 +244,14 @@ class UpConcatPartialConv2d(PartialConv2d):
         super().__init__(deep_channels + skip_channels, out_channels, kernel_size, 1, bias)
         self.deep_channels, self.skip_channels = deep_channels, skip_channels
         self.register_buffer("fold", _fold_matrix(kernel_size), persistent=False)
+        self.register_buffer("taps_t", _transposed_matrix(kernel_size), persistent=False)
+
+    def transposed_weight(self, weight: Tensor | None = None) -> Tensor:
+        """The stride-2 transposed convolution's weight (C_up, C_out, k + 1, k + 1), padding
+        ``k // 2``, of ``weight`` (default: the layer's)."""
+        w = (self.conv.weight if weight is None else weight)[:, : self.deep_channels]
+        m = self.taps_t.to(w.dtype)
+        return torch.einsum("ut,vs,octs->couv", m, m, w)
 
     def phase_weight(self, weight: Tensor | None = None) -> Tensor:
         """The low-resolution weight (4 C_out, C_up, K, K), in pixel-shuffle channel order, of
@@ -257,7 +282,11 @@ class UpConcatPartialConv2d(PartialConv2d):
             count = self.deep_channels * up_mask + self.skip_channels * skip_mask.float()
         weight, bias = self.folded(affine)
         out = conv2d(skip, weight[:, self.deep_channels :])
-        if self.kernel_size == 1:  # the four phases are one: a 1x1 convolution, upsampled
+        if self.out_channels >= FEW_OUTPUTS or torch.onnx.is_in_onnx_export():
+            up = F.conv_transpose2d(deep, self.transposed_weight(weight), stride=2,
+                                    padding=self.kernel_size // 2)  # fmt: skip
+            out = out + up.to(out.dtype)
+        elif self.kernel_size == 1:  # the four phases are one: a 1x1 convolution, upsampled
             out = add_upsampled(out, conv2d(deep, weight[:, : self.deep_channels]))
         else:
             w = self.phase_weight(weight)
@@ -266,14 +295,8 @@ class UpConcatPartialConv2d(PartialConv2d):
 
 
 def add_upsampled(x: Tensor, low: Tensor) -> Tensor:
-    """``x + up2(low)`` (nearest; x (B, C, 2h, 2w), low (B, C, h, w)) in one pass: ``low`` is
-    read through a broadcast view (in ONNX a Resize: onnxruntime's broadcasting 6-D Add is
-    ~10x slower)."""
-    if torch.onnx.is_in_onnx_export():
-        return x + F.interpolate(low, scale_factor=2.0, mode="nearest").to(x.dtype)
-    b, c, h, w = low.shape
-    up = low.reshape(b, c, h, 1, w, 1).to(x.dtype)
-    return (x.reshape(b, c, h, 2, w, 2) + up).reshape(x.shape)
+    """``x + up2(low)`` (nearest; x (B, C, 2h, 2w), low (B, C, h, w))."""
+    return x + F.interpolate(low, scale_factor=2.0, mode="nearest").to(x.dtype)
 
 
 def add_pixel_shuffled(x: Tensor, phases: Tensor) -> Tensor:
