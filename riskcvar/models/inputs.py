@@ -63,10 +63,7 @@ class _ChannelTransform(nn.Module):
 
     def parts(self, x: Tensor) -> list[Tensor]:
         """The transformed channels as consecutive pieces, to concatenate (with more maps)."""
-        if x.dim() != 4 or x.shape[1] != self.n_channels:
-            raise ValueError(
-                f"{self.what}: expected (B, {self.n_channels}, H, W), got {tuple(x.shape)}"
-            )
+        self.check(x)
         parts = []
         for first, stop, kind in self.runs:
             part = x[:, first:stop]
@@ -79,6 +76,24 @@ class _ChannelTransform(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         return torch.cat(self.parts(x), dim=1)
+
+    def apply_(self, x: Tensor) -> Tensor:
+        """The transform in place on ``x`` (B, C, H, W), a tensor of the caller's own (eager
+        only: in ONNX, writes into channel slices become scatters)."""
+        self.check(x)
+        for first, stop, kind in self.runs:
+            if kind == "count":
+                x[:, first:stop].clamp_(min=0.0).log1p_()
+            elif kind == "scaled":
+                x[:, first:stop].mul_(self.scale[:, first:stop].to(x.dtype))
+        return x
+
+    def check(self, x: Tensor) -> None:
+        """A ValueError unless ``x`` is (B, n_channels, H, W)."""
+        if x.dim() != 4 or x.shape[1] != self.n_channels:
+            raise ValueError(
+                f"{self.what}: expected (B, {self.n_channels}, H, W), got {tuple(x.shape)}"
+            )
 
 
 class FeatureNorm(_ChannelTransform):

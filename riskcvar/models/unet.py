@@ -167,14 +167,19 @@ class PConvUNet(nn.Module):
             )
         if alpha.shape != mask.shape:
             raise ValueError(f"pconv_unet: alpha {tuple(alpha.shape)} must match the mask's shape")
+        self.norm.check(features)
         h_in, w_in = features.shape[-2:]
         multiple = 2**self.cfg.depth
         pad = (0, (-w_in) % multiple, 0, (-h_in) % multiple)
         known = (mask > 0.5).to(features.dtype)
         # zero the holes (and the padding) once, NaN included; every partial convolution below
-        # is told so
-        x = torch.cat([*self.norm.parts(features), alpha.to(features.dtype)], dim=1)
-        x = zero_holes(x, known, inplace=True)  # the concatenation is ours
+        # is told so. The transform keeps 0 at 0, so it may come after the zeroing.
+        alpha = alpha.to(features.dtype)
+        if torch.onnx.is_in_onnx_export():
+            x = zero_holes(torch.cat([*self.norm.parts(features), alpha], dim=1), known)
+        else:  # one 400 x 400 buffer, transformed in place (its channel slices are views)
+            x = zero_holes(torch.cat([features, alpha], dim=1), known, inplace=True)
+            self.norm.apply_(x[:, : self.norm.n_channels])
         if any(pad):
             x, known = F.pad(x, pad), F.pad(known, pad)
 
