@@ -81,11 +81,11 @@ def reference_unet(net, features, mask, alpha):
 
 
 @pytest.mark.parametrize("train", [False, True])
-@pytest.mark.parametrize("final_kernel", [1, 3])
-def test_unet_equals_the_plain_formulation(train, final_kernel):
+@pytest.mark.parametrize("sizes", [{}, {"final_kernel": 1}, {"decoder_kernels": [1, 3]}])
+def test_unet_equals_the_plain_formulation(train, sizes):
     """Fused upsample-concat layers, fractional masks, zeroed holes and (eval) batch norm
     folded into the convolutions change nothing."""
-    net = tiny(final_kernel=final_kernel).backbone.train(train)
+    net = tiny(**sizes).backbone.train(train)
     g = torch.Generator().manual_seed(3)
     for mod in net.modules():  # non-trivial batch norms: their shift must not leak into holes
         if isinstance(mod, torch.nn.BatchNorm2d):
@@ -213,6 +213,18 @@ def test_feature_and_voxel_norm_known_values():
     z = VoxelNorm(VOXELS, InputNormConfig(intensity_scale=255.0))(v).flatten()
     assert torch.allclose(z[: VOXELS.n_layers], torch.ones(VOXELS.n_layers))
     assert torch.allclose(z[VOXELS.n_layers :], torch.full((VOXELS.n_layers,), math.log(256.0)))
+
+
+def test_decoder_kernels_per_level():
+    cfg = PConvUNetConfig(depth=4, widths=[4], kernels=[3], final_kernel=1, decoder_kernels=[1, 3])
+    assert cfg.decoder_level_kernels() == [1, 1, 3, 3]
+    net = tiny(depth=4, widths=[4], kernels=[3], final_kernel=1, decoder_kernels=[1, 3]).backbone
+    assert [b.pconv.kernel_size for b in net.decoder] == [3, 3, 1, 1]  # deepest first
+    assert PConvUNetConfig(
+        depth=3, decoder_kernel=5, widths=[4], kernels=[3]
+    ).decoder_level_kernels() == [3, 5, 5]
+    with pytest.raises(ValueError, match="decoder_kernels"):
+        PConvUNetConfig(depth=2, widths=[4], kernels=[3], decoder_kernels=[1, 3])
 
 
 def test_configs_build_with_the_documented_sizes():

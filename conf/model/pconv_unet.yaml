@@ -12,5 +12,6 @@ pconv_unet:
   widths: [16, 32, 64, 96, 128]   # encoder widths per level (a shorter list repeats its last)
   kernels: [7, 5, 5, 3]       # encoder kernels per level (the paper's 7, 5, 5, 3, 3, ...)
   decoder_kernel: 3
+  decoder_kernels: null       # per level, half resolution first (null: decoder_kernel on all)
   final_kernel: 3
   batch_norm: true

@@ -42,6 +42,10 @@ class PConvUNetConfig:
     #: kernel of the last, full-resolution decoder layer (the most expensive per channel).
     final_kernel: int = 3
     batch_norm: bool = True
+    #: per-level decoder kernels, level 1 (half resolution) first, a shorter list repeating its
+    #: last value -- e.g. ``[1, 3]``: a 1x1 decoder at half resolution, where a 3x3 one costs
+    #: the most, 3x3 below it. ``null``: ``decoder_kernel`` on every level.
+    decoder_kernels: list[int] | None = None
 
     def __post_init__(self) -> None:
         if self.depth < 1:
@@ -52,12 +56,24 @@ class PConvUNetConfig:
                 raise ValueError(
                     f"pconv_unet: {name} needs 1..depth={self.depth} positive values, got {values}"
                 )
+        if self.decoder_kernels is not None:
+            values = list(self.decoder_kernels)
+            if not values or len(values) > max(self.depth - 1, 1) or min(values) < 1:
+                raise ValueError(
+                    f"pconv_unet: decoder_kernels needs 1..depth-1={self.depth - 1} positive "
+                    f"values (or null), got {values}"
+                )
 
     def level_widths(self) -> list[int]:
         return _extend(self.widths, self.depth)
 
     def level_kernels(self) -> list[int]:
         return _extend(self.kernels, self.depth)
+
+    def decoder_level_kernels(self) -> list[int]:
+        """Kernel of the decoder at each level 0..depth-1 (level 0: ``final_kernel``)."""
+        inner = self.decoder_kernels or [self.decoder_kernel]
+        return [self.final_kernel, *_extend(inner, self.depth - 1)[: self.depth - 1]]
 
 
 def _extend(values: list[int], n: int) -> list[int]:
@@ -141,12 +157,12 @@ class PConvUNet(nn.Module):
             )
             for i in range(cfg.depth)
         )
-        decoder = []
+        decoder, decoder_kernels = [], cfg.decoder_level_kernels()
         for i in reversed(range(cfg.depth)):  # level i: up(deep) + skip chans[i] -> chans[i]
             last = i == 0
             deep = chans[i + 1]
             out = out_channels if last else chans[i]
-            k = cfg.final_kernel if last else cfg.decoder_kernel
+            k = decoder_kernels[i]
             decoder.append(
                 _PConvBlock(
                     UpConcatPartialConv2d(deep, chans[i], out, k),
