@@ -35,24 +35,28 @@ from riskcvar.models.export import example_inputs, export_onnx, onnx_session, ru
 
 MODEL_CONF = Path(__file__).resolve().parents[1] / "conf" / "model"
 SIZE = 400
-#: Cheap configurations worth a look, as overrides of conf/model/pconv_unet.yaml's section.
-SWEEP: dict[str, list[str]] = {
-    "d4 w8 k5,3 f3": ["depth=4", "widths=[8,16,32,64]", "kernels=[5,3]"],
-    "d4 w8 k5,3 f1": ["depth=4", "widths=[8,16,32,64]", "kernels=[5,3]", "final_kernel=1"],
-    "d4 w8 k3 f1": ["depth=4", "widths=[8,16,32,64]", "kernels=[3]", "final_kernel=1"],
-    "d4 w8,16,32,32 k5,3 f1": ["depth=4", "widths=[8,16,32,32]", "kernels=[5,3]", "final_kernel=1"],
-    "d4 w8,16,16,32 k3 f1": ["depth=4", "widths=[8,16,16,32]", "kernels=[3]", "final_kernel=1"],
-    "d4 w16 k5,3 f1": ["depth=4", "widths=[16,32,64,64]", "kernels=[5,3]", "final_kernel=1"],
-    "d5 w8 k5,3 f1": ["depth=5", "widths=[8,16,32,64,64]", "kernels=[5,3]", "final_kernel=1"],
-    "d3 w8 k5,3 f1": ["depth=3", "widths=[8,16,32]", "kernels=[5,3]", "final_kernel=1"],
+#: Cheap configurations worth a look: overrides of conf/model/pconv_unet.yaml's section.
+SWEEP: dict[str, str] = {
+    "d4 w8-64 k5,3 f3": "depth=4 widths=[8,16,32,64] kernels=[5,3]",
+    "d4 w8-64 k5,3 f1": "depth=4 widths=[8,16,32,64] kernels=[5,3] final_kernel=1",
+    "d4 w8-64 k3 f1": "depth=4 widths=[8,16,32,64] kernels=[3] final_kernel=1",
+    "d4 w8-32 k3 f1": "depth=4 widths=[8,16,16,32] kernels=[3] final_kernel=1",
+    "d4 w8-32 k3 d1,3 f1": "depth=4 widths=[8,16,16,32] kernels=[3] final_kernel=1 "
+    "decoder_kernels=[1,3]",
+    "d4 w8-32 k3 d1 f1": "depth=4 widths=[8,16,16,32] kernels=[3] final_kernel=1 decoder_kernel=1",
+    "d4 w16-64 k5,3 f1": "depth=4 widths=[16,32,64,64] kernels=[5,3] final_kernel=1",
+    "d5 w8-32 k3 d1,3 f1": "depth=5 widths=[8,16,16,32] kernels=[3] final_kernel=1 "
+    "decoder_kernels=[1,3]",
+    "d3 w8-32 k3 f1": "depth=3 widths=[8,16,32] kernels=[3] final_kernel=1",
 }
 Stage = Callable[[], object]
 
 
-def sweep_config(overrides: list[str]) -> ModelConfig:
-    """conf/model/pconv_unet.yaml with ``pconv_unet.<override>`` applied."""
+def sweep_config(overrides: str) -> ModelConfig:
+    """conf/model/pconv_unet.yaml with ``pconv_unet.<override>`` applied for each
+    space-separated override."""
     with initialize_config_dir(config_dir=str(MODEL_CONF), version_base=None):
-        node = compose("pconv_unet", overrides=[f"pconv_unet.{o}" for o in overrides])
+        node = compose("pconv_unet", overrides=[f"pconv_unet.{o}" for o in overrides.split()])
     return to_dataclass(ModelConfig, node)
 
 

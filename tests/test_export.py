@@ -30,6 +30,15 @@ def test_onnx_parity(tmp_path, backbone, shape, voxel_shape):
     assert var.shape == (3, 1, *shape) and (cvar >= var - 1e-6).all()
 
 
+@pytest.mark.parametrize("sizes", [{"final_kernel": 1, "decoder_kernels": [1, 3]}])
+def test_onnx_parity_fast_unet_layers(tmp_path, sizes):
+    """1x1 decoders and the 1x1 last layer take other arithmetic in ONNX than in eager."""
+    model = tiny(**sizes).eval()
+    inputs = example_inputs(model, (37, 48), batch=2)
+    path = export_onnx(model, tmp_path / "model.onnx", inputs)
+    assert onnx_parity(model, path, inputs) < 1e-4
+
+
 def test_gaussian_head_exports_its_maps(tmp_path):
     model = tiny(head="gaussian")
     inputs = example_inputs(model, (32, 32))

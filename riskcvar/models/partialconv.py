@@ -282,7 +282,11 @@ class UpConcatPartialConv2d(PartialConv2d):
             count = self.deep_channels * up_mask + self.skip_channels * skip_mask.float()
         weight, bias = self.folded(affine)
         out = conv2d(skip, weight[:, self.deep_channels :])
-        if self.out_channels >= FEW_OUTPUTS or torch.onnx.is_in_onnx_export():
+        # onnxruntime: the transposed convolution beats the alternatives everywhere; oneDNN:
+        # for k = 1 the upsampled 1x1 product, for few outputs the phase convolution
+        if torch.onnx.is_in_onnx_export() or (
+            self.kernel_size > 1 and self.out_channels >= FEW_OUTPUTS
+        ):
             up = F.conv_transpose2d(deep, self.transposed_weight(weight), stride=2,
                                     padding=self.kernel_size // 2)  # fmt: skip
             out = out + up.to(out.dtype)
