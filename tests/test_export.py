@@ -30,7 +30,10 @@ def test_onnx_parity(tmp_path, backbone, shape, voxel_shape):
     assert var.shape == (3, 1, *shape) and (cvar >= var - 1e-6).all()
 
 
-@pytest.mark.parametrize("sizes", [{"final_kernel": 1, "decoder_kernels": [1, 3]}])
+@pytest.mark.parametrize(
+    "sizes",
+    [{"final_kernel": 1, "decoder_kernels": [1, 3]}, {"final_kernel": 1, "output_stride": 2}],
+)
 def test_onnx_parity_fast_unet_layers(tmp_path, sizes):
     """1x1 decoders and the 1x1 last layer take other arithmetic in ONNX than in eager."""
     model = tiny(**sizes).eval()

@@ -25,7 +25,7 @@ from riskcvar.models.layers import PointwiseConv2d
 from riskcvar.models.linknet import vgg19_features
 from riskcvar.risk import gaussian_cvar, gaussian_var
 from tests.pconv_reference import reference
-from tests.tiny_models import TINY_LINKNET, VOXELS, inputs, tiny
+from tests.tiny_models import TINY_LINKNET, TINY_UNET, VOXELS, inputs, tiny
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 LOSSES = {"cvar": CVaRLoss(), "point": L1Loss(), "gaussian": GaussianNLLLoss()}
@@ -227,6 +227,29 @@ def test_decoder_kernels_per_level():
         PConvUNetConfig(depth=2, widths=[4], kernels=[3], decoder_kernels=[1, 3])
 
 
+@pytest.mark.parametrize(("h", "w"), [(32, 32), (37, 50)])
+def test_half_resolution_output(h, w):
+    """output_stride 2: the last layer works at half resolution; the output, upsampled to the
+    grid, is constant on 2x2 cells, still blind to the holes' values, and trains."""
+    model = tiny(final_kernel=1, output_stride=2).train()
+    assert len(model.backbone.decoder) == TINY_UNET.depth - 1
+    f, m, a, _ = inputs(2, h, w)
+    out = model(f, m, a)
+    assert all(v.shape == (2, 1, h, w) for v in out.values())
+    var = out["var"][..., : h // 2 * 2, : w // 2 * 2]
+    assert torch.equal(var, var[..., ::2, ::2].repeat_interleave(2, -2).repeat_interleave(2, -1))
+    g = f.clone()
+    g[(m == 0).expand_as(f)] = float("nan")
+    with torch.no_grad():
+        model.eval()
+        assert torch.equal(model(f, m, a)["var"], model(g, m, a)["var"])
+    model.train()
+    CVaRLoss()(model(f, m, a), torch.rand(2, 1, h, w), a, m)["loss"].backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.parameters())
+    with pytest.raises(ValueError, match="output_stride"):
+        PConvUNetConfig(depth=1, widths=[4], kernels=[3], output_stride=2)
+
+
 def test_configs_build_with_the_documented_sizes():
     sizes = {}
     with initialize_config_dir(config_dir=str(CONF / "model"), version_base="1.3"):
@@ -236,6 +259,23 @@ def test_configs_build_with_the_documented_sizes():
                 sizes[name] = n_parameters(build_model(cfg))
     assert sizes["pconv_unet"] < 1e6 < 3e7 < sizes["pconv_unet_paper"] < 4e7
     assert sizes["linknet_voxel"] < 2e6 < 1.5e7 < sizes["linknet_voxel_paper"]
+
+
+FAST_UNETS = {"pconv_unet_fast": 63_232, "pconv_unet_lite": 20_928, "pconv_unet_min": 10_688,
+              "pconv_unet_lite5": 48_768, "pconv_unet_half": 20_722}  # fmt: skip
+
+
+@pytest.mark.parametrize(("name", "n_params"), FAST_UNETS.items())
+def test_fast_unet_candidates_build(name, n_params):
+    """The speed candidates compose with their defaults, build, and run on an odd grid."""
+    with initialize_config_dir(config_dir=str(CONF / "model"), version_base="1.3"):
+        cfg = to_dataclass(ModelConfig, compose(config_name=name))
+    torch.manual_seed(0)
+    model = build_model(cfg).eval()
+    assert n_parameters(model) == n_params
+    with torch.no_grad():
+        var, cvar = model.var_cvar(*inputs(1, 37, 45)[:3])
+    assert var.shape == (1, 1, 37, 45) and (cvar >= var).all()
 
 
 def test_vgg19_layout_matches_torchvision_keys():

@@ -14,4 +14,5 @@ pconv_unet:
   decoder_kernel: 3
   decoder_kernels: null       # per level, half resolution first (null: decoder_kernel on all)
   final_kernel: 3
+  output_stride: 1             # 2: the last layer at half resolution, upsampled (2x2 cells)
   batch_norm: true

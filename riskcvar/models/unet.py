@@ -46,6 +46,11 @@ class PConvUNetConfig:
     #: last value -- e.g. ``[1, 3]``: a 1x1 decoder at half resolution, where a 3x3 one costs
     #: the most, 3x3 below it. ``null``: ``decoder_kernel`` on every level.
     decoder_kernels: list[int] | None = None
+    #: 1: the last layer works at the full grid, on the input itself as its skip. 2: it works at
+    #: half resolution (skip: the first encoder level) and its output is upsampled (nearest) to
+    #: the grid -- no full-resolution layer but the first convolution; costs are then constant
+    #: on 2x2 cells (0.2 m on the paper's 0.1 m grid). Needs depth >= 2.
+    output_stride: int = 1
 
     def __post_init__(self) -> None:
         if self.depth < 1:
@@ -56,6 +61,11 @@ class PConvUNetConfig:
                 raise ValueError(
                     f"pconv_unet: {name} needs 1..depth={self.depth} positive values, got {values}"
                 )
+        if self.output_stride not in (1, 2) or (self.output_stride == 2 and self.depth < 2):
+            raise ValueError(
+                f"pconv_unet: output_stride must be 1 or 2 (2 needs depth >= 2), got "
+                f"{self.output_stride} with depth {self.depth}"
+            )
         if self.decoder_kernels is not None:
             values = list(self.decoder_kernels)
             if not values or len(values) > max(self.depth - 1, 1) or min(values) < 1:
@@ -71,9 +81,13 @@ class PConvUNetConfig:
         return _extend(self.kernels, self.depth)
 
     def decoder_level_kernels(self) -> list[int]:
-        """Kernel of the decoder at each level 0..depth-1 (level 0: ``final_kernel``)."""
+        """Kernel of the decoder at each level 0..depth-1; the last layer (level
+        ``output_stride - 1``) has ``final_kernel``, and with ``output_stride`` 2 level 0 has no
+        layer (its entry is unused)."""
         inner = self.decoder_kernels or [self.decoder_kernel]
-        return [self.final_kernel, *_extend(inner, self.depth - 1)[: self.depth - 1]]
+        kernels = [self.final_kernel, *_extend(inner, self.depth - 1)[: self.depth - 1]]
+        kernels[self.output_stride - 1] = self.final_kernel
+        return kernels
 
 
 def _extend(values: list[int], n: int) -> list[int]:
@@ -158,8 +172,9 @@ class PConvUNet(nn.Module):
             for i in range(cfg.depth)
         )
         decoder, decoder_kernels = [], cfg.decoder_level_kernels()
-        for i in reversed(range(cfg.depth)):  # level i: up(deep) + skip chans[i] -> chans[i]
-            last = i == 0
+        first = cfg.output_stride - 1  # the level of the last layer
+        for i in reversed(range(first, cfg.depth)):  # level i: up(deep) + skip chans[i]
+            last = i == first
             deep = chans[i + 1]
             out = out_channels if last else chans[i]
             k = decoder_kernels[i]
@@ -208,4 +223,6 @@ class PConvUNet(nn.Module):
         for block in self.decoder:
             skip, m_skip = skips.pop()
             h, m = block(h, m, skip, m_skip)
+        if self.cfg.output_stride == 2:
+            h = F.interpolate(h, scale_factor=2.0, mode="nearest")
         return h[..., :h_in, :w_in]
