@@ -18,15 +18,13 @@ import os
 import statistics
 import sys
 import tempfile
-import time
 from collections.abc import Callable
 from pathlib import Path
 
 import torch
+from bench_models import forward_flops, time_round_robin  # this folder's model benchmark
 from hydra import compose, initialize_config_dir
 from tabulate import tabulate
-from torch.utils.flop_counter import FlopCounterMode
-from tqdm import tqdm
 
 from riskcvar.config import compose_yaml, to_dataclass
 from riskcvar.deploy.runtime import keep_freed_memory
@@ -80,29 +78,13 @@ def stages(configs: dict[str, ModelConfig], workdir: Path, onnx: bool):
             with torch.no_grad():
                 return model.var_cvar(*inputs)
 
-        with FlopCounterMode(display=False) as flops:
-            eager()
-        facts[name] = (n_parameters(model), flops.get_total_flops() / 1e9)
+        facts[name] = (n_parameters(model), forward_flops(eager) / 1e9)
         timed[f"{name}|eager"] = eager
         if onnx:
             path = export_onnx(model, workdir / f"{len(timed)}.onnx", inputs)
             session = onnx_session(path, threads=torch.get_num_threads())
             timed[f"{name}|onnxruntime"] = lambda s=session, i=inputs: run_onnx(s, i)
     return timed, facts
-
-
-def time_round_robin(timed: dict[str, Stage], repeats: int, block: int = 3) -> dict[str, list]:
-    """Milliseconds per call: rounds of ``block`` timed calls of each stage in turn, each block
-    after one untimed call, until every stage has ``repeats`` calls."""
-    times: dict[str, list] = {k: [] for k in timed}
-    for _ in tqdm(range(-(-repeats // block)), desc="timing rounds", leave=False):
-        for name, fn in timed.items():
-            fn()
-            for _ in range(block):
-                t = time.perf_counter()
-                fn()
-                times[name].append((time.perf_counter() - t) * 1e3)
-    return times
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -123,7 +105,7 @@ def main(argv: list[str] | None = None) -> None:
           f"{os.getloadavg()[0]:.1f}, malloc keeps freed memory: {kept}")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         timed, facts = stages(configs, Path(tmp), not args.no_onnx)
-        times = time_round_robin(timed, args.repeats)
+        times = time_round_robin(timed, args.repeats, block=3)
     rows = []
     for name, cfg in configs.items():
         u = cfg.pconv_unet
@@ -131,11 +113,12 @@ def main(argv: list[str] | None = None) -> None:
                if f"{name}|{r}" in times}  # fmt: skip
         onnx = f"{med['onnxruntime']:.1f}" if "onnxruntime" in med else ""
         params, gflop = facts[name]
-        rows.append([name, u.depth, u.widths, u.kernels, u.decoder_kernel, u.final_kernel,
+        decoder = u.decoder_level_kernels()[u.output_stride - 1 :]  # the last layer's first
+        rows.append([name, u.depth, u.widths, u.kernels, decoder, u.output_stride,
                      f"{params:,}", f"{gflop:.2f}", f"{med['eager']:.1f}", onnx])  # fmt: skip
     print(f"\nbatch 1 at {SIZE} x {SIZE}, median of {args.repeats} calls each (ms)")
-    heads = ["config", "depth", "widths", "kernels", "dec k", "final k", "params", "GFLOP",
-             "eager ms", "onnxruntime ms"]  # fmt: skip
+    heads = ["config", "depth", "widths", "kernels", "decoder kernels (last layer first)",
+             "output stride", "params", "GFLOP", "eager ms", "onnxruntime ms"]  # fmt: skip
     print(tabulate(rows, headers=heads, tablefmt="github"))
 
 
