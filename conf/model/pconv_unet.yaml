@@ -12,5 +12,7 @@ pconv_unet:
   widths: [16, 32, 64, 96, 128]   # encoder widths per level (a shorter list repeats its last)
   kernels: [7, 5, 5, 3]       # encoder kernels per level (the paper's 7, 5, 5, 3, 3, ...)
   decoder_kernel: 3
+  decoder_kernels: null       # per level, half resolution first (null: decoder_kernel on all)
   final_kernel: 3
+  output_stride: 1             # 2: the last layer at half resolution, upsampled (2x2 cells)
   batch_norm: true

@@ -26,7 +26,7 @@ from torch import Tensor, nn
 from riskcvar.channels import N_FEATURES
 from riskcvar.models.init import xavier_init
 from riskcvar.models.inputs import FeatureNorm, InputNormConfig
-from riskcvar.models.partialconv import PartialConv2d, UpConcatPartialConv2d
+from riskcvar.models.partialconv import PartialConv2d, UpConcatPartialConv2d, zero_holes
 
 
 @dataclass
@@ -42,6 +42,15 @@ class PConvUNetConfig:
     #: kernel of the last, full-resolution decoder layer (the most expensive per channel).
     final_kernel: int = 3
     batch_norm: bool = True
+    #: per-level decoder kernels, level 1 (half resolution) first, a shorter list repeating its
+    #: last value -- e.g. ``[1, 3]``: a 1x1 decoder at half resolution, where a 3x3 one costs
+    #: the most, 3x3 below it. ``null``: ``decoder_kernel`` on every level.
+    decoder_kernels: list[int] | None = None
+    #: 1: the last layer works at the full grid, on the input itself as its skip. 2: it works at
+    #: half resolution (skip: the first encoder level) and its output is upsampled (nearest) to
+    #: the grid -- no full-resolution layer but the first convolution; costs are then constant
+    #: on 2x2 cells (0.2 m on the paper's 0.1 m grid). Needs depth >= 2.
+    output_stride: int = 1
 
     def __post_init__(self) -> None:
         if self.depth < 1:
@@ -52,12 +61,33 @@ class PConvUNetConfig:
                 raise ValueError(
                     f"pconv_unet: {name} needs 1..depth={self.depth} positive values, got {values}"
                 )
+        if self.output_stride not in (1, 2) or (self.output_stride == 2 and self.depth < 2):
+            raise ValueError(
+                f"pconv_unet: output_stride must be 1 or 2 (2 needs depth >= 2), got "
+                f"{self.output_stride} with depth {self.depth}"
+            )
+        if self.decoder_kernels is not None:
+            values = list(self.decoder_kernels)
+            if not values or len(values) > max(self.depth - 1, 1) or min(values) < 1:
+                raise ValueError(
+                    f"pconv_unet: decoder_kernels needs 1..depth-1={self.depth - 1} positive "
+                    f"values (or null), got {values}"
+                )
 
     def level_widths(self) -> list[int]:
         return _extend(self.widths, self.depth)
 
     def level_kernels(self) -> list[int]:
         return _extend(self.kernels, self.depth)
+
+    def decoder_level_kernels(self) -> list[int]:
+        """Kernel of the decoder at each level 0..depth-1; the last layer (level
+        ``output_stride - 1``) has ``final_kernel``, and with ``output_stride`` 2 level 0 has no
+        layer (its entry is unused)."""
+        inner = self.decoder_kernels or [self.decoder_kernel]
+        kernels = [self.final_kernel, *_extend(inner, self.depth - 1)[: self.depth - 1]]
+        kernels[self.output_stride - 1] = self.final_kernel
+        return kernels
 
 
 def _extend(values: list[int], n: int) -> list[int]:
@@ -67,7 +97,11 @@ def _extend(values: list[int], n: int) -> list[int]:
 
 class _PConvBlock(nn.Module):
     """Partial convolution, then (optional) batch norm and activation; the output stays 0
-    wherever the new mask is 0 (batch norm's shift would otherwise leak into the holes)."""
+    wherever the new mask is 0 (batch norm's shift would otherwise leak into the holes).
+
+    In eval mode batch norm is an affine map per channel and is folded into the partial
+    convolution (``PartialConv2d.folded``): its output is then already 0 in the holes, and the
+    activations (ReLU, LeakyReLU) keep 0 at 0, so no pass of its own is left."""
 
     def __init__(
         self,
@@ -81,15 +115,30 @@ class _PConvBlock(nn.Module):
         self.act = activation
 
     def forward(self, *inputs: Tensor | bool) -> tuple[Tensor, Tensor]:
-        h, mask = self.pconv(*inputs)
-        if self.bn is not None:
-            h = self.bn(h)
-            if self.act is not None:
-                h = self.act(h)
-            h = torch.where(mask > 0, h, torch.zeros((), dtype=h.dtype, device=h.device))
-        elif self.act is not None:
+        bn = self.bn
+        if bn is not None and not bn.training and bn.running_var is not None:
+            h, mask = self.pconv(*inputs, affine=_bn_affine(bn))
+        else:
+            h, mask = self.pconv(*inputs)
+            if bn is not None:
+                h = bn(h)
+                if self.act is not None:
+                    h = self.act(h)
+                return h * mask.to(h.dtype), mask
+        if self.act is not None:
             h = self.act(h)  # ReLU / LeakyReLU keep the zeros of the holes
         return h, mask
+
+
+def _bn_affine(bn: nn.BatchNorm2d) -> tuple[Tensor, Tensor]:
+    """Eval-mode batch norm as ``(scale, shift)``: ``bn(x) = scale * x + shift`` per channel."""
+    scale = torch.rsqrt(bn.running_var + bn.eps)
+    if bn.weight is not None:
+        scale = scale * bn.weight
+    shift = -bn.running_mean * scale
+    if bn.bias is not None:
+        shift = shift + bn.bias
+    return scale, shift
 
 
 class PConvUNet(nn.Module):
@@ -122,12 +171,13 @@ class PConvUNet(nn.Module):
             )
             for i in range(cfg.depth)
         )
-        decoder = []
-        for i in reversed(range(cfg.depth)):  # level i: up(deep) + skip chans[i] -> chans[i]
-            last = i == 0
+        decoder, decoder_kernels = [], cfg.decoder_level_kernels()
+        first = cfg.output_stride - 1  # the level of the last layer
+        for i in reversed(range(first, cfg.depth)):  # level i: up(deep) + skip chans[i]
+            last = i == first
             deep = chans[i + 1]
             out = out_channels if last else chans[i]
-            k = cfg.final_kernel if last else cfg.decoder_kernel
+            k = decoder_kernels[i]
             decoder.append(
                 _PConvBlock(
                     UpConcatPartialConv2d(deep, chans[i], out, k),
@@ -148,15 +198,19 @@ class PConvUNet(nn.Module):
             )
         if alpha.shape != mask.shape:
             raise ValueError(f"pconv_unet: alpha {tuple(alpha.shape)} must match the mask's shape")
+        self.norm.check(features)
         h_in, w_in = features.shape[-2:]
         multiple = 2**self.cfg.depth
         pad = (0, (-w_in) % multiple, 0, (-h_in) % multiple)
-        known_b = mask > 0.5
-        known = known_b.to(features.dtype)
+        known = (mask > 0.5).to(features.dtype)
         # zero the holes (and the padding) once, NaN included; every partial convolution below
-        # is told so
-        x = torch.cat([self.norm(features), alpha.to(features.dtype)], dim=1)
-        x = torch.where(known_b, x, torch.zeros((), dtype=x.dtype, device=x.device))
+        # is told so. The transform keeps 0 at 0, so it may come after the zeroing.
+        alpha = alpha.to(features.dtype)
+        if torch.onnx.is_in_onnx_export():
+            x = zero_holes(torch.cat([*self.norm.parts(features), alpha], dim=1), known)
+        else:  # one 400 x 400 buffer, transformed in place (its channel slices are views)
+            x = zero_holes(torch.cat([features, alpha], dim=1), known, inplace=True)
+            self.norm.apply_(x[:, : self.norm.n_channels])
         if any(pad):
             x, known = F.pad(x, pad), F.pad(known, pad)
 
@@ -169,4 +223,6 @@ class PConvUNet(nn.Module):
         for block in self.decoder:
             skip, m_skip = skips.pop()
             h, m = block(h, m, skip, m_skip)
+        if self.cfg.output_stride == 2:
+            h = F.interpolate(h, scale_factor=2.0, mode="nearest")
         return h[..., :h_in, :w_in]
