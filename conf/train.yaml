@@ -2,7 +2,7 @@
 defaults:
   - _self_
   - data: small
-  - model: pconv_unet
+  - model: pconv_unet_lite   # fast enough for the paper's ratio; pconv_unet: wider (0.56 M)
   - loss: cvar
   - trainer: cpu
   - logger: tensorboard

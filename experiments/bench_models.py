@@ -30,7 +30,7 @@ from tabulate import tabulate
 from torch.utils.flop_counter import FlopCounterMode
 from tqdm import tqdm
 
-from riskcvar.config import compose_yaml, to_dataclass
+from riskcvar.config import CONF_DIR, compose_yaml, default_choice, to_dataclass
 from riskcvar.deploy.runtime import keep_freed_memory
 from riskcvar.grid import GridSpec
 from riskcvar.losses import CVaRLoss
@@ -39,18 +39,20 @@ from riskcvar.models.export import example_inputs, export_onnx, onnx_session, ru
 
 PAPER_LEARNED_MS = 48.94  # the paper's Table computation_time, CVaR-learning costmap
 TARGET_UNET_MS = 60.0
+#: the U-Net config ``make train`` trains (conf/train.yaml), timed beside pconv_unet
+DEFAULT_MODEL = default_choice("model")
 VOXEL_SIZE = 0.5
 MATMUL_N = 1024
 MATMUL = f"matmul {MATMUL_N}^3 fp32"
 Stage = Callable[[], object]
 
 
-def model_config(backbone: str) -> ModelConfig:
-    """The default config of ``backbone``: conf/model/<backbone>.yaml when present."""
-    path = Path(__file__).resolve().parents[1] / "conf" / "model" / f"{backbone}.yaml"
+def model_config(name: str) -> ModelConfig:
+    """conf/model/<name>.yaml when present, else the defaults of backbone ``name``."""
+    path = CONF_DIR / "model" / f"{name}.yaml"
     if path.is_file():
         return to_dataclass(ModelConfig, compose_yaml(path))
-    return ModelConfig(backbone=backbone)
+    return ModelConfig(backbone=name)
 
 
 def voxel_shape(grid: GridSpec) -> tuple[int, int]:
@@ -121,7 +123,7 @@ def stages(args, workdir: Path) -> tuple[dict[str, Stage], dict[str, int], dict[
     timed: dict[str, Stage] = {MATMUL: matmul()}
     flops: dict[str, int] = {MATMUL: 2 * MATMUL_N**3}
     params: dict[str, int] = {}
-    for backbone in ("pconv_unet", "linknet_voxel"):
+    for backbone in dict.fromkeys((DEFAULT_MODEL, "pconv_unet", "linknet_voxel")):
         torch.manual_seed(0)
         model = build_model(model_config(backbone))
         params[backbone] = n_parameters(model)
@@ -194,10 +196,11 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{backbone}: {n:,} parameters")
     mm = flops[MATMUL] / statistics.median(times[MATMUL]) / 1e6
     print(f"machine: fp32 matmul {mm:.1f} GFLOP/s (median, timed in the same rounds)")
-    unet = statistics.median(times["pconv_unet eager"])
+    unet = statistics.median(times[f"{DEFAULT_MODEL} eager"])
     verdict = "met" if unet <= TARGET_UNET_MS else "NOT met"
     print(
-        f"PartialConv U-Net eager {unet:.1f} ms: target <= {TARGET_UNET_MS:.0f} ms {verdict} "
+        f"default U-Net ({DEFAULT_MODEL}) eager {unet:.1f} ms: target <= {TARGET_UNET_MS:.0f} ms "
+        f"{verdict} "
         f"(paper's learned costmap: {PAPER_LEARNED_MS} ms)"
     )
 

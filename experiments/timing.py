@@ -1,7 +1,7 @@
 """The paper's Table computation_time, measured on this machine.
 
     python experiments/timing.py [--n 250] [--clouds 6] [--kitti] [--checkpoint model.ckpt]
-                                 [--model pconv_unet] [--threads 2]
+                                 [--model pconv_unet_lite] [--threads 2]
 
 Inputs (the paper's 400 x 400 grid of 0.1 m): ``--clouds`` aggregated clouds of the simulator
 as ``data=paper`` makes its samples (2 s of VLP-16 scans, every 2nd, and the depth cameras;
@@ -14,7 +14,7 @@ the other on the same cores, so slow spells of a shared machine hit all stages a
 * BEV features: the learned costmap's input (the paper's table has no row for it);
 * handcrafted costmap: mu and sigma (``riskcvar.cost.costmap``) and the Gaussian CVaR at alpha;
 * CVaR-learning costmap: the network's forward pass on the (10, 400, 400) features, mask and
-  alpha image, batch 1 -- the default PartialConv U-Net (conf/model/pconv_unet.yaml, or
+  alpha image, batch 1 -- the default PartialConv U-Net (conf/train.yaml's model, or
   ``--model``) freshly initialised, or the network of ``--checkpoint`` (timing does not
   depend on the weights) -- in eager PyTorch and in onnxruntime (fp32, as ``riskcvar-export``
   writes it).
@@ -49,7 +49,7 @@ from tabulate import tabulate
 from torch.utils.flop_counter import FlopCounterMode
 from tqdm import tqdm
 
-from riskcvar.config import compose_yaml, to_dataclass
+from riskcvar.config import compose_yaml, default_choice, to_dataclass
 from riskcvar.cost import CostConfig, costmap, with_kitti_sensor
 from riskcvar.data.generate import Task, WorldContext, data_config, sample_rng, sample_time
 from riskcvar.data.sample import cloud_of
@@ -118,7 +118,7 @@ def network(checkpoint: Path | None, model: str) -> tuple[CostmapNet, str]:
     if cfg.backbone != "pconv_unet":
         raise ValueError(f"{path}: the table times the PartialConv U-Net on BEV features")
     torch.manual_seed(0)
-    default = " (the default)" if path.name == "pconv_unet.yaml" else ""
+    default = " (the default)" if path.stem == default_choice("model") else ""
     return build_model(cfg).eval(), f"PartialConv U-Net {path.name}{default}, fresh weights"
 
 
@@ -222,8 +222,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--kitti", action="store_true", help="also cycle the two real KITTI scans")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--checkpoint", type=Path, help="time this checkpoint's network")
-    group.add_argument("--model", default="pconv_unet", help="conf/model config (name or "
-                       "YAML path) of the U-Net timed (default pconv_unet)")  # fmt: skip
+    group.add_argument("--model", default=default_choice("model"), help="conf/model config "
+                       "(name or YAML path) of the U-Net timed (default: make train's, "
+                       f"{default_choice('model')})")  # fmt: skip
     p.add_argument("--threads", type=int, help="torch / onnxruntime threads (default: cores)")
     args = p.parse_args(argv)
     if args.n < 2 or args.clouds < 1:

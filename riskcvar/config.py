@@ -15,6 +15,9 @@ from omegaconf import DictConfig, OmegaConf
 
 T = TypeVar("T")
 
+#: the repository's Hydra config tree
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+
 
 def to_dataclass(cls: type[T], node: Any = None) -> T:
     """Build ``cls`` (a dataclass, nested ones included) from a dict / DictConfig / instance."""
@@ -58,3 +61,12 @@ def compose_yaml(path: str | Path) -> DictConfig:
         raise FileNotFoundError(f"no config file {path}")
     with initialize_config_dir(config_dir=str(path.parent), version_base=None):
         return compose(config_name=path.stem)
+
+
+def default_choice(group: str) -> str:
+    """The option of ``group`` that ``conf/train.yaml``'s defaults list picks (``model`` ->
+    ``pconv_unet_lite``): benchmarks time what ``make train`` trains."""
+    for entry in OmegaConf.load(CONF_DIR / "train.yaml").get("defaults", []):
+        if isinstance(entry, DictConfig) and group in entry:
+            return str(entry[group])
+    raise KeyError(f"conf/train.yaml picks no default for {group!r}")

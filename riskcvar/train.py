@@ -24,6 +24,7 @@ from hydra.utils import instantiate
 from lightning.pytorch.callbacks import LearningRateMonitor
 from omegaconf import DictConfig, OmegaConf
 
+from riskcvar.config import CONF_DIR as CONF_PATH
 from riskcvar.config import to_dict
 from riskcvar.data.datamodule import CostmapDataModule
 from riskcvar.data.generate import data_config
@@ -31,7 +32,7 @@ from riskcvar.evaluate import pooled
 from riskcvar.training.callbacks import TestReport
 from riskcvar.training.module import CostmapModule
 
-CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+CONF_DIR = str(CONF_PATH)
 
 
 def split_name(holdout: Any) -> str:

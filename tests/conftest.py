@@ -12,12 +12,8 @@ from hydra import compose, initialize_config_dir
 
 from riskcvar.data.generate import data_config
 from riskcvar.train import CONF_DIR
+from tests.tiny_models import TINY_MODEL
 
-TINY_MODEL = [
-    "model.pconv_unet.depth=2",
-    "model.pconv_unet.widths=[4,8]",
-    "model.pconv_unet.kernels=[3,3]",
-]
 #: label draws of the imported bag dataset
 BAG_DRAWS = 3
 

@@ -1,5 +1,6 @@
 """ONNX (onnxruntime) and TorchScript give the eager model's VaR / CVaR."""
 
+import numpy as np
 import pytest
 import torch
 
@@ -7,6 +8,7 @@ from riskcvar.models.export import (
     example_inputs,
     export_onnx,
     export_torchscript,
+    finite_holes,
     onnx_parity,
     onnx_session,
     run_onnx,
@@ -61,3 +63,25 @@ def test_torchscript_parity(tmp_path, head):
     with torch.no_grad():
         for a, b in zip(traced(*inputs), model.var_cvar(*inputs), strict=True):
             assert torch.allclose(a, b, atol=1e-5)
+
+
+def test_onnx_reads_nan_and_holes_as_eager_does(tmp_path):
+    """The exported graph has no NaN scrub (it cost 2 ms); run_onnx supplies it: NaN and
+    infinities in holes, and NaN in known cells, give the eager outputs."""
+    model = tiny().eval()
+    f, m, a = example_inputs(model, (32, 32))
+    g = f.clone()
+    hole = (m == 0).expand_as(f)
+    g[hole] = torch.where(torch.rand_like(g[hole]) < 0.5, float("nan"), float("inf"))
+    r, c = (m[0, 0] == 1).nonzero()[0].tolist()
+    g[0, 2, r, c] = float("nan")  # a known cell
+    path = export_onnx(model, tmp_path / "m.onnx", (f, m, a))
+    session = onnx_session(path)
+    with torch.no_grad():
+        want = model.var_cvar(g, m, a)
+    got = run_onnx(session, (g, m, a))
+    assert all(np.isfinite(x).all() for x in got)
+    for w, o in zip(want, got, strict=True):
+        np.testing.assert_allclose(o, w.numpy(), atol=1e-4)
+    clean = f.numpy()
+    assert finite_holes(clean, m.numpy()) is clean  # all finite: no copy

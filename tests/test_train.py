@@ -21,13 +21,9 @@ from riskcvar.data.generate import generate
 from riskcvar.evaluate import METRIC_COLUMNS
 from riskcvar.report import main as report_main
 from riskcvar.train import CONF_DIR, run
+from tests.tiny_models import TINY_MODEL
 
 REPO = Path(__file__).resolve().parents[1]
-TINY_MODEL = [
-    "model.pconv_unet.depth=2",
-    "model.pconv_unet.widths=[4,8]",
-    "model.pconv_unet.kernels=[3,3]",
-]
 
 
 @pytest.fixture(scope="module")

@@ -10,6 +10,13 @@ from riskcvar.models import LinkNetConfig, ModelConfig, PConvUNetConfig, build_m
 TINY_UNET = PConvUNetConfig(depth=3, widths=[4, 8], kernels=[5, 3])
 TINY_LINKNET = LinkNetConfig(width_mult=0.0625, refine_channels=4)
 VOXELS = VoxelSpec(z_min=-1.0, z_max=1.0)  # 4 layers, 8 channels: small and quick
+#: Hydra overrides that shrink the default U-Net for end-to-end runs
+TINY_MODEL = [
+    "model.pconv_unet.depth=2",
+    "model.pconv_unet.widths=[4,8]",
+    "model.pconv_unet.kernels=[3,3]",
+    "model.pconv_unet.decoder_kernels=null",
+]
 
 
 def tiny(backbone="pconv_unet", head="cvar", support=None, **unet):

@@ -77,10 +77,14 @@ def zero_holes(x: Tensor, known: Tensor, inplace: bool = False) -> Tensor:
 
     A product and a NaN replacement: ``torch.where`` on a broadcast boolean mask is ~8x slower
     (eager and onnxruntime alike: ~4 ms for 11 channels at 400 x 400 on one core). A NaN in a
-    known cell reads as 0 (infinities there stay)."""
+    known cell reads as 0 (infinities there stay).
+
+    An ONNX graph keeps only the product: its IsNaN + Where form took 2 of the ~12 ms of a
+    small U-Net at 400 x 400 in onnxruntime. Its inputs must be finite in the holes, which
+    ``riskcvar.models.export.run_onnx`` ensures with one cheap check."""
     y = x.mul_(known.to(x.dtype)) if inplace else x * known.to(x.dtype)
-    if torch.onnx.is_in_onnx_export():  # ONNX has no nan_to_num; IsNaN + Where is its form
-        return torch.where(torch.isnan(y), torch.zeros((), dtype=y.dtype), y)
+    if torch.onnx.is_in_onnx_export():
+        return y
     return torch.nan_to_num_(y, nan=0.0, posinf=math.inf, neginf=-math.inf)
 
 
