@@ -7,6 +7,7 @@ Every function returns a matplotlib Figure; callers save it or log it.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 
 import matplotlib
@@ -17,6 +18,10 @@ import numpy as np
 import pandas as pd
 import seaborn as sns
 from matplotlib.colors import LinearSegmentedColormap
+
+# box plots put alpha on a categorical axis on purpose ("0.05" ... "0.95"); under Hydra's INFO
+# logging matplotlib would say so for every axis of every figure
+logging.getLogger("matplotlib.category").setLevel(logging.WARNING)
 
 METRICS = (("implied_alpha", "implied α"), ("implied_alpha_rand", "implied α, ties at random"),
            ("var_r2", "VaR R²"), ("cvar_r2", "CVaR R²"))  # fmt: skip
