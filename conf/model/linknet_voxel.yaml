@@ -2,7 +2,7 @@
 # Mirrors riskcvar.models.costmap_net.ModelConfig (build: riskcvar.models.build_model, which
 # takes the data's VoxelSpec for the input channels).
 backbone: linknet_voxel
-support: null         # [0, 1]: var_cvar projects VaR/CVaR onto the costs' range (see ModelConfig)
+support: [0.0, 1.0]   # var_cvar projects VaR/CVaR onto the costs' range (null: unbounded; see ModelConfig)
 head: cvar            # cvar | point | gaussian
 norm:
   elevation_scale: 1.0

@@ -1,7 +1,7 @@
 # The PartialConv U-Net on the BEV features, sized to train on 2 CPU cores at 160 x 160.
 # Mirrors riskcvar.models.costmap_net.ModelConfig (build: riskcvar.models.build_model).
 backbone: pconv_unet
-support: null         # [0, 1]: var_cvar projects VaR/CVaR onto the costs' range (see ModelConfig)
+support: [0.0, 1.0]   # var_cvar projects VaR/CVaR onto the costs' range (null: unbounded; see ModelConfig)
 head: cvar            # cvar | point (the L1 baseline) | gaussian (the NLL baseline)
 norm:                 # fixed input transform inside the model (riskcvar.models.inputs)
   elevation_scale: 1.0    # m

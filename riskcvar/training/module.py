@@ -204,14 +204,18 @@ class CostmapModule(L.LightningModule):
         var, cvar = self.var_cvar(rep, alpha)
         return var[:, 0].float().cpu().numpy(), cvar[:, 0].float().cpu().numpy()
 
-    @staticmethod
     def _handcrafted_var_cvar(
-        batch: dict[str, Any], i: int, alphas: tuple[float, ...]
+        self, batch: dict[str, Any], i: int, alphas: tuple[float, ...]
     ) -> tuple[np.ndarray, np.ndarray]:
+        """The Gaussian baseline, projected onto the model's cost support like the model's
+        own outputs (a fair comparison: the projection only brings predictions closer)."""
         mu = batch["mu"][i, 0].float().cpu().numpy()
         sigma = batch["sigma"][i, 0].float().cpu().numpy()
         a = np.asarray(alphas)[:, None, None]
-        return gaussian_var(mu[None], sigma[None], a), gaussian_cvar(mu[None], sigma[None], a)
+        var, cvar = gaussian_var(mu[None], sigma[None], a), gaussian_cvar(mu[None], sigma[None], a)
+        if self.net.support is not None:
+            var, cvar = np.clip(var, *self.net.support), np.clip(cvar, *self.net.support)
+        return var, cvar
 
     def _metrics(
         self,
