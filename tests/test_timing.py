@@ -1,19 +1,14 @@
 """experiments/timing.py runs end to end (slow: it simulates a paper-sized cloud and exports the
 default U-Net at 400 x 400)."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "timing.py"
+from tests.experiment_scripts import load_experiment
 
 
 @pytest.mark.slow
 def test_timing_prints_the_papers_table(capsys):
-    spec = importlib.util.spec_from_file_location("timing", SCRIPT)
-    timing = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(timing)
+    timing = load_experiment("timing")
     timing.main(["--n", "2", "--clouds", "1", "--kitti"])
     out = capsys.readouterr().out
     for row in ("Ground Segmentation", "Elevation Mapping", "Handcrafted Costmap",

@@ -1,14 +1,12 @@
 """The toy 1-D problem: exact risk formulas, a short fit, and the experiment script."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pandas as pd
 import pytest
 
 from riskcvar import toy
 from riskcvar.risk import empirical_cvar
+from tests.experiment_scripts import load_experiment
 
 
 @pytest.mark.parametrize("x0", [-2.0, 0.0, 2.5])
@@ -34,10 +32,7 @@ def test_short_fit_tracks_alpha_and_mean_fit_is_less_biased():
 
 
 def test_experiment_script_writes_figure_and_table(tmp_path):
-    path = Path(__file__).parents[1] / "experiments" / "toy_1d.py"
-    spec = importlib.util.spec_from_file_location("toy_1d", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_experiment("toy_1d")
     mod.main(["--steps", "20", "--out", str(tmp_path)])
     assert (tmp_path / "toy_cvar.png").stat().st_size > 10_000
     table = pd.read_csv(tmp_path / "toy_table.csv")
