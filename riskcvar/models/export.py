@@ -92,8 +92,8 @@ def _eval_mode(model: nn.Module) -> Iterator[None]:
         model.train(was_training)
 
 
-def _check_exportable(model: CostmapNet, outputs: Outputs, what: str) -> None:
-    if outputs == "var_cvar" and isinstance(model.head, GaussianHead) and what == "ONNX":
+def _check_onnx_exportable(model: CostmapNet, outputs: Outputs) -> None:
+    if outputs == "var_cvar" and isinstance(model.head, GaussianHead):
         raise ValueError(
             "the gaussian head's VaR/CVaR need the inverse normal CDF, which ONNX has no "
             "operator for: export with outputs='maps' and apply riskcvar.risk.gaussian_var/"
@@ -110,7 +110,7 @@ def export_onnx(
 ) -> Path:
     """Write ``model`` (in eval mode) to ``path`` as ONNX; ``inputs`` fix H, W (batch stays
     dynamic). Returns the path."""
-    _check_exportable(model, outputs, "ONNX")
+    _check_onnx_exportable(model, outputs)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     wrapper = RiskMapExport(model, outputs)

@@ -65,12 +65,6 @@ def window_sum(mask: Tensor, kernel_size: int, stride: int = 1) -> Tensor:
         return total
 
 
-def window_coverage(mask: Tensor, kernel_size: int, stride: int = 1) -> Tensor:
-    """``sum(M) / sum(1)`` over every ``kernel_size`` window (zero padding counts as unknown),
-    in fp32 whatever the autocast state. Shape (B, 1, H', W') of the convolution's output."""
-    return window_sum(mask, kernel_size, stride) / kernel_size**2
-
-
 def zero_holes(x: Tensor, known: Tensor, inplace: bool = False) -> Tensor:
     """``x`` where the 0/1 map ``known`` is 1, else 0 -- also where a hole holds NaN or inf;
     ``inplace`` overwrites ``x`` (a tensor of the caller's own, saving a 400 x 400 pass).
@@ -250,17 +244,17 @@ class UpConcatPartialConv2d(PartialConv2d):
         self.register_buffer("fold", _fold_matrix(kernel_size), persistent=False)
         self.register_buffer("taps_t", _transposed_matrix(kernel_size), persistent=False)
 
-    def transposed_weight(self, weight: Tensor | None = None) -> Tensor:
+    def transposed_weight(self, weight: Tensor) -> Tensor:
         """The stride-2 transposed convolution's weight (C_up, C_out, k + 1, k + 1), padding
-        ``k // 2``, of ``weight`` (default: the layer's)."""
-        w = (self.conv.weight if weight is None else weight)[:, : self.deep_channels]
+        ``k // 2``, of ``weight`` (the layer's, batch norm folded in or not)."""
+        w = weight[:, : self.deep_channels]
         m = self.taps_t.to(w.dtype)
         return torch.einsum("ut,vs,octs->couv", m, m, w)
 
-    def phase_weight(self, weight: Tensor | None = None) -> Tensor:
+    def phase_weight(self, weight: Tensor) -> Tensor:
         """The low-resolution weight (4 C_out, C_up, K, K), in pixel-shuffle channel order, of
-        ``weight`` (default: the layer's)."""
-        w = (self.conv.weight if weight is None else weight)[:, : self.deep_channels]
+        ``weight`` (the layer's, batch norm folded in or not)."""
+        w = weight[:, : self.deep_channels]
         f = self.fold.to(w.dtype)
         w = torch.einsum("ayt,bxs,octs->oabcyx", f, f, w)
         k_low = f.shape[1]

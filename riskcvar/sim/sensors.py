@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import open3d as o3d
 
-from riskcvar.sim.world import MATERIALS, REFLECTIVITY, WATER, World, world_meshes
+from riskcvar.sim.world import MATERIALS, REFLECTIVITY, World, world_meshes
 
 _INVALID = np.iinfo(np.uint32).max
 
@@ -152,7 +152,6 @@ class Scene:
         meshes = world_meshes(world)
         self._material: dict[int, np.ndarray] = {}
         mats, offsets = [], np.zeros(max(meshes) + 2, dtype=np.int64)
-        self.n_triangles = 0
         for gid in sorted(meshes):
             m = meshes[gid]
             got = self._scene.add_triangles(
@@ -162,10 +161,8 @@ class Scene:
                 raise RuntimeError(f"open3d gave geometry id {got}, expected {len(mats)}")
             offsets[len(mats) + 1] = offsets[len(mats)] + len(m.triangles)
             mats.append(m.material)
-            self.n_triangles += len(m.triangles)
         self._offsets = offsets
         self._mat = np.concatenate(mats)
-        self.has_water = WATER in meshes
 
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> dict[str, np.ndarray]:
         """Raw first hits: ``t`` (inf on a miss), ``material`` (-1: none or water), ``cos``."""

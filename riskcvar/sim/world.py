@@ -99,11 +99,6 @@ class World:
         gap = np.maximum(self.ceiling - self.ground, 0.0)
         return self.raster.sample(gap, xy, cval=0.0)
 
-    def is_water(self, xy: np.ndarray) -> np.ndarray:
-        """Whether ``xy`` lies in a water channel."""
-        wet = np.isfinite(self.water).astype(np.float32)
-        return self.raster.sample(wet, xy, cval=0.0, order=0) > 0.5
-
 
 @dataclass
 class Mesh:

@@ -79,14 +79,6 @@ class Centreline:
     floor: np.ndarray
     cross_slope: np.ndarray
 
-    @classmethod
-    def along(cls, points: np.ndarray, **values: np.ndarray | float) -> Centreline:
-        n = len(points)
-        full = {
-            k: np.broadcast_to(np.asarray(v, dtype=float), (n,)).copy() for k, v in values.items()
-        }
-        return cls(points, **full)
-
     def tangents(self) -> np.ndarray:
         t = np.gradient(self.points, axis=0)
         return t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)
