@@ -43,17 +43,20 @@ def export_checkpoint(
     checkpoint: str | Path,
     out: str | Path,
     *,
-    grid: GridSpec | None = None,
+    grid_size: int | None = None,
+    resolution: float | None = None,
     mapping: MappingConfig | None = None,
     opset: int = 17,
     check: bool = True,
 ) -> tuple[Path, float | None]:
-    """Write ``checkpoint``'s network to ``out`` as ONNX for ``grid`` (default: the recorded
-    mapping's); returns the path and the parity error (None without ``check``). ``mapping``
-    stands in for a checkpoint that records none."""
+    """Write ``checkpoint``'s network to ``out`` as ONNX for a grid of ``grid_size`` cells of
+    ``resolution`` m (each defaults to the mapping's); returns the path and the parity error
+    (None without ``check``). ``mapping`` overrides the recorded one."""
     ckpt = load_checkpoint(checkpoint)
     mapping = ckpt.mapping_for(mapping)
-    if grid is not None:
+    if grid_size is not None or resolution is not None:
+        base = mapping.grid
+        grid = GridSpec(grid_size or base.size, resolution or base.resolution)
         if abs(grid.resolution - mapping.grid.resolution) > 1e-9:
             log.warning(
                 "exporting at %g m cells; the model was trained at %g m",
@@ -126,15 +129,12 @@ def main(argv: list[str] | None = None) -> int:
     configure_logging(args.quiet, p.prog)
     try:
         mapping = load_section(MappingConfig, args.mapping, "mapping") if args.mapping else None
-        grid = None
-        if args.grid_size is not None or args.resolution is not None:
-            base = (mapping or load_checkpoint(args.checkpoint).mapping or MappingConfig()).grid
-            grid = GridSpec(args.grid_size or base.size, args.resolution or base.resolution)
         out = args.out or args.checkpoint.with_suffix(".onnx")
         export_checkpoint(
             args.checkpoint,
             out,
-            grid=grid,
+            grid_size=args.grid_size,
+            resolution=args.resolution,
             mapping=mapping,
             opset=args.opset,
             check=not args.no_check,

@@ -59,13 +59,20 @@ class Checkpoint:
     path: Path
 
     def mapping_for(self, override: MappingConfig | None = None) -> MappingConfig:
-        """``override``, else the recorded mapping config; an error when there is neither."""
+        """``override``, else the recorded mapping config; an error when there is neither, or
+        when a voxel model would get voxels of another spec than it was built for."""
         if override is None and self.mapping is None:
             raise ModelFileError(
                 f"{self.path}: the checkpoint records no mapping config (trained before it "
                 "was recorded): pass one (--mapping)"
             )
-        return override or self.mapping
+        mapping = override or self.mapping
+        if mapping.voxels != self.voxels and self.net.needs_voxels:
+            raise ModelFileError(
+                f"{self.path}: the mapping's voxels {mapping.voxels} differ from "
+                f"the model's {self.voxels}"
+            )
+        return mapping
 
 
 def load_checkpoint(path: str | Path) -> Checkpoint:
@@ -221,13 +228,7 @@ def load_predictor(
         pred: Predictor = OnnxPredictor(path, mapping, threads)
     elif suffix == ".ckpt":
         ckpt = load_checkpoint(path)
-        mapping = ckpt.mapping_for(mapping)
-        if mapping.voxels != ckpt.voxels and ckpt.net.needs_voxels:
-            raise ModelFileError(
-                f"{path}: the mapping's voxels {mapping.voxels} differ from "
-                f"the model's {ckpt.voxels}"
-            )
-        pred = TorchPredictor(ckpt, mapping)
+        pred = TorchPredictor(ckpt, ckpt.mapping_for(mapping))
     else:
         raise ModelFileError(f"{path}: unknown model format {suffix!r} (use {MODEL_SUFFIXES})")
     g = pred.mapping.grid
