@@ -28,7 +28,6 @@ from riskcvar.config import CONF_DIR as CONF_PATH
 from riskcvar.config import to_dict
 from riskcvar.data.datamodule import CostmapDataModule
 from riskcvar.data.generate import data_config
-from riskcvar.evaluate import pooled
 from riskcvar.training.callbacks import TestReport
 from riskcvar.training.module import CostmapModule
 
@@ -122,14 +121,14 @@ def run(cfg: DictConfig) -> pd.DataFrame | None:
         trainer.test(module, datamodule=datamodule)
         timing["test_seconds"] = time.perf_counter() - start
     (out_dir / "run.json").write_text(json.dumps({**run_info(cfg), **timing}, indent=2))
-    if report.rows is not None:
-        print_summary(report.rows, out_dir)
+    if report.table is not None:
+        print_summary(report.table, out_dir)
     return report.rows
 
 
-def print_summary(rows: pd.DataFrame, out_dir: Path) -> None:
-    """A short pooled table per split: model against the handcrafted baseline."""
-    table = pooled(rows, ["split", "method", "alpha"])
+def print_summary(table: pd.DataFrame, out_dir: Path) -> None:
+    """The pooled ``table`` (by split, method and alpha) per split: model against the
+    handcrafted baseline."""
     for split, part in table.groupby("split"):
         wide = part.pivot(
             index="alpha",

@@ -16,11 +16,11 @@ from riskcvar import plots
 from riskcvar.evaluate import pooled
 
 
-def summary_metrics(rows: pd.DataFrame) -> dict[str, float]:
-    """The run-level numbers of TensorBoard's HPARAMS tab, per split and method: mean
-    |implied alpha - alpha| (both forms) and the mean over alpha of the pooled VaR / CVaR
-    pseudo-R2 (alpha in 0.1..0.9, where the paper's claims are made)."""
-    table = pooled(rows, ["split", "method", "alpha"])
+def summary_metrics(table: pd.DataFrame) -> dict[str, float]:
+    """The run-level numbers of TensorBoard's HPARAMS tab from the pooled ``table`` (by split,
+    method and alpha), per split and method: mean |implied alpha - alpha| and the mean over
+    alpha of the pooled VaR / CVaR pseudo-R2 (alpha in 0.1..0.9, where the paper's claims
+    are made)."""
     table = table[(table["alpha"] >= 0.1 - 1e-9) & (table["alpha"] <= 0.9 + 1e-9)]
     out = {}
     for (split, method), part in table.groupby(["split", "method"]):
@@ -49,25 +49,30 @@ class TestReport(L.Callback):
         self.run_info = dict(run_info or {})
         self.hparams = dict(hparams or {})
         self.rows: pd.DataFrame | None = None
+        #: ``rows`` pooled by split, method and alpha (figures, TensorBoard, the summary)
+        self.table: pd.DataFrame | None = None
 
     def on_test_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if not pl_module.test_rows:
             return
         rows = pd.DataFrame(pl_module.test_rows).assign(**self.run_info)
         self.rows = rows
+        self.table = pooled(rows, ["split", "method", "alpha"])
         self.run_dir.mkdir(parents=True, exist_ok=True)
         rows.to_parquet(self.run_dir / "metrics.parquet", index=False)
-        figures = self._figures(rows, pl_module.test_previews)
+        figures = self._figures(rows, self.table, pl_module.test_previews)
         for name, fig in figures.items():
             fig.savefig(self.run_dir / f"{name}.png", dpi=110)
         tb = next((lg for lg in trainer.loggers if isinstance(lg, TensorBoardLogger)), None)
         if tb is not None:
-            self._log_tensorboard(tb, rows, figures)
+            self._log_tensorboard(tb, self.table, figures)
         for fig in figures.values():
             plt.close(fig)
 
     @staticmethod
-    def _figures(rows: pd.DataFrame, previews: list[dict]) -> dict[str, plt.Figure]:
+    def _figures(
+        rows: pd.DataFrame, table: pd.DataFrame, previews: list[dict]
+    ) -> dict[str, plt.Figure]:
         figs = {}
         for split, part in rows.groupby("split"):
             model = part[part["method"] == "model"]
@@ -76,18 +81,17 @@ class TestReport(L.Callback):
                 figs[f"boxplots_{split}_per_env"] = plots.metric_boxplots(
                     model, hue="env", title=f"{split} test, per environment"
                 )
-            table = pooled(part.assign(label=part["method"]), ["label", "alpha"])
-            figs[f"methods_{split}"] = plots.method_comparison(table, title=f"{split} test")
+            methods = table[table["split"] == split].rename(columns={"method": "label"})
+            figs[f"methods_{split}"] = plots.method_comparison(methods, title=f"{split} test")
             shown = [p for p in previews if p["split"] == split]
             if shown:
                 figs[f"network_outputs_{split}"] = plots.network_outputs(shown)
         return figs
 
     def _log_tensorboard(
-        self, tb: TensorBoardLogger, rows: pd.DataFrame, figures: dict[str, plt.Figure]
+        self, tb: TensorBoardLogger, table: pd.DataFrame, figures: dict[str, plt.Figure]
     ) -> None:
         writer = tb.experiment
-        table = pooled(rows, ["split", "method", "alpha"])
         for rec in table.to_dict("records"):
             step = round(100 * rec["alpha"])  # x axis of these curves: alpha in percent
             for metric in ("implied_alpha", "implied_alpha_rand", "var_r2", "cvar_r2",
@@ -98,7 +102,7 @@ class TestReport(L.Callback):
         for name, fig in figures.items():
             writer.add_figure(f"figures/{name}", fig, close=False)
         # also writes the metrics as scalars under the same tags, as the HPARAMS tab needs
-        tb.log_hyperparams(self.hparams, metrics=summary_metrics(rows))
+        tb.log_hyperparams(self.hparams, metrics=summary_metrics(table))
         writer.flush()
 
 
