@@ -60,6 +60,63 @@ class RiskReference:
         return np.asarray(self.var_bar)[idx], np.asarray(self.cvar_bar)[idx]
 
 
+def _prepared(
+    labels: np.ndarray, mask: np.ndarray, var: np.ndarray, cvar: np.ndarray, alphas: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """float64 ``labels`` (K, H, W), ``alphas``, ``var``, ``cvar``; the per-draw known map
+    (K, H, W); labels with 0 for NaN as (K, 1, H, W) -- shapes checked."""
+    labels = np.asarray(labels, np.float64)
+    if labels.ndim == 2:
+        labels = labels[None]
+    alphas = np.asarray(alphas, np.float64)
+    var, cvar = np.asarray(var, np.float64), np.asarray(cvar, np.float64)
+    if var.shape != (len(alphas), *labels.shape[1:]) or cvar.shape != var.shape:
+        raise ValueError(f"predictions {var.shape}/{cvar.shape} do not match "
+                         f"{len(alphas)} alphas x {labels.shape[1:]}")  # fmt: skip
+    finite = np.isfinite(labels)
+    known = (np.asarray(mask) > 0.5)[None] & finite  # (K, H, W): per draw
+    r = np.where(finite, labels, 0.0)[:, None]  # (K, 1, H, W)
+    return labels, alphas, var, cvar, known, r
+
+
+def _summed_terms(
+    r: np.ndarray,
+    known: np.ndarray,
+    var: np.ndarray,
+    cvar: np.ndarray,
+    alphas: np.ndarray,
+    ref: RiskReference,
+) -> dict[str, np.ndarray]:
+    """Per alpha: known pixels x draws, those at or below the VaR, and the VaR / CVaR R2
+    numerators and denominators -- the terms that pool by summing."""
+    kmask = known[:, None]
+    a4 = alphas[None, :, None, None]
+    vbar, cbar = ref.at(alphas)
+    vbar4, cbar4 = vbar[None, :, None, None], cbar[None, :, None, None]
+    axes = (0, 2, 3)
+    below, n_known = implied_alpha_terms(r, var[None], kmask, axes)
+    v_num, v_den = var_r2_terms(r, var[None], a4, vbar4, kmask, axes)
+    c_num, c_den = cvar_r2_terms(r, var[None], cvar[None], a4, vbar4, cbar4, kmask, axes)
+    return {"n_known": n_known, "n_below": below, "var_r2_num": v_num, "var_r2_den": v_den,
+            "cvar_r2_num": c_num, "cvar_r2_den": c_den}  # fmt: skip
+
+
+def sample_terms(
+    labels: np.ndarray,
+    mask: np.ndarray,
+    var: np.ndarray,
+    cvar: np.ndarray,
+    alphas: np.ndarray,
+    ref: RiskReference,
+) -> dict[str, np.ndarray]:
+    """Only the summable terms of ``sample_metrics`` (``n_known``, ``n_below``,
+    ``var_r2_num/den``, ``cvar_r2_num/den``), for validation, which pools them over an epoch
+    and needs no oracle errors or randomized ties."""
+    _, alphas, var, cvar, known, r = _prepared(labels, mask, var, cvar, alphas)
+    terms = _summed_terms(r, known, var, cvar, alphas, ref)
+    return {k: np.broadcast_to(np.asarray(v, np.float64), alphas.shape) for k, v in terms.items()}
+
+
 def sample_metrics(
     labels: np.ndarray,
     mask: np.ndarray,
@@ -77,33 +134,18 @@ def sample_metrics(
     ``implied_alpha_rand`` breaks ties ``|R - V| <= tie_tolerance`` at random
     (``metrics.randomized_below``): costs have atoms at 0 and 1.
     """
-    labels = np.asarray(labels, np.float64)
-    if labels.ndim == 2:
-        labels = labels[None]
-    alphas = np.asarray(alphas, np.float64)
-    var, cvar = np.asarray(var, np.float64), np.asarray(cvar, np.float64)
-    if var.shape != (len(alphas), *labels.shape[1:]) or cvar.shape != var.shape:
-        raise ValueError(f"predictions {var.shape}/{cvar.shape} do not match "
-                         f"{len(alphas)} alphas x {labels.shape[1:]}")  # fmt: skip
-    finite = np.isfinite(labels)
-    known = (np.asarray(mask) > 0.5)[None] & finite  # (K, H, W): per draw
-    r = np.where(finite, labels, 0.0)[:, None]  # (K, 1, H, W)
-    kmask = known[:, None]
-    a4 = alphas[None, :, None, None]
-    vbar, cbar = ref.at(alphas)
-    vbar4, cbar4 = vbar[None, :, None, None], cbar[None, :, None, None]
-    axes = (0, 2, 3)
-    below, n_known = implied_alpha_terms(r, var[None], kmask, axes)
+    labels, alphas, var, cvar, known, r = _prepared(labels, mask, var, cvar, alphas)
+    t = _summed_terms(r, known, var, cvar, alphas, ref)
     rand = randomized_below(r, var[None], alphas, tie_tolerance, alpha_axis=1)
-    below_rand = np.where(kmask, rand, 0.0).sum(axis=axes)
-    v_num, v_den = var_r2_terms(r, var[None], a4, vbar4, kmask, axes)
-    c_num, c_den = cvar_r2_terms(r, var[None], cvar[None], a4, vbar4, cbar4, kmask, axes)
+    below_rand = np.where(known[:, None], rand, 0.0).sum(axis=(0, 2, 3))
     out = {
-        "n_known": n_known, "implied_alpha": safe_ratio(below, n_known),
-        "n_below": below, "implied_alpha_rand": safe_ratio(below_rand, n_known),
+        "n_known": t["n_known"], "implied_alpha": safe_ratio(t["n_below"], t["n_known"]),
+        "n_below": t["n_below"], "implied_alpha_rand": safe_ratio(below_rand, t["n_known"]),
         "n_below_rand": below_rand,
-        "var_r2": r2_from_terms(v_num, v_den), "var_r2_num": v_num, "var_r2_den": v_den,
-        "cvar_r2": r2_from_terms(c_num, c_den), "cvar_r2_num": c_num, "cvar_r2_den": c_den,
+        "var_r2": r2_from_terms(t["var_r2_num"], t["var_r2_den"]),
+        "var_r2_num": t["var_r2_num"], "var_r2_den": t["var_r2_den"],
+        "cvar_r2": r2_from_terms(t["cvar_r2_num"], t["cvar_r2_den"]),
+        "cvar_r2_num": t["cvar_r2_num"], "cvar_r2_den": t["cvar_r2_den"],
     }  # fmt: skip
     out.update(_oracle_errors(labels, known.all(axis=0), var, cvar, alphas, truth, mask))
     return {k: np.broadcast_to(np.asarray(v, np.float64), alphas.shape) for k, v in out.items()}

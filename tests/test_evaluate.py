@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from riskcvar.evaluate import METRIC_COLUMNS, RiskReference, sample_metrics
+from riskcvar.evaluate import METRIC_COLUMNS, RiskReference, sample_metrics, sample_terms
 from riskcvar.metrics import cvar_r2, implied_alpha, var_r2
 from riskcvar.risk import empirical_cvar, empirical_var
 
@@ -35,6 +35,11 @@ def test_rows_match_the_metric_functions_pooled_over_draws():
             cvar_r2(r, var[i], cvar[i], alpha, vb[0], cb[0], known)
         )
     assert out["n_known"][0] == known.sum()
+    terms = sample_terms(labels, mask, var, cvar, a, ref)  # what validation pools
+    assert set(terms) == {"n_known", "n_below", "var_r2_num", "var_r2_den", "cvar_r2_num",
+                          "cvar_r2_den"}  # fmt: skip
+    for key, value in terms.items():
+        np.testing.assert_array_equal(value, out[key], err_msg=key)
 
 
 def test_oracle_errors_vanish_for_the_empirical_risk_of_the_draws():

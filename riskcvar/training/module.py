@@ -31,7 +31,7 @@ from riskcvar.alpha import EVAL_ALPHAS, constant_alpha, radial_alpha, random_alp
 from riskcvar.channels import VoxelSpec
 from riskcvar.config import to_dataclass
 from riskcvar.data.augment import AugmentConfig, random_affine, warp
-from riskcvar.evaluate import RiskReference, sample_metrics
+from riskcvar.evaluate import RiskReference, sample_metrics, sample_terms
 from riskcvar.metrics import r2_from_terms, safe_ratio
 from riskcvar.models import ModelConfig, build_model
 from riskcvar.risk import gaussian_cvar, gaussian_var
@@ -142,10 +142,11 @@ class CostmapModule(L.LightningModule):
         if self.reference is None:
             return
         for i in range(b):
-            m = self._metrics(batch, i, VAL_ALPHAS, *self._model_var_cvar(batch, i, VAL_ALPHAS))
-            for key in ("n_below", "n_known", "var_r2_num", "var_r2_den", "cvar_r2_num",
-                        "cvar_r2_den"):  # fmt: skip
-                self._val_terms[key] = self._val_terms[key] + m[key]
+            labels, mask, _ = self._targets(batch, i)
+            var, cvar = self._model_var_cvar(batch, i, VAL_ALPHAS)
+            terms = sample_terms(labels, mask, var, cvar, np.asarray(VAL_ALPHAS), self.reference)
+            for key, value in terms.items():
+                self._val_terms[key] = self._val_terms[key] + value
 
     def on_validation_epoch_start(self) -> None:
         self._val_terms = defaultdict(float)
@@ -225,10 +226,16 @@ class CostmapModule(L.LightningModule):
         var: np.ndarray,
         cvar: np.ndarray,
     ) -> dict[str, np.ndarray]:
+        labels, mask, truth = self._targets(batch, i)
+        return sample_metrics(labels, mask, var, cvar, np.asarray(alphas), self.reference, truth)
+
+    @staticmethod
+    def _targets(batch: dict[str, Any], i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Sample i's label draws (K, H, W), known mask (H, W) and truth (H, W) or None."""
         labels = batch["labels"][i].float().cpu().numpy()
         mask = batch["mask"][i, 0].float().cpu().numpy()
         truth = batch["truth"][i, 0].float().cpu().numpy() if "truth" in batch else None
-        return sample_metrics(labels, mask, var, cvar, np.asarray(alphas), self.reference, truth)
+        return labels, mask, truth
 
     @torch.no_grad()
     def _preview(self, batch: dict[str, Any], i: int) -> dict[str, np.ndarray]:
