@@ -26,7 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from riskcvar.config import CONF_DIR as CONF_PATH
 from riskcvar.config import to_dict
-from riskcvar.data.datamodule import CostmapDataModule
+from riskcvar.data.datamodule import CostmapDataModule, holdout_env
 from riskcvar.data.generate import data_config
 from riskcvar.training.callbacks import TestReport
 from riskcvar.training.module import CostmapModule
@@ -36,7 +36,8 @@ CONF_DIR = str(CONF_PATH)
 
 def split_name(holdout: Any) -> str:
     """``random`` or ``holdout-ENV``: names runs and their directories."""
-    return "random" if holdout in (None, "None", "null", "") else f"holdout-{holdout}"
+    env = holdout_env(holdout)
+    return "random" if env is None else f"holdout-{env}"
 
 
 if not OmegaConf.has_resolver("split_name"):
@@ -66,7 +67,7 @@ def run_info(cfg: DictConfig) -> dict[str, Any]:
         "run": str(cfg.run_name),
         "model_name": model,
         "loss_name": loss_name(cfg.loss),
-        "holdout": str(cfg.data.get("holdout") or ""),
+        "holdout": holdout_env(cfg.data.get("holdout")) or "",
         "seed": int(cfg.seed),
     }
 

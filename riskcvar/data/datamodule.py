@@ -111,6 +111,12 @@ def _collate(items: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def holdout_env(holdout: Any) -> str | None:
+    """The held-out environment of a ``data.holdout`` value, None for the random split (also
+    for the strings a command line gives for null)."""
+    return None if holdout in (None, "", "None", "null") else str(holdout)
+
+
 class CostmapDataModule(L.LightningDataModule):
     """Loads (and first generates, when missing) the dataset a ``data`` config describes.
 
@@ -126,7 +132,7 @@ class CostmapDataModule(L.LightningDataModule):
         super().__init__()
         self.generation = dict(generation)
         self.root = Path(self.generation.get("root", "data/small"))
-        self.holdout = None if holdout in (None, "", "None", "null") else str(holdout)
+        self.holdout = holdout_env(holdout)
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)
         self.fractions = tuple(float(f) for f in fractions)
         self.generate_if_missing = generate_if_missing
