@@ -94,6 +94,29 @@ class Timer:
         return now
 
 
+def label_draw(
+    cloud: PointCloud,
+    mapping: MappingConfig,
+    cost: CostConfig,
+    cfg: LabelConfig,
+    rng: np.random.Generator,
+    timer: Timer | None = None,
+) -> tuple[np.ndarray, list[float]]:
+    """One label draw from a realisation's ``cloud``: the robot-interaction parameters drawn
+    from ``rng``, the cloud mapped (no network inputs), its handcrafted mean cost under them.
+    Returns the cost map and the parameters in ``ROBOT_PARAMETERS + COST_PARAMETERS`` order;
+    simulated samples and imported bags share it."""
+    timer = timer or Timer()
+    t = time.perf_counter()
+    p = cfg.interaction.draw(rng)
+    t = timer.add("realisations", t)
+    prod = build_map(cloud, mapping, cfg.pose_sigma, features=False, voxels=False)
+    t = timer.add("mapping", t)
+    mu = costmap(prod.elevation, prod.obstacles, interacting(cost, p), with_sigma=False).mu
+    timer.add("cost", t)
+    return mu, [p[n] for n in ROBOT_PARAMETERS + COST_PARAMETERS]
+
+
 def make_sample(
     world: World,
     scene: Scene,
@@ -127,16 +150,10 @@ def make_sample(
     params = np.zeros((label_draws, len(ROBOT_PARAMETERS + COST_PARAMETERS)), np.float32)
     for k in range(label_draws):
         draw_rng = streams[k + 1]
-        real_k = realisation(rec, trajectory, sim, draw_rng, intensity=False)
-        cloud_k = cloud_of(real_k)
-        p = cfg.interaction.draw(draw_rng)
-        params[k] = [p[n] for n in ROBOT_PARAMETERS + COST_PARAMETERS]
+        cloud_k = cloud_of(realisation(rec, trajectory, sim, draw_rng, intensity=False))
         t = timer.add("realisations", t)
-        prod_k = build_map(cloud_k, mapping, cfg.pose_sigma, features=False, voxels=False)
-        t = timer.add("mapping", t)
-        labels[k] = costmap(prod_k.elevation, prod_k.obstacles, interacting(cost, p),
-                            with_sigma=False).mu  # fmt: skip
-        t = timer.add("cost", t)
+        labels[k], params[k] = label_draw(cloud_k, mapping, cost, cfg, draw_rng, timer)
+        t = time.perf_counter()
     r = cost.robot
     elevation, blocked = truth_maps(world, rec.map_frame, mapping.grid, r.body_clearance,
                                     r.height, mapping.segmentation.ground_band,

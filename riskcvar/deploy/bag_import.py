@@ -52,7 +52,7 @@ from riskcvar.data.sample import (
     COST_PARAMETERS,
     ROBOT_PARAMETERS,
     LabelConfig,
-    interacting,
+    label_draw,
     pose_columns,
 )
 from riskcvar.data.store import (
@@ -140,14 +140,8 @@ def window_sample(
     labels[0] = base.mu
     for i, draw_rng in enumerate(rng.spawn(k - 1), start=1):
         poses, robot = perturbed_poses(window, distance, cfg.odometry, draw_rng)
-        p = cfg.labels.interaction.draw(draw_rng)
-        params[i] = [p[n] for n in ROBOT_PARAMETERS + COST_PARAMETERS]
-        prod = build_map(
-            window.cloud(poses, robot), mapping, cfg.labels.pose_sigma, features=False, voxels=False
-        )
-        labels[i] = costmap(
-            prod.elevation, prod.obstacles, interacting(cost, p), with_sigma=False
-        ).mu
+        cloud = window.cloud(poses, robot)  # draws nothing: the rng order is as before
+        labels[i], params[i] = label_draw(cloud, mapping, cost, cfg.labels, draw_rng)
     unknown = np.full(mapping.grid.shape, np.nan, np.float32)
     return {
         "features": products.features,
