@@ -30,10 +30,12 @@ from tabulate import tabulate
 from torch.utils.flop_counter import FlopCounterMode
 from tqdm import tqdm
 
+from riskcvar.channels import VoxelSpec
 from riskcvar.config import CONF_DIR, compose_yaml, default_choice, to_dataclass
 from riskcvar.deploy.runtime import keep_freed_memory
 from riskcvar.grid import GridSpec
 from riskcvar.losses import CVaRLoss
+from riskcvar.mapping.features import voxel_shape as mapping_voxel_shape
 from riskcvar.models import ModelConfig, build_model, n_parameters
 from riskcvar.models.export import example_inputs, export_onnx, onnx_session, run_onnx
 
@@ -41,23 +43,23 @@ PAPER_LEARNED_MS = 48.94  # the paper's Table computation_time, CVaR-learning co
 TARGET_UNET_MS = 60.0
 #: the U-Net config ``make train`` trains (conf/train.yaml), timed beside pconv_unet
 DEFAULT_MODEL = default_choice("model")
-VOXEL_SIZE = 0.5
 MATMUL_N = 1024
 MATMUL = f"matmul {MATMUL_N}^3 fp32"
 Stage = Callable[[], object]
 
 
 def model_config(name: str) -> ModelConfig:
-    """conf/model/<name>.yaml when present, else the defaults of backbone ``name``."""
-    path = CONF_DIR / "model" / f"{name}.yaml"
-    if path.is_file():
+    """A model config YAML (a path ending in ``.yaml``, or conf/model/<name>.yaml when
+    present), else the defaults of backbone ``name``."""
+    path = Path(name) if name.endswith(".yaml") else CONF_DIR / "model" / f"{name}.yaml"
+    if path.is_file() or name.endswith(".yaml"):  # a missing YAML path: compose_yaml says so
         return to_dataclass(ModelConfig, compose_yaml(path))
     return ModelConfig(backbone=name)
 
 
 def voxel_shape(grid: GridSpec) -> tuple[int, int]:
-    n = round(grid.extent / VOXEL_SIZE)
-    return (n, n)
+    """The default voxel grid's (n, n) over ``grid`` (the mapping's own rule)."""
+    return mapping_voxel_shape(grid, VoxelSpec())[1:]
 
 
 def matmul(n: int = MATMUL_N) -> Stage:

@@ -22,16 +22,20 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch
-from bench_models import forward_flops, time_round_robin  # this folder's model benchmark
+from bench_models import (  # this folder's model benchmark
+    forward_flops,
+    model_config,
+    time_round_robin,
+)
 from hydra import compose, initialize_config_dir
 from tabulate import tabulate
 
-from riskcvar.config import compose_yaml, to_dataclass
+from riskcvar.config import CONF_DIR, to_dataclass
 from riskcvar.deploy.runtime import keep_freed_memory
 from riskcvar.models import ModelConfig, build_model, n_parameters
 from riskcvar.models.export import example_inputs, export_onnx, onnx_session, run_onnx
 
-MODEL_CONF = Path(__file__).resolve().parents[1] / "conf" / "model"
+MODEL_CONF = CONF_DIR / "model"
 SIZE = 400
 #: Cheap configurations worth a look: overrides of conf/model/pconv_unet.yaml's section.
 SWEEP: dict[str, str] = {
@@ -56,11 +60,6 @@ def sweep_config(overrides: str) -> ModelConfig:
     with initialize_config_dir(config_dir=str(MODEL_CONF), version_base=None):
         node = compose("pconv_unet", overrides=[f"pconv_unet.{o}" for o in overrides.split()])
     return to_dataclass(ModelConfig, node)
-
-
-def named_config(name: str) -> ModelConfig:
-    path = Path(name) if name.endswith(".yaml") else MODEL_CONF / f"{name}.yaml"
-    return to_dataclass(ModelConfig, compose_yaml(path))
 
 
 def stages(configs: dict[str, ModelConfig], workdir: Path, onnx: bool):
@@ -97,7 +96,7 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    configs = {name: named_config(name) for name in args.configs}
+    configs = {name: model_config(name) for name in args.configs}
     if args.sweep or not configs:
         configs.update({name: sweep_config(o) for name, o in SWEEP.items()})
     kept = keep_freed_memory()
