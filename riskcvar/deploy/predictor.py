@@ -133,10 +133,10 @@ class Predictor:
             )
         if self.needs_voxels and voxels is None:
             raise ValueError(f"{self.path}: this model needs the voxel grid")
-        inputs = [
-            features[None].astype(np.float32),
-            known[None, None].astype(np.float32),
-            alpha[None, None].astype(np.float32),
+        inputs = [  # no copies of float32 maps: the networks read their inputs, never write
+            features[None].astype(np.float32, copy=False),
+            known[None, None].astype(np.float32, copy=False),
+            alpha[None, None].astype(np.float32, copy=False),
         ]
         if self.needs_voxels:
             inputs.append(voxels[None].astype(np.float32))

@@ -181,7 +181,7 @@ class LinkNetVoxel(nn.Module):
             alpha_v = F.avg_pool2d(alpha, (int(h // hv), int(w // wv)))
         else:
             alpha_v = F.adaptive_avg_pool2d(alpha, (hv, wv))
-        x = torch.cat([self.norm(voxels), alpha_v], dim=1)
+        x = torch.cat([*self.norm.parts(voxels), alpha_v], dim=1)  # one concatenation
         x = F.pad(x, (0, (-wv) % VOXEL_MULTIPLE, 0, (-hv) % VOXEL_MULTIPLE))
         skips = self.encode(x)
         d = skips.pop()
