@@ -8,6 +8,7 @@ exactly what ``riskcvar.mapping`` produces. Unknown cells hold 0 in every channe
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 #: The paper's Figure input_features, in order: elevation (m, relative to the ground under the
 #: robot), number of points, obstacle points (older points weigh less), five 0.1 m height bins
@@ -28,6 +29,29 @@ N_FEATURES = len(FEATURE_CHANNELS)
 #: Channels that hold (possibly age-weighted) point counts: heavy-tailed, log1p them.
 COUNT_CHANNELS: tuple[int, ...] = (1, 2, 3, 4, 5, 6, 7)
 ELEVATION, DISTANCE, KNOWN = 0, 8, 9
+#: Inputs after the BEV features for models with ``handcrafted_inputs``: the handcrafted
+#: costmap of the same cloud (``riskcvar.cost``: mean mu and std sigma, 0 where unknown). Such a
+#: model learns the label distribution around the physics-based cost instead of recomputing
+#: the geometry from the ten channels, at the price of running the handcrafted costmap first.
+HANDCRAFTED_CHANNELS: tuple[str, ...] = ("hc_mu", "hc_sigma")
+
+
+def n_inputs(handcrafted: bool) -> int:
+    """Input channels of a BEV model: the features, then (``handcrafted``) mu and sigma."""
+    return N_FEATURES + (len(HANDCRAFTED_CHANNELS) if handcrafted else 0)
+
+
+def with_handcrafted(features: Any, mu: Any, sigma: Any) -> Any:
+    """``features`` (..., 10, H, W) with the handcrafted mu and sigma (..., 1, H, W) appended
+    as channels, NaN (unknown) as 0; numpy arrays or torch tensors."""
+    if hasattr(features, "detach"):
+        import torch
+
+        return torch.cat([features, torch.nan_to_num(mu), torch.nan_to_num(sigma)], dim=-3)
+    import numpy as np
+
+    parts = [np.nan_to_num(np.asarray(a, np.float32)) for a in (mu, sigma)]
+    return np.concatenate([np.asarray(features, np.float32), *parts], axis=-3)
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ import pandas as pd
 from riskcvar.metrics import (
     constant_risk,
     cvar_r2_terms,
+    fz_terms,
     implied_alpha_terms,
     r2_from_terms,
     randomized_below,
@@ -31,8 +32,13 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "n_known", "implied_alpha", "n_below", "implied_alpha_rand", "n_below_rand",
     "var_r2", "var_r2_num", "var_r2_den",
     "cvar_r2", "cvar_r2_num", "cvar_r2_den",
-    "var_oracle_mae", "cvar_oracle_mae", "truth_above_cvar", "cvar_truth_mae",
+    "fz_skill", "fz_num", "fz_den",
+    "n_oracle", "var_oracle_mae", "cvar_oracle_mae", "var_oracle_noise", "cvar_oracle_noise",
+    "truth_above_cvar", "cvar_truth_mae",
 )  # fmt: skip
+
+#: Bootstrap resamples of the K draws that estimate the oracle's own sampling error.
+ORACLE_BOOTSTRAP = 8
 
 
 #: Costs closer than this (in cost units, 0..1) count as tied in ``implied_alpha_rand``.
@@ -97,8 +103,10 @@ def _summed_terms(
     below, n_known = implied_alpha_terms(r, var[None], kmask, axes)
     v_num, v_den = var_r2_terms(r, var[None], a4, vbar4, kmask, axes)
     c_num, c_den = cvar_r2_terms(r, var[None], cvar[None], a4, vbar4, cbar4, kmask, axes)
+    f_num, f_den = fz_terms(r, var[None], cvar[None], a4, vbar4, cbar4, kmask, axes)
     return {"n_known": n_known, "n_below": below, "var_r2_num": v_num, "var_r2_den": v_den,
-            "cvar_r2_num": c_num, "cvar_r2_den": c_den}  # fmt: skip
+            "cvar_r2_num": c_num, "cvar_r2_den": c_den,
+            "fz_num": f_num, "fz_den": f_den}  # fmt: skip
 
 
 def sample_terms(
@@ -110,8 +118,8 @@ def sample_terms(
     ref: RiskReference,
 ) -> dict[str, np.ndarray]:
     """Only the summable terms of ``sample_metrics`` (``n_known``, ``n_below``,
-    ``var_r2_num/den``, ``cvar_r2_num/den``), for validation, which pools them over an epoch
-    and needs no oracle errors or randomized ties."""
+    ``var_r2_num/den``, ``cvar_r2_num/den``, ``fz_num/den``), for validation, which pools
+    them over an epoch and needs no oracle errors or randomized ties."""
     _, alphas, var, cvar, known, r = _prepared(labels, mask, var, cvar, alphas)
     terms = _summed_terms(r, known, var, cvar, alphas, ref)
     return {k: np.broadcast_to(np.asarray(v, np.float64), alphas.shape) for k, v in terms.items()}
@@ -146,6 +154,8 @@ def sample_metrics(
         "var_r2_num": t["var_r2_num"], "var_r2_den": t["var_r2_den"],
         "cvar_r2": r2_from_terms(t["cvar_r2_num"], t["cvar_r2_den"]),
         "cvar_r2_num": t["cvar_r2_num"], "cvar_r2_den": t["cvar_r2_den"],
+        "fz_skill": r2_from_terms(t["fz_num"], t["fz_den"]),
+        "fz_num": t["fz_num"], "fz_den": t["fz_den"],
     }  # fmt: skip
     out.update(_oracle_errors(labels, known.all(axis=0), var, cvar, alphas, truth, mask))
     return {k: np.broadcast_to(np.asarray(v, np.float64), alphas.shape) for k, v in out.items()}
@@ -160,20 +170,29 @@ def _oracle_errors(
     truth: np.ndarray | None,
     mask: np.ndarray,
 ) -> dict[str, np.ndarray]:
-    """Errors against the per-pixel empirical VaR/CVaR of the K draws and the truth cost."""
-    n = all_known.sum()
+    """Errors against the per-pixel empirical VaR/CVaR of the K draws and the truth cost, on
+    the ``n_oracle`` cells every draw knows; ``*_oracle_noise`` is the oracle's own sampling
+    error: the mean |empirical risk of K draws resampled with replacement - that of the K
+    draws| (a bootstrap estimate of how far the K-draw oracle lies from the true risk)."""
+    n = int(all_known.sum()) if labels.shape[0] > 1 else 0  # one draw: no oracle
     nan = np.full(alphas.shape, np.nan)
-    out = {"var_oracle_mae": nan, "cvar_oracle_mae": nan,
+    out = {"n_oracle": np.full(alphas.shape, float(n)), "var_oracle_mae": nan,
+           "cvar_oracle_mae": nan, "var_oracle_noise": nan, "cvar_oracle_noise": nan,
            "truth_above_cvar": nan, "cvar_truth_mae": nan}  # fmt: skip
-    if n and labels.shape[0] > 1:
+    if n:
         draws = labels[:, all_known]  # (K, P)
-        k, p = draws.shape
-        a = np.broadcast_to(alphas[:, None], (len(alphas), p))
-        stacked = np.broadcast_to(draws[:, None, :], (k, len(alphas), p))
-        emp_var = empirical_var(stacked, a, axis=0)  # (A, P)
-        emp_cvar = empirical_cvar(stacked, a, axis=0)
+        emp_var, emp_cvar = _empirical_risk(draws, alphas)
         out["var_oracle_mae"] = np.abs(var[:, all_known] - emp_var).mean(axis=1)
         out["cvar_oracle_mae"] = np.abs(cvar[:, all_known] - emp_cvar).mean(axis=1)
+        rng = np.random.default_rng(0)
+        k = draws.shape[0]
+        noise_v, noise_c = np.zeros(alphas.shape), np.zeros(alphas.shape)
+        for _ in range(ORACLE_BOOTSTRAP):
+            pick = rng.integers(0, k, size=draws.shape)
+            bv, bc = _empirical_risk(np.take_along_axis(draws, pick, axis=0), alphas)
+            noise_v += np.abs(bv - emp_var).mean(axis=1) / ORACLE_BOOTSTRAP
+            noise_c += np.abs(bc - emp_cvar).mean(axis=1) / ORACLE_BOOTSTRAP
+        out["var_oracle_noise"], out["cvar_oracle_noise"] = noise_v, noise_c
     if truth is not None:
         tk = (np.asarray(mask) > 0.5) & np.isfinite(truth)
         if tk.any():
@@ -183,15 +202,35 @@ def _oracle_errors(
     return out
 
 
+def _empirical_risk(draws: np.ndarray, alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel empirical VaR and CVaR (A, P) of draws (K, P) at each alpha."""
+    k, p = draws.shape
+    a = np.broadcast_to(alphas[:, None], (len(alphas), p))
+    stacked = np.broadcast_to(draws[:, None, :], (k, len(alphas), p))
+    return empirical_var(stacked, a, axis=0), empirical_cvar(stacked, a, axis=0)
+
+
 def pooled(rows: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     """Pool per-sample rows into one value per group: implied alpha and both pseudo-R2s as
-    ratios of summed terms (the paper's sums over D), oracle errors as pixel-weighted means."""
-    g = rows.assign(
-        _w_var=rows["var_oracle_mae"] * rows["n_known"],
-        _w_cvar=rows["cvar_oracle_mae"] * rows["n_known"],
-    ).groupby(by, sort=True, dropna=False)
-    summed = ["n_known", "n_below", "n_below_rand", "var_r2_num", "var_r2_den", "cvar_r2_num",
-              "cvar_r2_den", "_w_var", "_w_cvar"]  # fmt: skip
+    ratios of summed terms (the paper's sums over D), oracle errors and their noise as means
+    over the cells every draw knows."""
+    weighted = ["var_oracle_mae", "cvar_oracle_mae", "var_oracle_noise", "cvar_oracle_noise"]
+    g = rows.assign(**{f"_w_{c}": rows[c] * rows["n_oracle"] for c in weighted}).groupby(
+        by, sort=True, dropna=False
+    )
+    summed = [
+        "n_known",
+        "n_below",
+        "n_below_rand",
+        "var_r2_num",
+        "var_r2_den",
+        "cvar_r2_num",
+        "cvar_r2_den",
+        "fz_num",
+        "fz_den",
+        "n_oracle",
+        *[f"_w_{c}" for c in weighted],
+    ]
     s = g[summed].sum(min_count=1)
     out = pd.DataFrame(index=s.index)
     out["n_samples"] = g.size()
@@ -199,7 +238,9 @@ def pooled(rows: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     out["implied_alpha_rand"] = safe_ratio(s["n_below_rand"].to_numpy(), s["n_known"].to_numpy())
     out["var_r2"] = r2_from_terms(s["var_r2_num"].to_numpy(), s["var_r2_den"].to_numpy())
     out["cvar_r2"] = r2_from_terms(s["cvar_r2_num"].to_numpy(), s["cvar_r2_den"].to_numpy())
-    out["var_oracle_mae"] = safe_ratio(s["_w_var"].to_numpy(), s["n_known"].to_numpy())
-    out["cvar_oracle_mae"] = safe_ratio(s["_w_cvar"].to_numpy(), s["n_known"].to_numpy())
+    out["fz_skill"] = r2_from_terms(s["fz_num"].to_numpy(), s["fz_den"].to_numpy())
+    n_oracle = s["n_oracle"].to_numpy()
+    for c in weighted:  # means over the cells every draw knows, pooled over samples
+        out[c] = safe_ratio(np.nan_to_num(s[f"_w_{c}"].to_numpy()), n_oracle)
     out["truth_above_cvar"] = g["truth_above_cvar"].mean()
     return out.reset_index()

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from riskcvar.risk import pinball, ru_cvar_score
+from riskcvar.risk import fz_score, pinball, ru_cvar_score
 
 Axis = int | tuple[int, ...] | None
 
@@ -124,6 +124,44 @@ def cvar_r2_terms(
     num = _sum(np.abs(cvar - ru_cvar_score(r, var, a)), known, axis)
     den = _sum(np.abs(_np(cvar_bar) - ru_cvar_score(r, _np(var_bar), a)), known, axis)
     return num, den
+
+
+def fz_terms(
+    r: Any,
+    var: Any,
+    cvar: Any,
+    alpha: Any,
+    var_bar: Any,
+    cvar_bar: Any,
+    mask: Any = None,
+    axis: Axis = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(joint FZ score of (V, C) summed, the same of the constants): skill = 1 - num / den.
+
+    ``riskcvar.risk.fz_score`` is strictly consistent for the pair, so its skill ranks models
+    where the paper's CVaR R2 has no reference error (the constant alpha-VaR is 1 at high alpha
+    on costs piled at 1) and cannot be won by predicting V = C = 1."""
+    r, var, cvar, a = np.broadcast_arrays(_np(r), _np(var), _np(cvar), _np(alpha))
+    known = _known(mask, r.shape)
+    num = _sum(fz_score(r, var, cvar, a), known, axis)
+    vbar, cbar = np.broadcast_arrays(_np(var_bar), _np(cvar_bar))
+    den = _sum(fz_score(r, vbar, cbar, a), known, axis)
+    return num, den
+
+
+def fz_skill(
+    r: Any,
+    var: Any,
+    cvar: Any,
+    alpha: Any,
+    var_bar: Any,
+    cvar_bar: Any,
+    mask: Any = None,
+    axis: Axis = None,
+) -> np.ndarray | float:
+    """Skill of the joint (VaR, CVaR) score against the constant training-label pair: 1 is a
+    perfect prediction, 0 the constant's, < 0 worse."""
+    return r2_from_terms(*fz_terms(r, var, cvar, alpha, var_bar, cvar_bar, mask, axis))
 
 
 def r2_from_terms(num: Any, den: Any) -> np.ndarray | float:

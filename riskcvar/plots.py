@@ -24,7 +24,11 @@ from matplotlib.colors import LinearSegmentedColormap
 logging.getLogger("matplotlib.category").setLevel(logging.WARNING)
 
 METRICS = (("implied_alpha", "implied α"), ("implied_alpha_rand", "implied α, ties at random"),
-           ("var_r2", "VaR R²"), ("cvar_r2", "CVaR R²"))  # fmt: skip
+           ("var_r2", "VaR R²"), ("cvar_r2", "CVaR R²"),
+           ("fz_skill", "joint (VaR, CVaR) score skill"))  # fmt: skip
+#: Errors against the K draws' per-cell risk (pooled comparisons only; lower is better).
+ORACLE_METRICS = (("var_oracle_mae", "VaR error vs the draws"),
+                  ("cvar_oracle_mae", "CVaR error vs the draws"))  # fmt: skip
 #: The paper's risk colours: white <= 0.1, yellow to red, black > 0.9.
 RISK_CMAP = LinearSegmentedColormap.from_list(
     "risk", [(0.0, "white"), (0.1, "white"), (0.1001, "yellow"), (0.9, "red"),
@@ -36,6 +40,8 @@ def _alpha_axis(ax: plt.Axes, metric: str, alphas: Sequence[float]) -> None:
     if metric.startswith("implied_alpha"):
         ax.plot(range(len(alphas)), alphas, ":", c="k", lw=1.5, label="ideal")
         ax.set_ylim(-0.02, 1.02)
+    elif "oracle" in metric:
+        ax.set_ylim(bottom=0.0)
     else:
         ax.axhline(0.0, c="0.5", lw=0.8)
         ax.set_ylim(-1.0, 1.02)
@@ -64,10 +70,11 @@ def metric_boxplots(rows: pd.DataFrame, hue: str | None = None, title: str = "")
 def method_comparison(table: pd.DataFrame, title: str = "") -> plt.Figure:
     """Pooled metrics against alpha, one line per method (the paper's baseline comparison:
     CVaR model, handcrafted, L1, NLL); the ideal implied alpha dotted. ``table`` is
-    ``evaluate.pooled(rows, ["label", "alpha"])``."""
-    fig, axes = plt.subplots(1, len(METRICS), figsize=(5 * len(METRICS), 4.2))
+    ``evaluate.pooled(rows, ["label", "alpha"])``; the oracle errors where the data have them."""
+    metrics = METRICS + tuple(m for m in ORACLE_METRICS if table[m[0]].notna().any())
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4.6 * len(metrics), 4.2))
     alphas = sorted(table["alpha"].unique())
-    for ax, (metric, name) in zip(axes, METRICS, strict=True):
+    for ax, (metric, name) in zip(axes, metrics, strict=True):
         for label, part in table.groupby("label", sort=False):
             part = part.sort_values("alpha")
             idx = [alphas.index(a) for a in part["alpha"]]

@@ -119,8 +119,8 @@ def summary_markdown(rows: pd.DataFrame) -> str:
     for (label, split), part in table.groupby(["label", "split"]):
         lines += [f"## {label}, {split} test (pooled)", "",
                   part[["alpha", "n_samples", "implied_alpha", "implied_alpha_rand", "var_r2",
-                        "cvar_r2",
-                        "var_oracle_mae", "cvar_oracle_mae"]].to_markdown(
+                        "cvar_r2", "fz_skill", "var_oracle_mae", "cvar_oracle_mae",
+                        "var_oracle_noise", "cvar_oracle_noise"]].to_markdown(
                       index=False, floatfmt=".3f"), ""]  # fmt: skip
     return "\n".join(lines)
 

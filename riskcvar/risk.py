@@ -146,3 +146,22 @@ def ru_cvar_score(r: Array, var: Array, alpha: Array | float) -> Array:
     a = as_alpha(alpha, r)
     a = torch.clamp(a, max=ALPHA_MAX) if is_torch(a) else np.minimum(a, ALPHA_MAX)
     return var + relu(r - var) / (1.0 - a)
+
+
+def fz_score(r: Array, var: Array, cvar: Array, alpha: Array | float) -> Array:
+    """A strictly consistent joint score of the upper-tail pair (VaR_a, CVaR_a) of R.
+
+    The Fissler-Ziegel (2016) family for (VaR, expected shortfall), written for the upper tail
+    (apply it to -R at level 1 - a), with G1 = 0 and the strictly convex, increasing
+    ``G2(x) = exp(x)`` of ``x = -CVaR``, plus ``exp(-R)`` so that the score is >= 0 and 0 only
+    for ``V = C = R``::
+
+        S(V, C, R) = exp(-C) * (V + (R - V)_+ / (1 - a) - C - 1) + exp(-R)
+
+    Its expectation is minimised only by the true pair: over V (for any C) at the a-quantile,
+    because ``V + E(R - V)_+ / (1 - a)`` is the Rockafellar-Uryasev objective, whose minimum is
+    CVaR_a; then over C at that minimum. Unlike the FZ0 score (``log(-ES)``) it stays finite for
+    costs in [0, 1] with atoms at 0 and 1, and predicting V = C = 1 everywhere is not optimal.
+    """
+    s = ru_cvar_score(r, var, alpha)
+    return _exp(-cvar) * (s - cvar - 1.0) + _exp(-r)

@@ -127,6 +127,17 @@ def run(cfg: DictConfig) -> pd.DataFrame | None:
     return report.rows
 
 
+#: The pooled columns ``print_summary`` shows, model beside the handcrafted baseline.
+SUMMARY_COLUMNS = (
+    "implied_alpha_rand",
+    "var_oracle_mae",
+    "cvar_oracle_mae",
+    "fz_skill",
+    "var_r2",
+    "cvar_r2",
+)
+
+
 def print_summary(table: pd.DataFrame, out_dir: Path) -> None:
     """The pooled ``table`` (by split, method and alpha) per split: model against the
     handcrafted baseline."""
@@ -134,9 +145,14 @@ def print_summary(table: pd.DataFrame, out_dir: Path) -> None:
         wide = part.pivot(
             index="alpha",
             columns="method",
-            values=["implied_alpha", "implied_alpha_rand", "var_r2", "cvar_r2"],
+            values=list(SUMMARY_COLUMNS),
         )
         wide.columns = [f"{m}[{meth}]" for m, meth in wide.columns]
+        noise = part[part["method"] == "model"].set_index("alpha").reindex(wide.index)
+        wide["oracle_noise[var|cvar]"] = [
+            f"{v:.3f}|{c:.3f}" for v, c in zip(noise["var_oracle_noise"],
+                                               noise["cvar_oracle_noise"], strict=True)
+        ]  # fmt: skip
         print(f"\n{split} test ({int(part['n_samples'].max())} samples), pooled:")
         print(wide.to_markdown(floatfmt=".3f"))
     print(f"\nrun directory: {out_dir}")

@@ -281,3 +281,26 @@ def test_every_file_format_gives_the_same_cloud(tmp_path, suffix):
     assert a.points == b.points == len(raw) and a.dropped == 0
     np.testing.assert_allclose(a.cloud.xyz, b.cloud.xyz, atol=1e-5)
     np.testing.assert_allclose(a.cloud.intensity, b.cloud.intensity, atol=1e-6)
+
+
+def test_handcrafted_inputs_model_through_the_cli_and_onnx(tmp_path):
+    """A model reading the handcrafted mu and sigma gets them from the CLI's cost config, in
+    eager PyTorch and in ONNX alike; without a cost config it stops with a clear error."""
+    ckpt = _saved_checkpoint(tmp_path / "hc.ckpt", {**TINY_UNET, "handcrafted_inputs": True},
+                             SMALL)  # fmt: skip
+    path, error = export_checkpoint(ckpt, tmp_path / "hc.onnx")
+    assert error < 1e-4
+    maps = {}
+    for kind, model in (("ckpt", ckpt), ("onnx", path)):
+        npz = tmp_path / f"{kind}.npz"
+        _costmap(KITTI / "000001.bin", "--model", model, "--kitti", "--alpha", "0.7", "-o", npz)
+        maps[kind] = np.load(npz, allow_pickle=False)
+        assert load_predictor(model).handcrafted_inputs
+    known = maps["ckpt"]["known"]
+    assert known.any() and np.isfinite(maps["ckpt"]["cvar"][known]).all()
+    np.testing.assert_allclose(maps["onnx"]["cvar"][known], maps["ckpt"]["cvar"][known],
+                               atol=1e-4)  # fmt: skip
+    with pytest.raises(SystemExit):
+        _costmap(KITTI / "000001.bin", "--model", ckpt, "--kitti", "--no-baseline", "-o",
+                 tmp_path / "none.npz")  # fmt: skip
+    assert not (tmp_path / "none.npz").exists()

@@ -37,7 +37,7 @@ def test_rows_match_the_metric_functions_pooled_over_draws():
     assert out["n_known"][0] == known.sum()
     terms = sample_terms(labels, mask, var, cvar, a, ref)  # what validation pools
     assert set(terms) == {"n_known", "n_below", "var_r2_num", "var_r2_den", "cvar_r2_num",
-                          "cvar_r2_den"}  # fmt: skip
+                          "cvar_r2_den", "fz_num", "fz_den"}  # fmt: skip
     for key, value in terms.items():
         np.testing.assert_array_equal(value, out[key], err_msg=key)
 
@@ -64,3 +64,25 @@ def test_empty_mask_gives_nan_and_shape_errors_are_clear():
     assert np.isnan(out["implied_alpha"]).all() and np.isnan(out["var_r2"]).all()
     with pytest.raises(ValueError, match="do not match"):
         sample_metrics(labels, mask, var[:2], var[:2], a, ref)
+
+
+def test_oracle_noise_estimates_the_k_draw_oracles_own_error_and_shrinks_with_k():
+    rng = np.random.default_rng(4)
+    a = np.asarray(ALPHAS)
+    _, _, ref = _data()
+    mask = np.ones((40, 40), bool)
+    true_var = a  # Uniform(0, 1) draws: VaR_a = a
+    noise, actual = {}, {}
+    for k in (8, 64):
+        labels = rng.uniform(size=(k, *mask.shape))
+        var = np.broadcast_to(a[:, None, None], (3, *mask.shape))
+        out = sample_metrics(labels, mask, var, var, a, ref)
+        noise[k] = out["var_oracle_noise"]
+        emp = np.stack([empirical_var(labels, x, axis=0) for x in ALPHAS])
+        actual[k] = np.abs(emp - true_var[:, None, None]).mean(axis=(1, 2))
+        # predicting the true VaR, the error against the K-draw oracle is the oracle's error
+        np.testing.assert_allclose(out["var_oracle_mae"], actual[k])
+        assert out["n_oracle"][0] == mask.sum()
+    assert (noise[64] < 0.75 * noise[8]).all()  # ~1/sqrt(K), coarser for quantiles
+    np.testing.assert_allclose(noise[8], actual[8], rtol=0.6)
+    np.testing.assert_allclose(noise[64], actual[64], rtol=0.6)

@@ -44,6 +44,17 @@ def test_onnx_parity_fast_unet_layers(tmp_path, sizes):
     assert onnx_parity(model, path, inputs) < 1e-4
 
 
+def test_onnx_parity_handcrafted_inputs(tmp_path):
+    """A model that reads the handcrafted mu and sigma takes 12 feature channels."""
+    model = tiny(handcrafted_inputs=True).eval()
+    inputs = example_inputs(model, (37, 48), batch=2)
+    assert inputs[0].shape[1] == 12
+    path = export_onnx(model, tmp_path / "model.onnx", inputs)
+    assert onnx_parity(model, path, inputs) < 1e-4
+    with pytest.raises(ValueError, match=r"expected \(B, 12, H, W\)"):
+        model(inputs[0][:, :10], *inputs[1:])
+
+
 def test_gaussian_head_exports_its_maps(tmp_path):
     model = tiny(head="gaussian")
     inputs = example_inputs(model, (32, 32))

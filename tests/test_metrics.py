@@ -90,3 +90,70 @@ def test_randomized_implied_alpha_is_alpha_for_true_quantiles_of_costs_with_an_a
     # no ties: the strict indicator
     strict = randomized_below(np.array([[0.5]]), np.array([[0.2], [0.9]]), [0.1, 0.9], 0.01, 0)
     assert strict[:, 0].tolist() == [0.0, 1.0]
+
+
+def _weighted_risk(x: np.ndarray, w: np.ndarray, alpha: float) -> tuple[float, float]:
+    """VaR (inf{z: F(z) >= a}) and Rockafellar-Uryasev CVaR of a weighted discrete law."""
+    order = np.argsort(x)
+    x, w = x[order], w[order]
+    var = float(x[np.searchsorted(np.cumsum(w), alpha - 1e-12)])
+    return var, var + float(np.sum(w * np.maximum(x - var, 0.0))) / (1 - alpha)
+
+
+def _costs_with_atoms() -> tuple[np.ndarray, np.ndarray]:
+    """46 % exactly 0, 32 % exactly 1, the rest Beta(2, 3) on (0, 1) by quadrature."""
+    from scipy.stats import beta
+
+    grid = (np.arange(2000) + 0.5) / 2000
+    dens = beta(2, 3).pdf(grid)
+    x = np.concatenate([[0.0, 1.0], grid])
+    w = np.concatenate([[0.46, 0.32], 0.22 * dens / dens.sum()])
+    return x, w
+
+
+@pytest.mark.parametrize("law", ["atoms", "beta"])
+@pytest.mark.parametrize("alpha", [0.1, 0.5, 0.7, 0.9])
+def test_fz_score_expectation_is_lowest_at_the_true_pair(law, alpha):
+    from scipy.stats import beta
+
+    from riskcvar.risk import fz_score
+
+    if law == "atoms":
+        x, w = _costs_with_atoms()
+    else:
+        x = (np.arange(4000) + 0.5) / 4000
+        w = beta(2, 5).pdf(x)
+        w = w / w.sum()
+    v0, c0 = _weighted_risk(x, w, alpha)
+
+    def expected(v: float, c: float) -> float:
+        return float(np.sum(w * fz_score(x, np.float64(v), np.float64(c), alpha)))
+
+    best = expected(v0, c0)
+    assert np.isfinite(best)
+    for dv, dc in (
+        [(d, 0) for d in (-0.1, -0.03, 0.03, 0.1)]
+        + [(0, d) for d in (-0.1, -0.03, 0.03, 0.1)]
+        + [(0.05, 0.05), (-0.05, 0.05), (0.05, -0.05)]
+    ):
+        v, c = v0 + dv, c0 + dc
+        if (v, c) != (v0, c0):
+            assert expected(v, c) > best, (dv, dc)
+    # the all-lethal map wins only where it is the truth (with 32 % at 1, VaR_a = 1 for a > 0.68)
+    if (v0, c0) != (1.0, 1.0):
+        assert expected(1.0, 1.0) > best
+
+
+def test_fz_score_is_zero_only_for_a_perfect_pair_and_skill_is_relative():
+    from riskcvar.metrics import fz_skill
+    from riskcvar.risk import fz_score
+
+    rng = np.random.default_rng(3)
+    r = rng.choice([0.0, 1.0, 0.3], size=(4, 16, 16))
+    assert np.allclose(fz_score(r, r, r, 0.6), 0.0)
+    v, c = rng.uniform(size=(2, 4, 16, 16))
+    assert (fz_score(r, v, np.maximum(c, v), 0.6) >= 0).all()
+    vbar, cbar = constant_risk(r, 0.6)
+    assert fz_skill(r, vbar, cbar, 0.6, vbar, cbar) == pytest.approx(0.0)
+    assert fz_skill(r, r, r, 0.6, vbar, cbar) == pytest.approx(1.0)
+    assert fz_skill(r, np.ones_like(r), np.ones_like(r), 0.6, vbar, cbar) < 1.0

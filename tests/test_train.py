@@ -60,8 +60,9 @@ def test_tiny_fit_writes_parquet_and_tensorboard(tiny_run):
              "holdout", "seed"}  # fmt: skip
     assert ident | set(METRIC_COLUMNS) <= set(table.columns)
     assert set(table["method"]) == {"model", "handcrafted"}
-    assert set(table["split"]) == {"id", "ood"}
+    assert set(table["split"]) == {"id", "worlds", "ood"}
     assert set(table.loc[table["split"] == "ood", "env"]) == {"LC"}
+    assert "LC" not in set(table.loc[table["split"] == "worlds", "env"])
     assert np.isfinite(table["implied_alpha"]).all()
     tags, plugins = set(), set()
     for f in (tmp_path / "tensorboard").glob("events.out.tfevents.*"):
@@ -72,6 +73,8 @@ def test_tiny_fit_writes_parquet_and_tensorboard(tiny_run):
             plugins |= {"hparams"} if ea.PluginTagToContent("hparams") else set()
     for tag in ("train/loss", "val/loss", "val/implied_alpha_0.5", "test/id/model/implied_alpha",
                 "test/ood/handcrafted/cvar_r2", "hp/id/model/cvar_r2_mean",
+                "test/worlds/model/fz_skill", "test/worlds/handcrafted/var_oracle_mae",
+                "hp/worlds/model/cvar_oracle_mae_mean",
                 "figures/network_outputs_id", "figures/boxplots_ood"):  # fmt: skip
         assert tag in tags, tag
     assert "hparams" in plugins
@@ -89,11 +92,25 @@ def test_holdout_never_reaches_train_or_validation(tiny_root):
     assert sorted(every) == list(range(len(envs)))  # a partition
     with pytest.raises(ValueError, match="holdout"):
         split_rows(envs, "XX", seed=0)
+    held = np.zeros(len(envs), bool)
+    held[[0, 1, 12, 20]] = True  # samples of held-out worlds: test only
+    rows = split_rows(envs, "LC", seed=3, heldout_world=held)
+    assert not set(np.flatnonzero(held)) & set(np.concatenate([rows[k] for k in (
+        "train", "val", "test_id")]))  # fmt: skip
+    assert sorted(rows["test_worlds"]) == [0, 1, 20]  # LC's (12) is left out
+    assert sorted(rows["test_ood"]) == [10, 11, 13, 14]
     dm = CostmapDataModule(holdout="TA", root=str(tiny_root), name="tiny")
     dm.setup()
-    env = dm.data.manifest["environment"].to_numpy()
+    manifest = dm.data.manifest
+    env = manifest["environment"].to_numpy()
     assert "TA" not in set(env[dm.rows["train"]]) | set(env[dm.rows["val"]])
-    assert set(env[dm.rows["test_ood"]]) == {"TA"} and dm.test_split_names == ["id", "ood"]
+    assert set(env[dm.rows["test_ood"]]) == {"TA"}
+    assert dm.test_split_names == ["id", "worlds", "ood"]
+    worlds = manifest.iloc[dm.rows["test_worlds"]]
+    assert worlds["heldout_world"].all() and len(worlds) == 5  # one per other environment
+    assert (worlds["world"] >= 900).all()
+    assert not manifest.iloc[dm.rows["train"]]["heldout_world"].any()
+    assert np.asarray(dm.data[int(dm.rows["test_worlds"][0])]["labels"]).shape[0] == 6
 
 
 def _weights(out: Path) -> dict[str, torch.Tensor]:
@@ -139,3 +156,13 @@ def test_report_collects_runs_and_renders_the_figures(tiny_run, tmp_path):
     assert "CVaR model (l1 fit), ood test" in summary and "handcrafted, id test" in summary
     with pytest.raises(FileNotFoundError, match=r"no metrics\.parquet"):
         report_main([str(tmp_path / "empty")])
+
+
+def test_handcrafted_inputs_model_trains_and_tests(tiny_root, tmp_path):
+    rows = run(_cfg(tiny_root, tmp_path, "model.handcrafted_inputs=true", "trainer.max_epochs=1",
+                    "logger=none"))  # fmt: skip
+    model = rows[rows["method"] == "model"]
+    assert len(model) and np.isfinite(model["var_oracle_mae"]).all()
+    ckpt = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=True)
+    first = next(v for k, v in ckpt["state_dict"].items() if k.endswith("weight"))
+    assert first.shape[1] == 10 + 2 + 1  # features, handcrafted mu and sigma, alpha

@@ -19,13 +19,14 @@ TINY_MODEL = [
 ]
 
 
-def tiny(backbone="pconv_unet", head="cvar", support=None, **unet):
+def tiny(backbone="pconv_unet", head="cvar", support=None, handcrafted_inputs=False, **unet):
     """A tiny model; unbounded outputs unless ``support`` is given (the heads' raw forms);
     ``unet`` overrides fields of ``TINY_UNET``."""
     cfg = ModelConfig(
         backbone,
         head,
         support=support,
+        handcrafted_inputs=handcrafted_inputs,
         pconv_unet=dataclasses.replace(TINY_UNET, **unet),
         linknet_voxel=TINY_LINKNET,
     )

@@ -1,5 +1,6 @@
 # The default dataset: 1/20 of the paper's samples per environment, 160 x 160 cells of 0.25 m
-# (40 m, the paper's extent), K = 8 label draws. Mirrors riskcvar.data.generate.DataConfig;
+# (40 m, the paper's extent), K = 8 label draws; plus two held-out worlds of every family (the
+# honest ID test) with K = 32 draws, so that the per-cell oracle there is sharp. Mirrors riskcvar.data.generate.DataConfig;
 # paper.yaml and tiny.yaml start from this file. The mapping and the nominal robot's cost come
 # from conf/mapping/default.yaml and conf/cost/spot.yaml (one grid: mapping.grid is `grid`).
 defaults:
@@ -92,6 +93,11 @@ mapping:  # riskcvar.mapping.MappingConfig, from conf/mapping/default.yaml
   grid: ${..grid}
 
 # cost: riskcvar.cost.CostConfig, from conf/cost/spot.yaml: the nominal robot (input, truth)
+
+heldout_worlds:  # riskcvar.data.generate.HeldoutWorlds: new world seeds, test only
+  worlds: 2
+  samples_per_world: 6
+  label_draws: 32
 
 labels:  # riskcvar.data.sample.LabelConfig
   interaction:  # per label draw, uniform in [low, high]

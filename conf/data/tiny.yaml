@@ -11,6 +11,10 @@ grid:
 environments: {SA: 2, SO: 2, LM: 2, LC: 2, TA: 2, TB: 2}
 samples_per_world: 2
 label_draws: 4
+heldout_worlds:
+  worlds: 1
+  samples_per_world: 1
+  label_draws: 6
 workers: 1
 sim:
   history_s: 1.0

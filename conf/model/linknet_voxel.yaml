@@ -3,6 +3,7 @@
 # takes the data's VoxelSpec for the input channels).
 backbone: linknet_voxel
 support: [0.0, 1.0]   # var_cvar projects VaR/CVaR onto the costs' range (null: unbounded; see ModelConfig)
+handcrafted_inputs: false   # true: read the handcrafted mu, sigma beside the ten features
 head: cvar            # cvar | point | gaussian
 norm:
   elevation_scale: 1.0

@@ -2,6 +2,7 @@
 # Mirrors riskcvar.models.costmap_net.ModelConfig (build: riskcvar.models.build_model).
 backbone: pconv_unet
 support: [0.0, 1.0]   # var_cvar projects VaR/CVaR onto the costs' range (null: unbounded; see ModelConfig)
+handcrafted_inputs: false   # true: read the handcrafted mu, sigma beside the ten features
 head: cvar            # cvar | point (the L1 baseline) | gaussian (the NLL baseline)
 norm:                 # fixed input transform inside the model (riskcvar.models.inputs)
   elevation_scale: 1.0    # m

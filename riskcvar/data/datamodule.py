@@ -8,7 +8,11 @@ Splits (seeded, per sample, as the paper's):
   environment never reaches train or validation.
 
 Consecutive samples of a traverse are 2 s apart and overlap, so a per-sample random split
-leaks neighbours into the test set (the paper's protocol); the OOD holdout does not.
+leaks neighbours into the test set (the paper's protocol); the OOD holdout does not. Samples
+of held-out worlds (``heldout_world`` in the manifest: new world seeds of every family, see
+``riskcvar.data.generate.HeldoutWorlds``) never train or validate: they are the ``worlds``
+test split, the honest ID test (those of a held-out environment are left out: they have
+another number of label draws than its other samples, which form its OOD test).
 
 Batches are dicts of float32 tensors -- features (B, 10, H, W), mask (B, 1, H, W), labels
 (B, K, H, W) with NaN where a draw saw nothing, truth / mu / sigma (B, 1, H, W), voxels
@@ -77,9 +81,10 @@ class EpochSampler(Sampler[int]):
 
 
 def split_rows(environments: np.ndarray, holdout: str | None, seed: int,
-               fractions: tuple[float, float, float] = (0.9, 0.05, 0.05)
-               ) -> dict[str, np.ndarray]:
-    """Manifest row numbers of train / val / test_id (/ test_ood with a holdout)."""
+               fractions: tuple[float, float, float] = (0.9, 0.05, 0.05),
+               heldout_world: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Manifest row numbers of train / val / test_id (/ test_worlds with held-out worlds,
+    / test_ood with a holdout)."""
     if not np.isclose(sum(fractions), 1.0) or min(fractions) < 0:
         raise ValueError(f"split fractions must be >= 0 and sum to 1, got {fractions}")
     envs = np.asarray(environments).astype(str)
@@ -87,14 +92,17 @@ def split_rows(environments: np.ndarray, holdout: str | None, seed: int,
         raise ValueError(f"holdout {holdout!r} is not in the dataset's environments "
                          f"{sorted(set(envs))}")  # fmt: skip
     rng = np.random.default_rng(seed)
-    pool = np.flatnonzero(envs != holdout) if holdout else np.arange(len(envs))
+    held = np.zeros(len(envs), bool) if heldout_world is None else np.asarray(heldout_world, bool)
+    pool = np.flatnonzero((envs != holdout) & ~held)
     pool = rng.permutation(pool)
     n_val = max(1, round(fractions[1] * len(pool))) if len(pool) > 2 else 0
     n_test = max(1, round(fractions[2] * len(pool))) if len(pool) > 2 else 0
     out = {"val": np.sort(pool[:n_val]), "test_id": np.sort(pool[n_val : n_val + n_test]),
            "train": np.sort(pool[n_val + n_test :])}  # fmt: skip
+    if held.any():
+        out["test_worlds"] = np.flatnonzero(held & (envs != holdout))
     if holdout:
-        out["test_ood"] = np.flatnonzero(envs == holdout)
+        out["test_ood"] = np.flatnonzero((envs == holdout) & ~held)
     return out
 
 
@@ -142,9 +150,13 @@ class CostmapDataModule(L.LightningDataModule):
         self.rows: dict[str, np.ndarray] = {}
         self._reference: dict[tuple[float, ...], RiskReference] = {}
 
+    #: test split name -> ``split_rows`` key, in the order the test loaders come
+    TEST_SPLITS = {"id": "test_id", "worlds": "test_worlds", "ood": "test_ood"}
+
     @property
     def test_split_names(self) -> list[str]:
-        return ["id", "ood"] if self.holdout else ["id"]
+        self.setup()
+        return [s for s, key in self.TEST_SPLITS.items() if len(self.rows.get(key, ()))]
 
     def prepare_data(self) -> None:
         try:
@@ -166,8 +178,10 @@ class CostmapDataModule(L.LightningDataModule):
             raise DatasetError(f"{len(bad)} sample file(s) of {self.root} fail their checksum, "
                                f"e.g. {bad[0]}: regenerate them")  # fmt: skip
         self.data.verify = False  # checked once above; no hashing per training step
-        self.rows = split_rows(self.data.manifest["environment"].to_numpy(), self.holdout,
-                               self.seed, self.fractions)  # fmt: skip
+        manifest = self.data.manifest
+        held = manifest["heldout_world"].to_numpy(bool) if "heldout_world" in manifest else None
+        self.rows = split_rows(manifest["environment"].to_numpy(), self.holdout, self.seed,
+                               self.fractions, held)  # fmt: skip
         if len(self.rows["train"]) == 0:
             raise DatasetError(f"{self.root}: no training samples after the split")
 
@@ -185,8 +199,7 @@ class CostmapDataModule(L.LightningDataModule):
         return self._loader(self.rows["val"])
 
     def test_dataloader(self) -> list[DataLoader]:
-        names = {"id": "test_id", "ood": "test_ood"}
-        return [self._loader(self.rows[names[s]]) for s in self.test_split_names]
+        return [self._loader(self.rows[self.TEST_SPLITS[s]]) for s in self.test_split_names]
 
     def risk_reference(self, alphas: tuple[float, ...]) -> RiskReference:
         """The constant alpha-VaR / alpha-CVaR of the training labels (all draws, known

@@ -2,7 +2,10 @@
 ``data=tiny``; any key can be overridden, e.g. ``data.workers=1 data.root=/tmp/d``).
 
 Each environment's samples come from ``ceil(n / samples_per_world)`` worlds (world seed
-``1000 * seed + w``), one sample every ``sim.sample_period_s`` of the robot's traverse. Work
+``1000 * seed + w``), one sample every ``sim.sample_period_s`` of the robot's traverse.
+``heldout_worlds`` adds, per environment, samples from worlds no training sample sees (world
+index ``HELDOUT_WORLD_BASE + w``): the held-out-worlds ID test, with their own number of label
+draws (many, so that the per-cell empirical risk the oracle errors use is sharp). Work
 runs over ``workers`` processes, each building the worlds it needs from their seeds; samples
 are written atomically and journaled, so an interrupted run started again does only what is
 missing. The dataset's full config goes to ``dataset.yaml``: training and deployment read the
@@ -72,6 +75,27 @@ def _small() -> dict[str, int]:
     return {k: round(v / 20) for k, v in PAPER_SAMPLES.items()}
 
 
+#: World index of the first held-out world (and so its seed offset): above every training world.
+HELDOUT_WORLD_BASE = 900
+
+
+@dataclass
+class HeldoutWorlds:
+    """New world seeds of every environment for the held-out-worlds ID test: samples 2 s apart
+    share most of their window, so the random split's test samples have training neighbours;
+    these worlds have none. ``label_draws`` per sample (null: the dataset's)."""
+
+    worlds: int = 0
+    samples_per_world: int = 8
+    label_draws: int | None = 32
+
+    def __post_init__(self) -> None:
+        if self.worlds < 0 or self.samples_per_world < 1:
+            raise ValueError(f"heldout_worlds: need worlds >= 0 and samples_per_world >= 1: {self}")
+        if self.label_draws is not None and self.label_draws < 1:
+            raise ValueError(f"heldout_worlds.label_draws must be >= 1, got {self.label_draws}")
+
+
 @dataclass
 class DataConfig:
     """A dataset: where (``root``), on which grid, how many samples per environment, how many
@@ -90,6 +114,7 @@ class DataConfig:
     mapping: MappingConfig = field(default_factory=MappingConfig)
     cost: CostConfig = field(default_factory=CostConfig)
     labels: LabelConfig = field(default_factory=LabelConfig)
+    heldout_worlds: HeldoutWorlds = field(default_factory=HeldoutWorlds)
 
     def __post_init__(self) -> None:
         unknown = [e for e in self.environments if e not in ENVIRONMENTS]
@@ -99,6 +124,11 @@ class DataConfig:
             raise ValueError("need samples >= 0 per environment and samples_per_world >= 1")
         if self.label_draws < 1 or self.workers < 1:
             raise ValueError("need label_draws >= 1 and workers >= 1")
+        most = max((math.ceil(n / self.samples_per_world) for n in self.environments.values()),
+                   default=0)  # fmt: skip
+        if most > HELDOUT_WORLD_BASE:
+            raise ValueError(f"{most} worlds per environment: at most {HELDOUT_WORLD_BASE} "
+                             "(raise samples_per_world)")  # fmt: skip
         if self.mapping.grid != self.grid:
             raise ValueError(
                 f"mapping.grid {self.mapping.grid} differs from grid {self.grid}: "
@@ -123,22 +153,34 @@ def data_config(node: Any) -> DataConfig:
 
 @dataclass(frozen=True)
 class Task:
-    """One sample: environment, world index and seed, index within the world and overall."""
+    """One sample: environment, world index and seed, index within the world and overall,
+    whether its world is a held-out one, and its number of label draws."""
 
     env: str
     world: int
     world_seed: int
     local: int
     sample: int
+    heldout_world: bool = False
+    label_draws: int = 8
 
 
 def tasks(cfg: DataConfig) -> list[Task]:
-    """Every sample of the dataset, grouped by world (so a worker reuses the world it built)."""
+    """Every sample of the dataset, grouped by world (so a worker reuses the world it built):
+    the training worlds' samples, then each environment's held-out worlds'."""
     out = []
+    held = cfg.heldout_worlds
     for env, n in cfg.environments.items():
         for w in range(math.ceil(n / cfg.samples_per_world)):
             for j in range(min(cfg.samples_per_world, n - w * cfg.samples_per_world)):
-                out.append(Task(env, w, 1000 * cfg.seed + w, j, w * cfg.samples_per_world + j))
+                out.append(Task(env, w, 1000 * cfg.seed + w, j, w * cfg.samples_per_world + j,
+                                label_draws=cfg.label_draws))  # fmt: skip
+        for w in range(held.worlds):
+            world = HELDOUT_WORLD_BASE + w
+            for j in range(held.samples_per_world):
+                out.append(Task(env, world, 1000 * cfg.seed + world, j,
+                                n + w * held.samples_per_world + j, True,
+                                held.label_draws or cfg.label_draws))  # fmt: skip
     return out
 
 
@@ -157,9 +199,12 @@ class WorldContext:
     groups: list
 
     @classmethod
-    def build(cls, cfg: DataConfig, env: str, world_seed: int, nthreads: int = 1) -> WorldContext:
+    def build(
+        cls, cfg: DataConfig, env: str, world_seed: int, nthreads: int = 1, heldout: bool = False
+    ) -> WorldContext:
         world = make_world(env, world_seed)
-        duration = sample_time(cfg, cfg.samples_per_world) + 5.0
+        n = cfg.heldout_worlds.samples_per_world if heldout else cfg.samples_per_world
+        duration = sample_time(cfg, n) + 5.0
         traj = Trajectory(world, duration, cfg.sim.trajectory, seed=world_seed)
         return cls(world, Scene(world, nthreads), traj, sensor_groups(cfg.sim))
 
@@ -176,7 +221,7 @@ def build_sample(
     """The arrays of one task's sample (float32; see ``to_disk``)."""
     return make_sample(
         ctx.world, ctx.scene, ctx.trajectory, ctx.groups, sample_time(cfg, task.local), cfg.sim,
-        cfg.mapping, cfg.cost, cfg.labels, cfg.label_draws, sample_rng(cfg, task), timer, **kw,
+        cfg.mapping, cfg.cost, cfg.labels, task.label_draws, sample_rng(cfg, task), timer, **kw,
     )  # fmt: skip
 
 
@@ -217,7 +262,8 @@ def run_task(task: Task, cfg: DataConfig | None = None) -> dict[str, Any]:
     cfg = cfg or _CACHE["cfg"]
     key = (task.env, task.world_seed)
     if _CACHE.get("key") != key:
-        _CACHE["ctx"] = WorldContext.build(cfg, task.env, task.world_seed)
+        _CACHE["ctx"] = WorldContext.build(cfg, task.env, task.world_seed,
+                                           heldout=task.heldout_world)  # fmt: skip
         _CACHE["key"] = key
     t = time.perf_counter()
     arrays = build_sample(cfg, _CACHE["ctx"], task)
@@ -225,7 +271,8 @@ def run_task(task: Task, cfg: DataConfig | None = None) -> dict[str, Any]:
     entry = write_sample(cfg.root, sample_path(task.env, task.world, task.local), disk)
     row = {
         "environment": task.env, "sample": task.sample, "world": task.world,
-        "world_seed": task.world_seed, "time": sample_time(cfg, task.local),
+        "world_seed": task.world_seed, "heldout_world": task.heldout_world,
+        "time": sample_time(cfg, task.local),
         **pose_columns(arrays["pose"]), **entry, **summary(disk),
         "seconds": time.perf_counter() - t,
     }  # fmt: skip

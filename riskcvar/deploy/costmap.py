@@ -141,7 +141,8 @@ def risk_costmap(
     source: str = "",
 ) -> RiskCostmap:
     """Map a robot-frame cloud with the predictor's mapping config, run the model at alpha,
-    and (``cost`` given) the handcrafted baseline at the same alpha image."""
+    and (``cost`` given) the handcrafted baseline at the same alpha image. A model that reads
+    the handcrafted mu and sigma needs ``cost``: the training data's nominal robot."""
     alpha = parse_alpha(alpha)
     mapping: MappingConfig = predictor.mapping
     products = build_map(cloud, mapping, pose_sigma, voxels=predictor.needs_voxels)
@@ -152,10 +153,14 @@ def risk_costmap(
             mapping.grid.extent,
         )
     img = alpha_image(alpha, mapping.grid)
-    var, cvar = predictor.var_cvar(products.features, known, img, products.voxels)
+    if predictor.handcrafted_inputs and cost is None:
+        raise ValueError(f"{predictor.path}: the model reads the handcrafted costmap: give its "
+                         "cost config")  # fmt: skip
+    base = costmap(products.elevation, products.obstacles, cost) if cost is not None else None
+    handcrafted = (base.mu, base.sigma) if predictor.handcrafted_inputs else None
+    var, cvar = predictor.var_cvar(products.features, known, img, products.voxels, handcrafted)
     nan = np.float32(np.nan)
     var, cvar = np.where(known, var, nan), np.where(known, cvar, nan)
-    base = costmap(products.elevation, products.obstacles, cost) if cost is not None else None
     elevation = np.where(known, products.elevation.mean, nan).astype(np.float32)
     result = RiskCostmap(
         mapping.grid,

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
-from riskcvar.channels import VoxelSpec
+from riskcvar.channels import VoxelSpec, with_handcrafted
 from riskcvar.config import to_dataclass, to_dict
 from riskcvar.mapping import MappingConfig
 from riskcvar.models import HEADS, CostmapNet, ModelConfig, build_head, build_model
@@ -114,6 +114,8 @@ class Predictor:
 
     mapping: MappingConfig
     needs_voxels: bool
+    #: the model reads the handcrafted costmap's mu and sigma beside the features
+    handcrafted_inputs: bool
     path: Path
 
     def var_cvar(
@@ -122,9 +124,16 @@ class Predictor:
         known: np.ndarray,
         alpha: np.ndarray,
         voxels: np.ndarray | None = None,
+        handcrafted: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """(VaR, CVaR), each (H, W) float32, of ``features`` (10, H, W), ``known`` (H, W),
-        ``alpha`` (H, W) and, for voxel models, ``voxels`` (C, Hv, Wv)."""
+        ``alpha`` (H, W), for voxel models ``voxels`` (C, Hv, Wv), and for models with
+        ``handcrafted_inputs`` the handcrafted costmap's ``(mu, sigma)`` (H, W) each."""
+        if self.handcrafted_inputs:
+            if handcrafted is None:
+                raise ValueError(f"{self.path}: this model needs the handcrafted mu and sigma")
+            mu, sigma = handcrafted
+            features = with_handcrafted(features, mu[None], sigma[None])
         shape = self.mapping.grid.shape
         if features.shape[1:] != shape or known.shape != shape or alpha.shape != shape:
             raise ValueError(
@@ -153,6 +162,7 @@ class TorchPredictor(Predictor):
     def __init__(self, ckpt: Checkpoint, mapping: MappingConfig) -> None:
         self.net, self.mapping, self.path = ckpt.net.eval(), mapping, ckpt.path
         self.needs_voxels = self.net.needs_voxels
+        self.handcrafted_inputs = self.net.handcrafted_inputs
         self.head = ckpt.model.head
 
     @torch.no_grad()
@@ -184,7 +194,9 @@ class OnnxPredictor(Predictor):
             if self.head not in HEADS:
                 raise ModelFileError(f"{path}: outputs {names} match no head ({sorted(HEADS)})")
             self.head_module = build_head(self.head)
-        support = json.loads(meta.get("riskcvar.model", "{}")).get("support")
+        model = json.loads(meta.get("riskcvar.model", "{}"))
+        support = model.get("support")
+        self.handcrafted_inputs = bool(model.get("handcrafted_inputs", False))
         self.support = None if support is None else tuple(support)
         if mapping is None:
             if "riskcvar.mapping" not in meta:

@@ -36,6 +36,9 @@ class ModelConfig:
     #: tie as "below"; ``implied_alpha_rand`` breaks those ties at random and scores them
     #: fairly. The configs under conf/model set [0, 1]; ``None`` leaves outputs unbounded.
     support: list[float] | None = None
+    #: read the handcrafted costmap's mu and sigma beside the ten BEV features
+    #: (``riskcvar.channels.HANDCRAFTED_CHANNELS``; pconv_unet only)
+    handcrafted_inputs: bool = False
     norm: InputNormConfig = field(default_factory=InputNormConfig)
     pconv_unet: PConvUNetConfig = field(default_factory=PConvUNetConfig)
     linknet_voxel: LinkNetConfig = field(default_factory=LinkNetConfig)
@@ -45,7 +48,11 @@ class CostmapNet(nn.Module):
     """Backbone (raw channels on the costmap grid) + head (named maps, VaR / CVaR)."""
 
     def __init__(
-        self, backbone: nn.Module, head: Head, support: tuple[float, float] | None = None
+        self,
+        backbone: nn.Module,
+        head: Head,
+        support: tuple[float, float] | None = None,
+        handcrafted_inputs: bool = False,
     ) -> None:
         super().__init__()
         if getattr(backbone, "out_channels", None) != head.n_outputs:
@@ -57,6 +64,9 @@ class CostmapNet(nn.Module):
         if support is not None and not support[0] < support[1]:
             raise ValueError(f"support must be [low, high] with low < high, got {support}")
         self.support = None if support is None else (float(support[0]), float(support[1]))
+        #: callers append the handcrafted mu and sigma to the features
+        #: (``riskcvar.channels.with_handcrafted``)
+        self.handcrafted_inputs = bool(handcrafted_inputs)
 
     @property
     def needs_voxels(self) -> bool:
@@ -86,14 +96,17 @@ def build_model(cfg: ModelConfig | None = None, voxels: VoxelSpec | None = None)
     cfg = cfg or ModelConfig()
     head = build_head(cfg.head)
     if cfg.backbone == "pconv_unet":
-        backbone: nn.Module = PConvUNet(head.n_outputs, cfg.pconv_unet, cfg.norm)
+        backbone: nn.Module = PConvUNet(head.n_outputs, cfg.pconv_unet, cfg.norm,
+                                        cfg.handcrafted_inputs)  # fmt: skip
+    elif cfg.handcrafted_inputs:
+        raise ValueError("handcrafted_inputs needs backbone pconv_unet (LinkNet reads voxels)")
     elif cfg.backbone == "linknet_voxel":
         backbone = LinkNetVoxel(head.n_outputs, cfg.linknet_voxel, cfg.norm, voxels)
     else:
         raise ValueError(f"unknown backbone {cfg.backbone!r}; expected one of {BACKBONES}")
     if isinstance(backbone, LinkNetVoxel) and cfg.linknet_voxel.pretrained:
         backbone.load_vgg19(cfg.linknet_voxel.pretrained)
-    return CostmapNet(backbone, head, cfg.support)
+    return CostmapNet(backbone, head, cfg.support, cfg.handcrafted_inputs)
 
 
 def n_parameters(model: nn.Module) -> int:

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from riskcvar.channels import N_FEATURES, VoxelSpec
+from riskcvar.channels import VoxelSpec, n_inputs
 from riskcvar.models.costmap_net import CostmapNet
 from riskcvar.models.heads import GaussianHead
 
@@ -69,7 +69,7 @@ def example_inputs(
     defaults to the costmap grid at 0.5 m when the voxel spec's size divides it (pass it)."""
     g = torch.Generator().manual_seed(seed)
     h, w = shape
-    features = torch.rand(batch, N_FEATURES, h, w, generator=g) * 3.0
+    features = torch.rand(batch, n_inputs(model.handcrafted_inputs), h, w, generator=g) * 3.0
     mask = (torch.rand(batch, 1, h, w, generator=g) > 0.3).float()
     features = features * mask
     alpha = torch.rand(batch, 1, h, w, generator=g)

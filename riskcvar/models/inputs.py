@@ -11,7 +11,8 @@ training statistics:
 * distance from the robot: ``distance / distance_scale``;
 * voxel mean intensity: ``intensity / intensity_scale`` (1 for reflectance in [0, 1], as in
   KITTI; 255 for raw 8-bit VLP-16 intensities);
-* the known channel is left as it is (0 / 1).
+* the known channel is left as it is (0 / 1);
+* the handcrafted mu and sigma (``HANDCRAFTED_CHANNELS``, when a model reads them) as they are.
 """
 
 from __future__ import annotations
@@ -97,14 +98,15 @@ class _ChannelTransform(nn.Module):
 
 
 class FeatureNorm(_ChannelTransform):
-    """The (B, 10, H, W) BEV features of ``riskcvar.channels.FEATURE_CHANNELS``."""
+    """The (B, 10, H, W) BEV features of ``riskcvar.channels.FEATURE_CHANNELS``, then
+    ``n_extra`` channels taken as they are (the handcrafted mu and sigma)."""
 
-    def __init__(self, cfg: InputNormConfig | None = None) -> None:
+    def __init__(self, cfg: InputNormConfig | None = None, n_extra: int = 0) -> None:
         cfg = cfg or InputNormConfig()
-        scale = [1.0] * N_FEATURES  # counts: unscaled log1p; known: 0 / 1 as it is
+        scale = [1.0] * (N_FEATURES + n_extra)  # counts: unscaled log1p; known: 0 / 1
         scale[ELEVATION] = 1.0 / cfg.elevation_scale
         scale[DISTANCE] = 1.0 / cfg.distance_scale
-        is_count = [c in COUNT_CHANNELS for c in range(N_FEATURES)]
+        is_count = [c in COUNT_CHANNELS for c in range(N_FEATURES + n_extra)]
         super().__init__(is_count, scale, "features")
 
 

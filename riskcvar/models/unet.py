@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from riskcvar.channels import N_FEATURES
+from riskcvar.channels import N_FEATURES, n_inputs
 from riskcvar.models.init import xavier_init
 from riskcvar.models.inputs import FeatureNorm, InputNormConfig
 from riskcvar.models.partialconv import PartialConv2d, UpConcatPartialConv2d, zero_holes
@@ -155,13 +155,15 @@ class PConvUNet(nn.Module):
         out_channels: int,
         cfg: PConvUNetConfig | None = None,
         norm: InputNormConfig | None = None,
+        handcrafted_inputs: bool = False,
     ) -> None:
         super().__init__()
         cfg = cfg or PConvUNetConfig()
         self.cfg, self.out_channels = cfg, out_channels
-        self.norm = FeatureNorm(norm)
+        n_in = n_inputs(handcrafted_inputs)
+        self.norm = FeatureNorm(norm, n_in - N_FEATURES)
         widths, kernels = cfg.level_widths(), cfg.level_kernels()
-        in_ch = N_FEATURES + 1  # features + alpha
+        in_ch = n_in + 1  # features (+ handcrafted mu, sigma) + alpha
         chans = [in_ch, *widths]
         self.encoder = nn.ModuleList(
             _PConvBlock(

@@ -15,20 +15,36 @@ from lightning.pytorch.loggers import TensorBoardLogger
 from riskcvar import plots
 from riskcvar.evaluate import pooled
 
+#: Pooled metrics logged as TensorBoard scalars per split, method and alpha.
+TB_METRICS = (
+    "implied_alpha",
+    "implied_alpha_rand",
+    "var_r2",
+    "cvar_r2",
+    "fz_skill",
+    "var_oracle_mae",
+    "cvar_oracle_mae",
+    "var_oracle_noise",
+    "cvar_oracle_noise",
+)
+
 
 def summary_metrics(table: pd.DataFrame) -> dict[str, float]:
     """The run-level numbers of TensorBoard's HPARAMS tab from the pooled ``table`` (by split,
-    method and alpha), per split and method: mean |implied alpha - alpha| and the mean over
-    alpha of the pooled VaR / CVaR pseudo-R2 (alpha in 0.1..0.9, where the paper's claims
-    are made)."""
+    method and alpha), per split and method: mean |implied alpha - alpha| (both forms) and
+    the means over alpha of the pooled VaR / CVaR pseudo-R2, the joint score's skill and the
+    oracle errors (alpha in 0.1..0.9, where the paper's claims are made)."""
     table = table[(table["alpha"] >= 0.1 - 1e-9) & (table["alpha"] <= 0.9 + 1e-9)]
     out = {}
     for (split, method), part in table.groupby(["split", "method"]):
         out[f"hp/{split}/{method}/implied_alpha_mae"] = float(
             np.abs(part["implied_alpha"] - part["alpha"]).mean()
         )
-        out[f"hp/{split}/{method}/var_r2_mean"] = float(part["var_r2"].mean())
-        out[f"hp/{split}/{method}/cvar_r2_mean"] = float(part["cvar_r2"].mean())
+        out[f"hp/{split}/{method}/implied_alpha_rand_mae"] = float(
+            np.abs(part["implied_alpha_rand"] - part["alpha"]).mean()
+        )
+        for metric in ("var_r2", "cvar_r2", "fz_skill", "var_oracle_mae", "cvar_oracle_mae"):
+            out[f"hp/{split}/{method}/{metric}_mean"] = float(part[metric].mean())
     return out
 
 
@@ -94,8 +110,7 @@ class TestReport(L.Callback):
         writer = tb.experiment
         for rec in table.to_dict("records"):
             step = round(100 * rec["alpha"])  # x axis of these curves: alpha in percent
-            for metric in ("implied_alpha", "implied_alpha_rand", "var_r2", "cvar_r2",
-                           "var_oracle_mae", "cvar_oracle_mae"):  # fmt: skip
+            for metric in TB_METRICS:
                 value = rec[metric]
                 if np.isfinite(value):
                     writer.add_scalar(f"test/{rec['split']}/{rec['method']}/{metric}", value, step)

@@ -28,7 +28,7 @@ from hydra.utils import instantiate
 from torch import Tensor
 
 from riskcvar.alpha import EVAL_ALPHAS, constant_alpha, radial_alpha, random_alpha
-from riskcvar.channels import VoxelSpec
+from riskcvar.channels import VoxelSpec, with_handcrafted
 from riskcvar.config import to_dataclass
 from riskcvar.data.augment import AugmentConfig, random_affine, warp
 from riskcvar.evaluate import RiskReference, sample_metrics, sample_terms
@@ -39,6 +39,10 @@ from riskcvar.risk import gaussian_cvar, gaussian_var
 #: Maps warped together by the augmentation (those present in the batch).
 SPATIAL_KEYS = ("features", "mask", "labels", "truth", "mu", "sigma", "voxels")
 VAL_ALPHAS = (0.1, 0.5, 0.9)
+#: What the network is fitted to: the K label draws (the product), or the input realisation's
+#: own handcrafted mu (a diagnostic: a deterministic function of the same cloud, so its error
+#: is the floor of what the inputs and the network allow).
+LABEL_SOURCES = ("draws", "mu")
 
 
 class CostmapModule(L.LightningModule):
@@ -61,6 +65,7 @@ class CostmapModule(L.LightningModule):
         voxels: dict[str, Any] | None = None,
         mapping: dict[str, Any] | None = None,
         monotonic_every: int = 1,
+        label_source: str = "draws",
     ) -> None:
         super().__init__()
         self.save_hyperparameters(logger=False)
@@ -73,6 +78,9 @@ class CostmapModule(L.LightningModule):
         if monotonic_every < 1:
             raise ValueError(f"monotonic_every must be >= 1, got {monotonic_every}")
         self.monotonic_every = int(monotonic_every)
+        if label_source not in LABEL_SOURCES:
+            raise ValueError(f"label_source must be one of {LABEL_SOURCES}, got {label_source!r}")
+        self.label_source = label_source
         self.reference: RiskReference | None = None  # from the training labels, at fit/test
         self.test_rows: list[dict[str, Any]] = []
         self.test_previews: list[dict[str, Any]] = []
@@ -119,6 +127,16 @@ class CostmapModule(L.LightningModule):
                 return self(batch, torch.clamp(alpha + delta, max=1.0))
 
         return self.loss_fn(out, label, alpha, mask, shifted)
+
+    def on_after_batch_transfer(self, batch: dict[str, Any], dataloader_idx: int) -> Any:
+        """The network's inputs (the handcrafted mu, sigma appended for models that read
+        them, before augmentation warps them with the rest) and the labels it is fitted to."""
+        if self.net.handcrafted_inputs:
+            batch = {**batch, "features": with_handcrafted(batch["features"], batch["mu"],
+                                                           batch["sigma"])}  # fmt: skip
+        if self.label_source == "mu":
+            batch = {**batch, "labels": batch["mu"]}
+        return batch
 
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
         gen = self._step_generator()
