@@ -7,9 +7,12 @@ STAMP  := $(VENV)/.riskcvar-installed
 # The CPU wheel that lies on this disk; a bare `torch` would pull a multi-GB CUDA build.
 TORCH_SPEC ?= torch==2.13.0
 ARGS ?=
+# Idle OpenMP threads sleep instead of spinning: on a shared machine, spinning threads that lose
+# their core made training ~6x slower (1.2 vs 7.4 steps/s with other jobs running).
+export OMP_WAIT_POLICY ?= PASSIVE
 
 .PHONY: help venv train toy test test-slow lint format tensorboard clean figure-kitti bench-mapping \
-	bench-models data figure-dataset bench-sim sweep compare report timing
+	bench-models data figure-dataset bench-sim sweep compare report timing frontier
 
 help:
 	@echo "make train        main job: small data, PartialConv U-Net CVaR model, ID test vs handcrafted"
@@ -25,6 +28,7 @@ help:
 	@echo "make figure-kitti every mapping stage of a real KITTI scan (outputs/kitti)"
 	@echo "make bench-mapping stage times at 400 x 400 next to the paper's"
 	@echo "make bench-models timings and FLOPs of the costmap networks"
+	@echo "make frontier     accuracy-latency frontier of the runs under RUNS (default logs/abl/*)"
 	@echo "make lint         ruff"
 	@echo "make tensorboard  serve logs/"
 	@echo "make clean        remove caches and outputs (keeps .venv and data)"
@@ -90,6 +94,10 @@ bench-mapping: $(STAMP)
 
 bench-models: $(STAMP)
 	$(PY) experiments/bench_models.py $(ARGS)
+
+RUNS ?= logs/abl/*
+frontier: $(STAMP)
+	$(PY) experiments/frontier.py $(RUNS) $(ARGS)
 
 test: $(STAMP)
 	$(PY) -m pytest -q $(ARGS)

@@ -69,8 +69,9 @@ class RiskReference:
 def _prepared(
     labels: np.ndarray, mask: np.ndarray, var: np.ndarray, cvar: np.ndarray, alphas: np.ndarray
 ) -> tuple[np.ndarray, ...]:
-    """float64 ``labels`` (K, H, W), ``alphas``, ``var``, ``cvar``; the per-draw known map
-    (K, H, W); labels with 0 for NaN as (K, 1, H, W) -- shapes checked."""
+    """float64 ``labels`` (K, P), ``alphas``, ``var``, ``cvar`` (A, P) on the P cells of the
+    input's known ``mask`` (the metrics never look elsewhere); the per-draw known map (K, P);
+    labels with 0 for NaN as (K, 1, P) -- shapes checked."""
     labels = np.asarray(labels, np.float64)
     if labels.ndim == 2:
         labels = labels[None]
@@ -79,9 +80,10 @@ def _prepared(
     if var.shape != (len(alphas), *labels.shape[1:]) or cvar.shape != var.shape:
         raise ValueError(f"predictions {var.shape}/{cvar.shape} do not match "
                          f"{len(alphas)} alphas x {labels.shape[1:]}")  # fmt: skip
-    finite = np.isfinite(labels)
-    known = (np.asarray(mask) > 0.5)[None] & finite  # (K, H, W): per draw
-    r = np.where(finite, labels, 0.0)[:, None]  # (K, 1, H, W)
+    m = np.asarray(mask) > 0.5
+    labels, var, cvar = labels[:, m], var[:, m], cvar[:, m]
+    known = np.isfinite(labels)  # (K, P): per draw
+    r = np.where(known, labels, 0.0)[:, None]  # (K, 1, P)
     return labels, alphas, var, cvar, known, r
 
 
@@ -96,10 +98,10 @@ def _summed_terms(
     """Per alpha: known pixels x draws, those at or below the VaR, and the VaR / CVaR R2
     numerators and denominators -- the terms that pool by summing."""
     kmask = known[:, None]
-    a4 = alphas[None, :, None, None]
+    a4 = alphas[None, :, None]
     vbar, cbar = ref.at(alphas)
-    vbar4, cbar4 = vbar[None, :, None, None], cbar[None, :, None, None]
-    axes = (0, 2, 3)
+    vbar4, cbar4 = vbar[None, :, None], cbar[None, :, None]
+    axes = (0, 2)
     below, n_known = implied_alpha_terms(r, var[None], kmask, axes)
     v_num, v_den = var_r2_terms(r, var[None], a4, vbar4, kmask, axes)
     c_num, c_den = cvar_r2_terms(r, var[None], cvar[None], a4, vbar4, cbar4, kmask, axes)
@@ -145,7 +147,7 @@ def sample_metrics(
     labels, alphas, var, cvar, known, r = _prepared(labels, mask, var, cvar, alphas)
     t = _summed_terms(r, known, var, cvar, alphas, ref)
     rand = randomized_below(r, var[None], alphas, tie_tolerance, alpha_axis=1)
-    below_rand = np.where(known[:, None], rand, 0.0).sum(axis=(0, 2, 3))
+    below_rand = np.where(known[:, None], rand, 0.0).sum(axis=(0, 2))
     out = {
         "n_known": t["n_known"], "implied_alpha": safe_ratio(t["n_below"], t["n_known"]),
         "n_below": t["n_below"], "implied_alpha_rand": safe_ratio(below_rand, t["n_known"]),
@@ -157,7 +159,9 @@ def sample_metrics(
         "fz_skill": r2_from_terms(t["fz_num"], t["fz_den"]),
         "fz_num": t["fz_num"], "fz_den": t["fz_den"],
     }  # fmt: skip
-    out.update(_oracle_errors(labels, known.all(axis=0), var, cvar, alphas, truth, mask))
+    if truth is not None:
+        truth = np.asarray(truth, np.float64)[np.asarray(mask) > 0.5]
+    out.update(_oracle_errors(labels, known.all(axis=0), var, cvar, alphas, truth))
     return {k: np.broadcast_to(np.asarray(v, np.float64), alphas.shape) for k, v in out.items()}
 
 
@@ -168,9 +172,8 @@ def _oracle_errors(
     cvar: np.ndarray,
     alphas: np.ndarray,
     truth: np.ndarray | None,
-    mask: np.ndarray,
 ) -> dict[str, np.ndarray]:
-    """Errors against the per-pixel empirical VaR/CVaR of the K draws and the truth cost, on
+    """Errors against the per-pixel empirical VaR/CVaR of draws (K, P) and the truth (P,), on
     the ``n_oracle`` cells every draw knows; ``*_oracle_noise`` is the oracle's own sampling
     error: the mean |empirical risk of K draws resampled with replacement - that of the K
     draws| (a bootstrap estimate of how far the K-draw oracle lies from the true risk)."""
@@ -194,9 +197,9 @@ def _oracle_errors(
             noise_c += np.abs(bc - emp_cvar).mean(axis=1) / ORACLE_BOOTSTRAP
         out["var_oracle_noise"], out["cvar_oracle_noise"] = noise_v, noise_c
     if truth is not None:
-        tk = (np.asarray(mask) > 0.5) & np.isfinite(truth)
+        tk = np.isfinite(truth)
         if tk.any():
-            t = np.asarray(truth, np.float64)[tk]
+            t = truth[tk]
             out["truth_above_cvar"] = (t[None] > cvar[:, tk]).mean(axis=1)
             out["cvar_truth_mae"] = np.abs(cvar[:, tk] - t[None]).mean(axis=1)
     return out

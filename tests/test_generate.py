@@ -47,7 +47,11 @@ def test_tiny_generates_in_seconds(full):
     assert np.array_equal(s["known"], s["features"][KNOWN] > 0)
     table = per_environment(ds.manifest)
     assert list(table.index) == ["SA", "SO", "LM", "LC", "TA", "TB"]
-    assert (table.samples == 2).all()
+    assert (table.samples == 2).all() and (table.heldout_world_samples == 1).all()
+    held = ds.manifest[ds.manifest["heldout_world"]]
+    assert (held["world"] >= 900).all() and set(held["world_seed"]) == {900}
+    assert ds[int(held.index[0])]["labels"].shape == (6, 32, 32)  # their own K
+    assert not set(held["sample"]) & set(ds.manifest[~ds.manifest["heldout_world"]]["sample"])
 
 
 def test_labels_are_stochastic_and_truth_is_known(full):

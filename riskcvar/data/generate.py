@@ -326,10 +326,13 @@ def main(cfg: DictConfig) -> None:
 
 
 def per_environment(manifest: pd.DataFrame) -> pd.DataFrame:
-    """Samples, mean handcrafted cost, label spread share and seconds per sample, per env."""
-    g = manifest.groupby("environment", sort=False)
+    """Samples (training worlds, held-out worlds), mean handcrafted cost, label spread share
+    and seconds per sample, per environment."""
+    held = manifest["heldout_world"].astype(bool) if "heldout_world" in manifest else False
+    g = manifest.assign(_held=held).groupby("environment", sort=False)
     out = pd.DataFrame({
-        "samples": g.size(),
+        "samples": g.size() - g["_held"].sum(),
+        "heldout_world_samples": g["_held"].sum(),
         "mean_cost": g["mu_mean"].mean(),
         "label_spread_gt_0.05": g["label_spread"].mean(),
         "known": g["known"].mean(),
