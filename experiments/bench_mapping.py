@@ -30,8 +30,7 @@ from tqdm import tqdm
 
 from riskcvar.cost import CostConfig, costmap, with_kitti_sensor
 from riskcvar.grid import GridSpec
-from riskcvar.mapping import MappingConfig, build_map
-from riskcvar.pointcloud import (
+from riskcvar.io.pointcloud import (
     KITTI_SENSOR_HEIGHT,
     PointCloud,
     aggregate,
@@ -39,6 +38,7 @@ from riskcvar.pointcloud import (
     read_points,
     to_robot_frame,
 )
+from riskcvar.mapping import MappingConfig, build_map
 
 PAPER_MS = {  # Table computation_time: (mean, std) ms over N = 250 samples
     "ground segmentation": (13.97, 3.88),

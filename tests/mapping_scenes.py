@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from riskcvar.pointcloud import PointCloud
+from riskcvar.io.pointcloud import PointCloud
 
 
 def lattice(x0: float, x1: float, y0: float, y1: float, step: float) -> np.ndarray:

@@ -12,8 +12,8 @@ from riskcvar.config import to_dataclass, to_dict
 from riskcvar.cost import COMPONENTS, CostConfig, RobotSpec, costmap
 from riskcvar.cost.scaling import combine, ramp, ramp_moments
 from riskcvar.grid import GridSpec
+from riskcvar.io.pointcloud import PointCloud
 from riskcvar.mapping import ElevationMap, MappingConfig, ObstaclePoints, build_map
-from riskcvar.pointcloud import PointCloud
 from riskcvar.risk import gaussian_cvar
 
 GRID = GridSpec(64, 0.25)

@@ -27,8 +27,8 @@ from riskcvar.deploy.predictor import (
 )
 from riskcvar.deploy.sources import SensorPose, cloud_from_file
 from riskcvar.grid import GridSpec
+from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, read_points, to_robot_frame
 from riskcvar.mapping import MappingConfig, build_map
-from riskcvar.pointcloud import KITTI_SENSOR_HEIGHT, read_points, to_robot_frame
 from riskcvar.training.module import CostmapModule
 
 KITTI = Path(__file__).parent / "data" / "kitti"

@@ -13,12 +13,12 @@ import pytest
 
 from riskcvar.cost import CostConfig, costmap, with_kitti_sensor
 from riskcvar.grid import GridSpec
-from riskcvar.mapping import GROUND, OBSTACLE, MappingConfig, build_map
-from riskcvar.pointcloud import (
+from riskcvar.io.pointcloud import (
     KITTI_SENSOR_HEIGHT,
     read_points,
     to_robot_frame,
 )
+from riskcvar.mapping import GROUND, OBSTACLE, MappingConfig, build_map
 
 DATA = Path(__file__).parent / "data" / "kitti"
 GRID = GridSpec(400, 0.1)

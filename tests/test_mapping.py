@@ -10,6 +10,7 @@ from omegaconf import OmegaConf
 from riskcvar.channels import FEATURE_CHANNELS, N_FEATURES, VoxelSpec
 from riskcvar.config import to_dataclass, to_dict
 from riskcvar.grid import GridSpec
+from riskcvar.io.pointcloud import PointCloud
 from riskcvar.mapping import (
     CEILING,
     GROUND,
@@ -20,7 +21,6 @@ from riskcvar.mapping import (
     build_map,
 )
 from riskcvar.mapping.elevation import fuse_ground
-from riskcvar.pointcloud import PointCloud
 
 GRID = GridSpec(64, 0.25)
 CFG = MappingConfig(grid=GRID, voxels=VoxelSpec(voxel_size=0.5))

@@ -7,7 +7,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from riskcvar.pointcloud import (
+from riskcvar.io.pointcloud import (
     PointCloud,
     aggregate,
     invert,

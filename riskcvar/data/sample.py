@@ -20,7 +20,7 @@ import numpy as np
 
 from riskcvar.cost import CostConfig, costmap
 from riskcvar.mapping import ElevationMap, MappingConfig, build_map
-from riskcvar.pointcloud import PointCloud, aggregate
+from riskcvar.io.pointcloud import PointCloud, aggregate
 from riskcvar.sim.recording import Realisation, Record, SimConfig, realisation, record
 from riskcvar.sim.sensors import RayGroup, Scene
 from riskcvar.sim.trajectory import Trajectory, euler
@@ -74,7 +74,7 @@ class LabelConfig:
 
 
 def cloud_of(real: Realisation) -> PointCloud:
-    """A realisation's scans aggregated in its believed robot frame (``riskcvar.pointcloud``)."""
+    """A realisation's scans aggregated in its believed robot frame (``riskcvar.io.pointcloud``)."""
     scans = [PointCloud(s.xyz, s.intensity, None, s.ranges) for s in real.scans]
     return aggregate(
         scans, [s.pose for s in real.scans], real.body_pose, [s.time for s in real.scans],

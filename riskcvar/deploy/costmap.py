@@ -36,8 +36,8 @@ from riskcvar.deploy.rosbag import add_arguments as add_bag_arguments
 from riskcvar.deploy.rosbag import config_from_args as bag_config
 from riskcvar.deploy.sources import SensorPose, cloud_from_file
 from riskcvar.grid import GridSpec
+from riskcvar.io.pointcloud import KITTI_BEAM_SPACING_DEG, PointCloud
 from riskcvar.mapping import MappingConfig, build_map
-from riskcvar.pointcloud import KITTI_BEAM_SPACING_DEG, PointCloud
 
 log = logging.getLogger("riskcvar.deploy")
 #: The labels' pose uncertainty (``LabelConfig.pose_sigma``): what the training maps carried.

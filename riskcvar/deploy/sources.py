@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from riskcvar.cost import RobotSpec
-from riskcvar.pointcloud import (
+from riskcvar.io.pointcloud import (
     KITTI_SENSOR_HEIGHT,
     PointCloud,
     aggregate,
@@ -69,7 +69,7 @@ class LoadedCloud:
 
 
 def cloud_from_file(path: str | Path, sensor: SensorPose | None = None) -> LoadedCloud:
-    """Read a point cloud file (KITTI .bin, PCD, PLY, npz, npy; ``riskcvar.pointcloud``), drop
+    """Read a point cloud file (KITTI .bin, PCD, PLY, npz, npy; ``riskcvar.io.pointcloud``), drop
     its NaN / inf points (counted) and bring it into the robot frame of ``sensor``."""
     sensor = sensor or SensorPose()
     raw = read_points(path)

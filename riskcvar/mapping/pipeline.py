@@ -15,6 +15,7 @@ import numpy as np
 
 from riskcvar.channels import VoxelSpec
 from riskcvar.grid import GridSpec
+from riskcvar.io.pointcloud import PointCloud, sanitize
 from riskcvar.mapping.elevation import ElevationConfig, ElevationMap, fuse_ground
 from riskcvar.mapping.features import FeatureConfig, bev_features, voxel_grid, voxel_shape
 from riskcvar.mapping.segmentation import (
@@ -25,7 +26,6 @@ from riskcvar.mapping.segmentation import (
     SegmentationConfig,
     segment,
 )
-from riskcvar.pointcloud import PointCloud, sanitize
 
 
 @dataclass(frozen=True)
@@ -79,7 +79,7 @@ def build_map(
     voxels: bool = True,
     timings: dict[str, float] | None = None,
 ) -> MapProducts:
-    """Segment, fuse and featurise a cloud in the robot frame (``riskcvar.pointcloud``).
+    """Segment, fuse and featurise a cloud in the robot frame (``riskcvar.io.pointcloud``).
 
     ``pose_sigma`` (m) is the robot's position uncertainty, which the elevation variance
     carries. Points outside the grid are left out; NaN / inf points are dropped with a warning.

@@ -163,7 +163,7 @@ def realisation(
 
 def to_map_frame(real: Realisation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(xyz (N, 3), intensity, range, age) of all scans in the believed robot-centred frame:
-    for tests and pictures; the data pipeline hands the log to ``riskcvar.pointcloud``."""
+    for tests and pictures; the data pipeline hands the log to ``riskcvar.io.pointcloud``."""
     frame = np.linalg.inv(gravity_frame(real.body_pose))
     xyz, inten, rng_, age = [], [], [], []
     for s in real.scans:

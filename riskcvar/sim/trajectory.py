@@ -163,7 +163,7 @@ def pose_matrix(
     x: ArrayLike, y: ArrayLike, z: ArrayLike, roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike
 ) -> np.ndarray:
     """4 x 4 transforms from position and Z-Y-X Euler angles (arrays of one shape), batched:
-    ``riskcvar.pointcloud.pose_from_rpy`` builds one pose, this builds a trajectory's worth."""
+    ``riskcvar.io.pointcloud.pose_from_rpy`` builds one pose, this builds a trajectory's worth."""
     roll = np.asarray(roll, dtype=np.float64)
     t = np.zeros((*roll.shape, 4, 4))
     t[..., :3, :3] = rotation(roll, np.asarray(pitch, float), np.asarray(yaw, float))
