@@ -24,7 +24,8 @@ from riskcvar.deploy.bag_import import main as import_main
 from riskcvar.deploy.costmap import risk_costmap
 from riskcvar.deploy.predictor import load_predictor
 from riskcvar.deploy.rosbag import BagConfig, BagError, BagLog, Odometry, decode_pointcloud2
-from riskcvar.io.pointcloud import PointCloud, aggregate, pose_from_rpy, robot_frame
+from riskcvar.frames import aggregate, pose_from_rpy, robot_frame
+from riskcvar.io.pointcloud import PointCloud
 from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.sim.sensors import LidarConfig
 from riskcvar.train import CONF_DIR

@@ -26,8 +26,9 @@ from riskcvar.deploy.predictor import (
     load_section,
 )
 from riskcvar.deploy.sources import SensorPose, cloud_from_file
+from riskcvar.frames import to_robot_frame
 from riskcvar.grid import GridSpec
-from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, read_points, to_robot_frame
+from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, read_points
 from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.training.module import CostmapModule
 

@@ -7,18 +7,16 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from riskcvar.io.pointcloud import (
-    PointCloud,
+from riskcvar.frames import (
     aggregate,
     invert,
     pose_from_quaternion,
     pose_from_rpy,
-    read_points,
     robot_frame,
     rpy_of,
-    sanitize,
     transform,
 )
+from riskcvar.io.pointcloud import PointCloud, read_points, sanitize
 
 RNG = np.random.default_rng(0)
 XYZ = RNG.uniform(-5, 5, (200, 3)).astype(np.float32)

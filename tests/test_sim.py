@@ -2,12 +2,13 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
+from riskcvar.frames import pose_matrix
 from riskcvar.sim.environments import ENVIRONMENTS, make_world
 from riskcvar.sim.odometry import OdometryConfig, registration_errors
 from riskcvar.sim.recording import SimConfig, realisation, record, sensor_groups, to_map_frame
 from riskcvar.sim.sensors import LidarConfig, Scene, cast_group, lidar_rays, realise
 from riskcvar.sim.terrain import Raster, stamp_boxes, stamp_cones
-from riskcvar.sim.trajectory import Trajectory, TrajectoryConfig, pose_matrix
+from riskcvar.sim.trajectory import Trajectory, TrajectoryConfig
 from riskcvar.sim.world import MATERIAL, REFLECTIVITY, World
 
 

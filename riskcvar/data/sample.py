@@ -20,10 +20,11 @@ import numpy as np
 
 from riskcvar.cost import CostConfig, costmap
 from riskcvar.mapping import ElevationMap, MappingConfig, build_map
-from riskcvar.io.pointcloud import PointCloud, aggregate
+from riskcvar.frames import aggregate, euler
+from riskcvar.io.pointcloud import PointCloud
 from riskcvar.sim.recording import Realisation, Record, SimConfig, realisation, record
 from riskcvar.sim.sensors import RayGroup, Scene
-from riskcvar.sim.trajectory import Trajectory, euler
+from riskcvar.sim.trajectory import Trajectory
 from riskcvar.sim.truth import truth_maps
 from riskcvar.sim.world import World
 

@@ -5,7 +5,7 @@ times, and the robot's believed poses (odometry). ``BagLog`` opens a bag, resolv
 (the ones named, or the bag's only PointCloud2 / odometry topic), reads the odometry and the
 static transforms once, then streams *scan windows*: the scans of ``history_s`` seconds ending
 at a time, every ``scan_stride``-th one counted back from the newest, aggregated by
-``riskcvar.io.pointcloud.aggregate`` in the robot frame at the newest scan's pose -- what
+``riskcvar.frames.aggregate`` in the robot frame at the newest scan's pose -- what
 ``riskcvar.data.sample`` does with simulated scans.
 
 Conventions and assumptions:
@@ -36,16 +36,8 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from riskcvar.io.pointcloud import (
-    INTENSITY_NAMES,
-    PointCloud,
-    aggregate,
-    drop_nonfinite,
-    invert,
-    pose_from_quaternion,
-    pose_from_rpy,
-    robot_frame,
-)
+from riskcvar.frames import aggregate, invert, pose_from_quaternion, pose_from_rpy, robot_frame
+from riskcvar.io.pointcloud import INTENSITY_NAMES, PointCloud, drop_nonfinite
 
 log = logging.getLogger("riskcvar.deploy")
 

@@ -1,13 +1,7 @@
-"""Point clouds in, robot frame out: file readers, sanitising, SE(3) poses and scan aggregation.
+"""Point clouds and their files: the ``PointCloud`` type, file readers, sanitising.
 
-Everything downstream (``riskcvar.mapping``, ``riskcvar.cost``) works in the robot-centred,
-gravity-aligned frame of ``riskcvar.grid`` (x along the robot's heading, z up, z = 0 at the
-ground under the robot). ``aggregate`` brings scans there: each scan in its sensor frame, its
-sensor pose in a gravity-aligned world frame (odometry), and the robot's current pose.
-
-Poses are 4 x 4 homogeneous matrices ``world_T_frame`` (they map frame coordinates to world
-coordinates), float64. Angles are radians; roll-pitch-yaw is the ROS convention
-``R = Rz(yaw) Ry(pitch) Rx(roll)``; quaternions are ``(x, y, z, w)`` (ROS, scipy).
+A file is read in its own (sensor) frame; ``riskcvar.frames.aggregate`` brings scans into the
+robot frame that everything downstream (``riskcvar.mapping``, ``riskcvar.cost``) works in.
 """
 
 from __future__ import annotations
@@ -15,11 +9,10 @@ from __future__ import annotations
 import warnings
 import zipfile
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 #: Where a point array lies inside a ``.npz`` file: (N, 3) xyz or (N, 4) xyz + intensity.
 NPZ_KEY = "points"
@@ -330,123 +323,3 @@ def sanitize(cloud: PointCloud, *, source: str = "point cloud") -> PointCloud:
             f"{source}: dropped {dropped} of {len(cloud)} points with NaN/inf values", stacklevel=2
         )
     return clean
-
-
-# ---------------------------------------------------------------------------------------------
-# poses
-
-
-def pose_from_rpy(xyz: Sequence[float], rpy: Sequence[float]) -> np.ndarray:
-    """4 x 4 pose from a translation and roll, pitch, yaw (radians, R = Rz Ry Rx)."""
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_euler("xyz", np.asarray(rpy, dtype=np.float64)).as_matrix()
-    T[:3, 3] = np.asarray(xyz, dtype=np.float64)
-    return T
-
-
-def pose_from_quaternion(xyz: Sequence[float], quat_xyzw: Sequence[float]) -> np.ndarray:
-    """4 x 4 pose from a translation and a unit quaternion (x, y, z, w); it is normalised."""
-    q = np.asarray(quat_xyzw, dtype=np.float64)
-    if q.shape != (4,) or not np.isfinite(q).all() or np.linalg.norm(q) < 1e-9:
-        raise ValueError(f"quaternion must be 4 finite numbers (x, y, z, w), not all 0: {q}")
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat(q).as_matrix()
-    T[:3, 3] = np.asarray(xyz, dtype=np.float64)
-    return T
-
-
-def rpy_of(T: np.ndarray) -> np.ndarray:
-    """(roll, pitch, yaw) of a pose, radians."""
-    return Rotation.from_matrix(np.asarray(T, dtype=np.float64)[:3, :3]).as_euler("xyz")
-
-
-def invert(T: np.ndarray) -> np.ndarray:
-    """Inverse of a rigid 4 x 4 pose (R^T, -R^T t)."""
-    T = np.asarray(T, dtype=np.float64)
-    out = np.eye(4)
-    out[:3, :3] = T[:3, :3].T
-    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return out
-
-
-def robot_frame(robot_pose: np.ndarray, base_height: float = 0.0) -> np.ndarray:
-    """``world_T_robot`` of the robot-centred gravity-aligned frame: the robot's heading (the
-    yaw of its x axis projected on the horizontal) with roll and pitch removed, its origin
-    ``base_height`` below the pose's origin (z = 0 at the ground under the robot)."""
-    P = _check_pose(robot_pose, "robot_pose")
-    yaw = np.arctan2(P[1, 0], P[0, 0])
-    out = pose_from_rpy(P[:3, 3], (0.0, 0.0, yaw))
-    out[2, 3] -= base_height
-    return out
-
-
-def transform(cloud: PointCloud, T: np.ndarray) -> PointCloud:
-    """The cloud with its points mapped by pose ``T`` (``x' = R x + t``), attributes kept."""
-    T = _check_pose(T, "T")
-    xyz = cloud.xyz.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
-    return replace(cloud, xyz=xyz.astype(np.float32))
-
-
-def aggregate(
-    scans: Sequence[PointCloud],
-    poses: Sequence[np.ndarray],
-    robot_pose: np.ndarray,
-    times: Sequence[float] | None = None,
-    *,
-    base_height: float = 0.0,
-    now: float | None = None,
-) -> PointCloud:
-    """Scans (each in its sensor frame, at ``world_T_sensor`` pose) in the robot frame.
-
-    ``robot_pose`` is ``world_T_base`` now, ``base_height`` the height of its origin above the
-    ground (0 for a footprint frame; 1.73 m for KITTI's Velodyne as the "robot"). The world
-    frame must be gravity-aligned (z up), as odometry with an IMU is. ``ranges`` are the
-    points' distances from their sensor; ``age = now - time`` of each scan (``now`` defaults to
-    the latest time; a scan's own per-point age adds to it). One scan with its pose also covers
-    "a file and the sensor pose": ``aggregate([cloud], [T], T, base_height=h)``.
-    """
-    if len(scans) != len(poses):
-        raise ValueError(f"aggregate: {len(scans)} scans but {len(poses)} poses")
-    if times is not None and len(times) != len(scans):
-        raise ValueError(f"aggregate: {len(scans)} scans but {len(times)} times")
-    to_robot = invert(robot_frame(robot_pose, base_height))
-    if times is not None:
-        t = np.asarray(times, dtype=np.float64)
-        now = float(t.max()) if now is None and len(t) else now
-        ages = now - t if len(t) else t
-        if (ages < 0).any():
-            raise ValueError(f"aggregate: scan times after now={now}: {t[ages < 0]}")
-    out = []
-    for i, (scan, pose) in enumerate(zip(scans, poses, strict=True)):
-        moved = transform(scan, to_robot @ _check_pose(pose, f"poses[{i}]"))
-        ranges = scan.ranges if scan.ranges is not None else np.linalg.norm(scan.xyz, axis=1)
-        age = None
-        if times is not None:
-            age = np.full(len(scan), ages[i], np.float32)
-            if scan.age is not None:
-                age += scan.age
-        elif scan.age is not None:
-            age = scan.age
-        out.append(replace(moved, ranges=ranges, age=age))
-    return PointCloud.concat(out)
-
-
-def to_robot_frame(
-    cloud: PointCloud, sensor_pose: np.ndarray | None = None, *, base_height: float = 0.0
-) -> PointCloud:
-    """One scan (sensor frame) in the robot frame, the sensor at ``sensor_pose`` (world_T_sensor,
-    identity by default) taken as the robot, ``base_height`` above the ground; roll and pitch
-    of the pose are removed. A KITTI scan: ``to_robot_frame(read_points(p),
-    base_height=KITTI_SENSOR_HEIGHT)``."""
-    pose = np.eye(4) if sensor_pose is None else sensor_pose
-    return aggregate([cloud], [pose], pose, base_height=base_height)
-
-
-def _check_pose(T: np.ndarray, name: str) -> np.ndarray:
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4) or not np.isfinite(T).all():
-        raise ValueError(f"{name} must be a finite 4 x 4 pose matrix, got shape {T.shape}")
-    R = T[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or not np.allclose(T[3], (0, 0, 0, 1)):
-        raise ValueError(f"{name} is not a rigid transform (rotation not orthonormal)")
-    return T

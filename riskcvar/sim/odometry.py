@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from riskcvar.sim.trajectory import pose_matrix, rotation
+from riskcvar.frames import pose_matrix, rotation
 
 
 @dataclass

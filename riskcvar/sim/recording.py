@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from riskcvar.frames import robot_frame
 from riskcvar.sim.odometry import OdometryConfig, registration_errors
 from riskcvar.sim.sensors import (
     DepthCameraConfig,
@@ -25,7 +26,7 @@ from riskcvar.sim.sensors import (
     lidar_rays,
     realise,
 )
-from riskcvar.sim.trajectory import Trajectory, TrajectoryConfig, gravity_frame
+from riskcvar.sim.trajectory import Trajectory, TrajectoryConfig
 
 
 @dataclass
@@ -117,7 +118,7 @@ def record(
         out.append(GroupRecord(g, t, poses, cast_group(scene, g, poses)))
     body = trajectory.body_poses(np.array([now]))[0]
     dist = float(trajectory.distance_at(np.array([now]))[0])
-    return Record(now, body, gravity_frame(body), out, dist)
+    return Record(now, body, robot_frame(body), out, dist)
 
 
 def realisation(
@@ -164,7 +165,7 @@ def realisation(
 def to_map_frame(real: Realisation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(xyz (N, 3), intensity, range, age) of all scans in the believed robot-centred frame:
     for tests and pictures; the data pipeline hands the log to ``riskcvar.io.pointcloud``."""
-    frame = np.linalg.inv(gravity_frame(real.body_pose))
+    frame = np.linalg.inv(robot_frame(real.body_pose))
     xyz, inten, rng_, age = [], [], [], []
     for s in real.scans:
         t = frame @ s.pose

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from riskcvar.frames import pose_matrix
 from riskcvar.sim.terrain import densify
 from riskcvar.sim.world import World
 
@@ -136,54 +137,3 @@ class Trajectory:
         pitch = pitch + 0.5 * sway * np.sin(2 * w + self.phase[1])
         z = z + self.cfg.bob * np.sin(2 * w + self.phase[2])
         return pose_matrix(x, y, z, roll, pitch, yaw)
-
-
-def rotation(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """R = Rz(yaw) Ry(pitch) Rx(roll), (..., 3, 3)."""
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    r = np.empty((*np.shape(roll), 3, 3))
-    r[..., 0, 0] = cy * cp
-    r[..., 0, 1] = cy * sp * sr - sy * cr
-    r[..., 0, 2] = cy * sp * cr + sy * sr
-    r[..., 1, 0] = sy * cp
-    r[..., 1, 1] = sy * sp * sr + cy * cr
-    r[..., 1, 2] = sy * sp * cr - cy * sr
-    r[..., 2, 0] = -sp
-    r[..., 2, 1] = cp * sr
-    r[..., 2, 2] = cp * cr
-    return r
-
-
-ArrayLike = np.ndarray | float
-
-
-def pose_matrix(
-    x: ArrayLike, y: ArrayLike, z: ArrayLike, roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike
-) -> np.ndarray:
-    """4 x 4 transforms from position and Z-Y-X Euler angles (arrays of one shape), batched:
-    ``riskcvar.io.pointcloud.pose_from_rpy`` builds one pose, this builds a trajectory's worth."""
-    roll = np.asarray(roll, dtype=np.float64)
-    t = np.zeros((*roll.shape, 4, 4))
-    t[..., :3, :3] = rotation(roll, np.asarray(pitch, float), np.asarray(yaw, float))
-    t[..., 0, 3], t[..., 1, 3], t[..., 2, 3] = x, y, z
-    t[..., 3, 3] = 1.0
-    return t
-
-
-def euler(poses: np.ndarray) -> np.ndarray:
-    """(x, y, z, roll, pitch, yaw) of 4 x 4 poses (..., 4, 4) -> (..., 6)."""
-    r = poses[..., :3, :3]
-    yaw = np.arctan2(r[..., 1, 0], r[..., 0, 0])
-    pitch = np.arcsin(np.clip(-r[..., 2, 0], -1, 1))
-    roll = np.arctan2(r[..., 2, 1], r[..., 2, 2])
-    return np.stack([poses[..., 0, 3], poses[..., 1, 3], poses[..., 2, 3], roll, pitch, yaw], -1)
-
-
-def gravity_frame(body_pose: np.ndarray) -> np.ndarray:
-    """The robot-centred map frame of ``riskcvar.grid``: the body pose with roll and pitch
-    removed (gravity-aligned, x along the heading, origin at the ground under the robot)."""
-    e = euler(body_pose)
-    z0 = np.zeros_like(e[..., 0])
-    return pose_matrix(e[..., 0], e[..., 1], e[..., 2], z0, z0, e[..., 5])
