@@ -29,9 +29,15 @@ from tabulate import tabulate
 from tqdm import tqdm
 
 from riskcvar.cost import CostConfig, costmap, with_kitti_sensor
-from riskcvar.frames import aggregate, pose_from_rpy, to_robot_frame
+from riskcvar.frames import pose_from_rpy
 from riskcvar.grid import GridSpec
-from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, PointCloud, read_points
+from riskcvar.io.pointcloud import (
+    KITTI_SENSOR_HEIGHT,
+    PointCloud,
+    aggregate,
+    read_points,
+    to_robot_frame,
+)
 from riskcvar.mapping import MappingConfig, build_map
 
 PAPER_MS = {  # Table computation_time: (mean, std) ms over N = 250 samples

@@ -49,15 +49,15 @@ from tabulate import tabulate
 from torch.utils.flop_counter import FlopCounterMode
 from tqdm import tqdm
 
+from riskcvar.alpha import alpha_image
 from riskcvar.config import compose_yaml, default_choice, to_dataclass
 from riskcvar.cost import CostConfig, costmap, with_kitti_sensor
 from riskcvar.data.generate import Task, WorldContext, data_config, sample_rng, sample_time
 from riskcvar.data.sample import cloud_of
-from riskcvar.deploy.costmap import POSE_SIGMA, alpha_image
+from riskcvar.deploy.costmap import POSE_SIGMA
 from riskcvar.deploy.predictor import load_checkpoint
 from riskcvar.deploy.runtime import keep_freed_memory
-from riskcvar.frames import to_robot_frame
-from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, PointCloud, read_points
+from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, PointCloud, read_points, to_robot_frame
 from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.models import CostmapNet, ModelConfig, build_model, n_parameters
 from riskcvar.models.export import export_onnx, onnx_session, run_onnx

@@ -6,13 +6,17 @@
 * evaluation: constant images on a grid of alphas, and the radial pattern (1 at the robot,
   0 at the edge) of the paper's last output column.
 
-All return (B, 1, H, W) float32 tensors.
+The image makers return (B, 1, H, W) float32 tensors; ``parse_alpha`` and ``alpha_image`` are
+what a command-line risk level (a number or ``radial``) becomes.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
+
+from riskcvar.grid import GridSpec
 
 #: The constant alphas the evaluation reports (the paper's box plots).
 EVAL_ALPHAS: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
@@ -69,3 +73,24 @@ def radial_alpha(
     xs = (torch.arange(width, device=device) + 0.5) / width * 2 - 1
     r = torch.sqrt(ys[:, None] ** 2 + xs[None, :] ** 2)
     return torch.clamp(1.0 - r, 0.0, 1.0).expand(batch, 1, height, width).contiguous()
+
+
+def parse_alpha(text: str | float) -> float | str:
+    """A risk level: a number in [0, 1], or ``radial``."""
+    if isinstance(text, str) and text.strip().lower() == "radial":
+        return "radial"
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        raise ValueError(f"alpha must be a number in [0, 1] or 'radial', got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"alpha must lie in [0, 1] (or be 'radial'), got {value:g}")
+    return value
+
+
+def alpha_image(alpha: float | str, grid: GridSpec) -> np.ndarray:
+    """The (H, W) alpha image of ``riskcvar.alpha`` for a constant or ``radial``."""
+    alpha = parse_alpha(alpha)
+    h, w = grid.shape
+    img = radial_alpha(1, h, w) if alpha == "radial" else constant_alpha(1, h, w, float(alpha))
+    return img[0, 0].numpy()

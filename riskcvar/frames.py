@@ -8,20 +8,16 @@ roll-pitch-yaw is the ROS convention ``R = Rz(yaw) Ry(pitch) Rx(roll)``; quatern
 
 Everything downstream of the readers (``riskcvar.mapping``, ``riskcvar.cost``) works in the
 robot-centred, gravity-aligned frame of ``riskcvar.grid`` (x along the robot's heading, z up,
-z = 0 at the ground under the robot): ``robot_frame`` gives it, ``aggregate`` brings scans
-there (each scan in its sensor frame, its sensor pose in a gravity-aligned world frame, and
-the robot's current pose).
+z = 0 at the ground under the robot): ``robot_frame`` gives it, and
+``riskcvar.io.pointcloud.aggregate`` brings scans there.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-
-from riskcvar.io.pointcloud import PointCloud
 
 ArrayLike = np.ndarray | float
 
@@ -120,65 +116,3 @@ def check_pose(T: np.ndarray, name: str) -> np.ndarray:
     if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or not np.allclose(T[3], (0, 0, 0, 1)):
         raise ValueError(f"{name} is not a rigid transform (rotation not orthonormal)")
     return T
-
-
-def transform(cloud: PointCloud, T: np.ndarray) -> PointCloud:
-    """The cloud with its points mapped by pose ``T`` (``x' = R x + t``), attributes kept."""
-    T = check_pose(T, "T")
-    xyz = cloud.xyz.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
-    return replace(cloud, xyz=xyz.astype(np.float32))
-
-
-def aggregate(
-    scans: Sequence[PointCloud],
-    poses: Sequence[np.ndarray],
-    robot_pose: np.ndarray,
-    times: Sequence[float] | None = None,
-    *,
-    base_height: float = 0.0,
-    now: float | None = None,
-) -> PointCloud:
-    """Scans (each in its sensor frame, at ``world_T_sensor`` pose) in the robot frame.
-
-    ``robot_pose`` is ``world_T_base`` now, ``base_height`` the height of its origin above the
-    ground (0 for a footprint frame; 1.73 m for KITTI's Velodyne as the "robot"). The world
-    frame must be gravity-aligned (z up), as odometry with an IMU is. ``ranges`` are the
-    points' distances from their sensor; ``age = now - time`` of each scan (``now`` defaults to
-    the latest time; a scan's own per-point age adds to it). One scan with its pose also covers
-    "a file and the sensor pose": ``aggregate([cloud], [T], T, base_height=h)``.
-    """
-    if len(scans) != len(poses):
-        raise ValueError(f"aggregate: {len(scans)} scans but {len(poses)} poses")
-    if times is not None and len(times) != len(scans):
-        raise ValueError(f"aggregate: {len(scans)} scans but {len(times)} times")
-    to_robot = invert(robot_frame(robot_pose, base_height))
-    if times is not None:
-        t = np.asarray(times, dtype=np.float64)
-        now = float(t.max()) if now is None and len(t) else now
-        ages = now - t if len(t) else t
-        if (ages < 0).any():
-            raise ValueError(f"aggregate: scan times after now={now}: {t[ages < 0]}")
-    out = []
-    for i, (scan, pose) in enumerate(zip(scans, poses, strict=True)):
-        moved = transform(scan, to_robot @ check_pose(pose, f"poses[{i}]"))
-        ranges = scan.ranges if scan.ranges is not None else np.linalg.norm(scan.xyz, axis=1)
-        age = None
-        if times is not None:
-            age = np.full(len(scan), ages[i], np.float32)
-            if scan.age is not None:
-                age += scan.age
-        elif scan.age is not None:
-            age = scan.age
-        out.append(replace(moved, ranges=ranges, age=age))
-    return PointCloud.concat(out)
-
-
-def to_robot_frame(
-    cloud: PointCloud, sensor_pose: np.ndarray | None = None, *, base_height: float = 0.0
-) -> PointCloud:
-    """One scan (sensor frame) in the robot frame, the sensor at ``sensor_pose`` (world_T_sensor,
-    identity by default) taken as the robot, ``base_height`` above the ground; roll and pitch
-    of the pose are removed. A KITTI scan: ``to_robot_frame(read_points(p),
-    base_height=KITTI_SENSOR_HEIGHT)``."""
-    pose = np.eye(4) if sensor_pose is None else sensor_pose
-    return aggregate([cloud], [pose], pose, base_height=base_height)

@@ -55,7 +55,7 @@ def tiny_mapping():
 @pytest.fixture(scope="session")
 def bag_dataset(sim_bag, tiny_mapping, tmp_path_factory) -> Path:
     """The bag imported on the tiny grid: windows ending at 2, 3, 4 s, K = 3 label draws."""
-    from riskcvar.deploy.bag_import import BagImportConfig, import_bag
+    from riskcvar.data.bag_import import BagImportConfig, import_bag
 
     root = tmp_path_factory.mktemp("imported") / "bag"
     cfg = BagImportConfig(label_draws=BAG_DRAWS, period_s=1.0)

@@ -15,17 +15,20 @@ from rosbags.typesys import Stores, get_typestore
 
 from riskcvar.config import to_dataclass
 from riskcvar.cost import CostConfig, costmap
+from riskcvar.data.bag_import import BagImportConfig, import_bag, nominal_interaction
+from riskcvar.data.bag_import import main as import_main
 from riskcvar.data.datamodule import CostmapDataModule
-from riskcvar.data.generate import SAMPLE_ARRAYS, data_config
+from riskcvar.data.generate import data_config
 from riskcvar.data.store import Dataset, DatasetError
+from riskcvar.data.writer import SAMPLE_ARRAYS
 from riskcvar.deploy import costmap as costmap_cmd
-from riskcvar.deploy.bag_import import BagImportConfig, import_bag, nominal_interaction
-from riskcvar.deploy.bag_import import main as import_main
 from riskcvar.deploy.costmap import risk_costmap
 from riskcvar.deploy.predictor import load_predictor
-from riskcvar.deploy.rosbag import BagConfig, BagError, BagLog, Odometry, decode_pointcloud2
-from riskcvar.frames import aggregate, pose_from_rpy, robot_frame
-from riskcvar.io.pointcloud import PointCloud
+from riskcvar.frames import pose_from_rpy, robot_frame
+from riskcvar.io.odometry import Odometry
+from riskcvar.io.pointcloud import PointCloud, aggregate
+from riskcvar.io.ros_messages import BagError, decode_pointcloud2
+from riskcvar.io.rosbag import BagConfig, BagLog
 from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.sim.sensors import LidarConfig
 from riskcvar.train import CONF_DIR

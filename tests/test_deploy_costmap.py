@@ -12,10 +12,10 @@ import open3d as o3d
 import pytest
 import torch
 
+from riskcvar.alpha import alpha_image, parse_alpha
 from riskcvar.channels import VoxelSpec
 from riskcvar.config import to_dict
 from riskcvar.cost import CostConfig
-from riskcvar.deploy.costmap import alpha_image, parse_alpha
 from riskcvar.deploy.costmap import main as costmap_main
 from riskcvar.deploy.export import export_checkpoint
 from riskcvar.deploy.export import main as export_main
@@ -26,9 +26,8 @@ from riskcvar.deploy.predictor import (
     load_section,
 )
 from riskcvar.deploy.sources import SensorPose, cloud_from_file
-from riskcvar.frames import to_robot_frame
 from riskcvar.grid import GridSpec
-from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, read_points
+from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, read_points, to_robot_frame
 from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.training.module import CostmapModule
 

@@ -12,9 +12,8 @@ import numpy as np
 import pytest
 
 from riskcvar.cost import CostConfig, costmap, with_kitti_sensor
-from riskcvar.frames import to_robot_frame
 from riskcvar.grid import GridSpec
-from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, read_points
+from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, read_points, to_robot_frame
 from riskcvar.mapping import GROUND, OBSTACLE, MappingConfig, build_map
 
 DATA = Path(__file__).parent / "data" / "kitti"

@@ -7,16 +7,8 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from riskcvar.frames import (
-    aggregate,
-    invert,
-    pose_from_quaternion,
-    pose_from_rpy,
-    robot_frame,
-    rpy_of,
-    transform,
-)
-from riskcvar.io.pointcloud import PointCloud, read_points, sanitize
+from riskcvar.frames import invert, pose_from_quaternion, pose_from_rpy, robot_frame, rpy_of
+from riskcvar.io.pointcloud import PointCloud, aggregate, read_points, sanitize, transform
 
 RNG = np.random.default_rng(0)
 XYZ = RNG.uniform(-5, 5, (200, 3)).astype(np.float32)

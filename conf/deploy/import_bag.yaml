@@ -1,7 +1,7 @@
-# riskcvar.deploy.bag_import.BagImportConfig, field by field: how riskcvar-import-bag turns a
+# riskcvar.data.bag_import.BagImportConfig, field by field: how riskcvar-import-bag turns a
 # ROS bag into dataset samples (build: riskcvar.config.to_dataclass(BagImportConfig, node);
 # riskcvar-import-bag --config this.yaml, its options override). Units: m, s, rad, degrees.
-bag:                    # riskcvar.deploy.rosbag.BagConfig
+bag:                    # riskcvar.io.rosbag.BagConfig
   cloud_topic: null     # PointCloud2 topic; null: the bag's only one
   odom_topic: null      # Odometry / PoseStamped / PoseWithCovarianceStamped; null: the only one
   history_s: 2.0        # seconds of scans aggregated per sample (the simulator's)

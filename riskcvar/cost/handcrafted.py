@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from riskcvar.cost import terrain
+import riskcvar.cost.terrain as terrain
 from riskcvar.cost.robot import RobotSpec
 from riskcvar.cost.scaling import COMBINE, combine, ramp, ramp_moments
 from riskcvar.grid import GridSpec

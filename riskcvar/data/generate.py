@@ -15,7 +15,6 @@ import dataclasses
 import math
 import multiprocessing as mp
 import time
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,41 +27,21 @@ from tqdm import tqdm
 
 from riskcvar.config import to_dataclass, to_dict
 from riskcvar.cost import CostConfig
-from riskcvar.data.sample import LabelConfig, Timer, make_sample, pose_columns
+from riskcvar.data.sample import LabelConfig, Timer, make_sample
 from riskcvar.data.store import (
     DatasetError,
     append_journal,
-    as_float16,
     completed,
-    prepare_root,
-    repair_journal,
     sample_path,
     write_manifest,
-    write_sample,
 )
+from riskcvar.data.writer import open_dataset, write_entry
 from riskcvar.grid import GridSpec
 from riskcvar.mapping import MappingConfig
 from riskcvar.sim.environments import ENVIRONMENTS, make_world
 from riskcvar.sim.recording import SimConfig, sensor_groups
 from riskcvar.sim.sensors import Scene
 from riskcvar.sim.trajectory import Trajectory
-
-#: What a sample file holds: name -> (dtype on disk, shape, meaning). K label draws, H x W grid.
-SAMPLE_ARRAYS: dict[str, tuple[str, str, str]] = {
-    "features": ("float16", "(10, H, W)", "network inputs, riskcvar.channels order"),
-    "voxels": ("float16", "(C, H/v, W/v)", "LinkNet voxel grid (mean intensity, counts)"),
-    "known": ("bool", "(H, W)", "input realisation's known mask"),
-    "labels": ("float16", "(K, H, W)", "K label draws of mu, NaN where a draw is unknown"),
-    "truth": ("float16", "(H, W)", "noise-free cost from the world geometry (all known)"),
-    "truth_elevation": ("float16", "(H, W)", "true ground height, robot frame (m)"),
-    "mu": ("float16", "(H, W)", "handcrafted mean cost of the input, NaN unknown"),
-    "sigma": ("float16", "(H, W)", "handcrafted cost std of the input, NaN unknown"),
-    "interaction": ("float32", "(K, 4)", "per draw: max_step, max_drop, max_slope_deg, "
-                    "roughness_lethal"),
-    "pose": ("float64", "(4, 4)", "true world_T_body"),
-    "believed_pose": ("float64", "(4, 4)", "the input realisation's believed world_T_body"),
-    "map_frame": ("float64", "(4, 4)", "true world_T_map: the grid's frame"),
-}  # fmt: skip
 
 #: Environment samples in the paper's Table datasets.
 PAPER_SAMPLES = {"SA": 1585, "SO": 2883, "LM": 942, "LC": 331, "TA": 852, "TB": 1148}
@@ -173,35 +152,11 @@ def sample_rng(cfg: DataConfig, task: Task) -> np.random.Generator:
 def build_sample(
     cfg: DataConfig, ctx: WorldContext, task: Task, timer: Timer | None = None, **kw: Any
 ) -> dict[str, np.ndarray]:
-    """The arrays of one task's sample (float32; see ``to_disk``)."""
+    """The arrays of one task's sample (float32; see ``riskcvar.data.writer.to_disk``)."""
     return make_sample(
         ctx.world, ctx.scene, ctx.trajectory, ctx.groups, sample_time(cfg, task.local), cfg.sim,
         cfg.mapping, cfg.cost, cfg.labels, cfg.label_draws, sample_rng(cfg, task), timer, **kw,
     )  # fmt: skip
-
-
-def to_disk(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The arrays in their on-disk dtypes (``SAMPLE_ARRAYS``)."""
-    out = {}
-    for name, (dtype, _, _) in SAMPLE_ARRAYS.items():
-        a = arrays[name]
-        out[name] = as_float16(name, a) if dtype == "float16" else np.asarray(a, dtype=dtype)
-    return out
-
-
-def summary(arrays: dict[str, np.ndarray]) -> dict[str, float]:
-    """Per-sample figures for the manifest: known share, mean handcrafted cost on known cells,
-    share of known cells whose K draws differ by more than 0.05."""
-    known = arrays["known"]
-    lab = arrays["labels"][:, known].astype(np.float32)
-    with warnings.catch_warnings():  # cells no draw knows
-        warnings.simplefilter("ignore", RuntimeWarning)
-        spread = np.nanmax(lab, axis=0) - np.nanmin(lab, axis=0) if lab.size else np.zeros(0)
-    return {
-        "known": float(known.mean()),
-        "mu_mean": float(np.nanmean(arrays["mu"][known])) if known.any() else float("nan"),
-        "label_spread": float(np.mean(np.nan_to_num(spread) > 0.05)) if known.any() else 0.0,
-    }
 
 
 _CACHE: dict[str, Any] = {}
@@ -221,20 +176,9 @@ def run_task(task: Task, cfg: DataConfig | None = None) -> dict[str, Any]:
         _CACHE["key"] = key
     t = time.perf_counter()
     arrays = build_sample(cfg, _CACHE["ctx"], task)
-    disk = to_disk(arrays)
-    entry = write_sample(cfg.root, sample_path(task.env, task.world, task.local), disk)
-    row = {
-        "environment": task.env, "sample": task.sample, "world": task.world,
-        "world_seed": task.world_seed, "time": sample_time(cfg, task.local),
-        **pose_columns(arrays["pose"]), **entry, **summary(disk),
-        "seconds": time.perf_counter() - t,
-    }  # fmt: skip
-    return row
-
-
-def _check_config(cfg: DataConfig, root: Path) -> None:
-    """Refuse to resume into a dataset generated with other settings; write dataset.yaml."""
-    prepare_root(root, to_dict(cfg), cfg.overwrite, RUNTIME_KEYS)
+    ids = {"environment": task.env, "sample": task.sample, "world": task.world,
+           "world_seed": task.world_seed, "time": sample_time(cfg, task.local)}  # fmt: skip
+    return write_entry(cfg.root, sample_path(task.env, task.world, task.local), arrays, ids, t)
 
 
 def generate(cfg: DataConfig | Any, progress: bool = True, limit: int | None = None) -> pd.DataFrame:
@@ -242,11 +186,8 @@ def generate(cfg: DataConfig | Any, progress: bool = True, limit: int | None = N
     stops after that many new samples (to test resuming)."""
     cfg = data_config(cfg)
     root = Path(cfg.root)
-    root.mkdir(parents=True, exist_ok=True)
-    _check_config(cfg, root)
-    repair_journal(root)
+    done = open_dataset(root, to_dict(cfg), cfg.overwrite, RUNTIME_KEYS)
     wanted = tasks(cfg)
-    done = completed(root)
     todo = [t for t in wanted if sample_path(t.env, t.world, t.local) not in done]
     if limit is not None:
         todo = todo[:limit]

@@ -18,9 +18,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from riskcvar.cost import CostConfig, costmap
+from riskcvar.cost import CostConfig, CostMap, costmap
 from riskcvar.mapping import ElevationMap, MappingConfig, build_map
-from riskcvar.frames import aggregate, euler
+from riskcvar.mapping.pipeline import MapProducts
+from riskcvar.io.pointcloud import aggregate
 from riskcvar.io.pointcloud import PointCloud
 from riskcvar.sim.recording import Realisation, Record, SimConfig, realisation, record
 from riskcvar.sim.sensors import RayGroup, Scene
@@ -118,6 +119,37 @@ def label_draw(
     return mu, [p[n] for n in ROBOT_PARAMETERS + COST_PARAMETERS]
 
 
+def sample_arrays(
+    products: MapProducts,
+    base: CostMap,
+    labels: np.ndarray,
+    interaction: np.ndarray,
+    *,
+    truth: np.ndarray,
+    truth_elevation: np.ndarray,
+    pose: np.ndarray,
+    believed_pose: np.ndarray,
+    map_frame: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """The arrays of one sample (``riskcvar.data.writer.SAMPLE_ARRAYS``) from the input
+    realisation's map products and handcrafted cost, the K label draws and their interaction
+    parameters, the truth and the poses: simulated samples and imported bags share it."""
+    return {
+        "features": products.features,
+        "voxels": products.voxels,
+        "known": products.elevation.known,
+        "labels": labels,
+        "truth": truth,
+        "truth_elevation": truth_elevation,
+        "mu": base.mu,
+        "sigma": base.sigma,
+        "interaction": interaction,
+        "pose": pose,
+        "believed_pose": believed_pose,
+        "map_frame": map_frame,
+    }
+
+
 def make_sample(
     world: World,
     scene: Scene,
@@ -134,7 +166,7 @@ def make_sample(
     keep_cloud: bool = False,
 ) -> dict[str, np.ndarray]:
     """The arrays of the sample at time ``now`` of a traverse (float32/float64; the store
-    decides what goes to disk as float16). See ``riskcvar.data.generate.SAMPLE_ARRAYS``."""
+    decides what goes to disk as float16). See ``riskcvar.data.writer.SAMPLE_ARRAYS``."""
     timer = timer or Timer()
     t = time.perf_counter()
     rec: Record = record(scene, trajectory, now, sim, groups)
@@ -162,26 +194,11 @@ def make_sample(
     truth = costmap(ElevationMap.from_heightmap(mapping.grid, elevation), blocked, cost,
                     with_sigma=False)  # fmt: skip
     timer.add("cost", t)
-    out = {
-        "features": products.features,
-        "voxels": products.voxels,
-        "known": products.elevation.known,
-        "labels": labels,
-        "truth": truth.mu,
-        "truth_elevation": elevation,
-        "mu": base.mu,
-        "sigma": base.sigma,
-        "interaction": params,
-        "pose": rec.body_pose,
-        "believed_pose": real.body_pose,
-        "map_frame": rec.map_frame,
-    }
+    out = sample_arrays(
+        products, base, labels, params, truth=truth.mu, truth_elevation=elevation,
+        pose=rec.body_pose, believed_pose=real.body_pose, map_frame=rec.map_frame,
+    )  # fmt: skip
     if keep_cloud:
         out["cloud"] = products.cloud.xyz
         out["cloud_labels"] = products.labels
     return out
-
-
-def pose_columns(pose: np.ndarray) -> dict[str, float]:
-    """Manifest columns x, y, z, roll, pitch, yaw of a 4 x 4 pose."""
-    return dict(zip(("x", "y", "z", "roll", "pitch", "yaw"), map(float, euler(pose)), strict=True))

@@ -7,7 +7,7 @@
 
 Input: a point cloud file (KITTI .bin, PCD, PLY, npz, npy) with the sensor's pose on the
 robot (``riskcvar.deploy.sources``), or a ROS1 / ROS2 bag whose scans of ``--history`` seconds
-ending at ``--time`` are aggregated with the odometry (``riskcvar.deploy.rosbag``). The cloud
+ending at ``--time`` are aggregated with the odometry (``riskcvar.io.rosbag``). The cloud
 goes through the same mapping code as the training data, with the mapping config the model
 records (``riskcvar.deploy.predictor``), then through the model at the alpha image (a constant
 in [0, 1], or ``radial``: 1 at the robot, 0 at the edge). The handcrafted baseline (mu, sigma,
@@ -23,110 +23,44 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from riskcvar.alpha import constant_alpha, radial_alpha
+from riskcvar.alpha import alpha_image, parse_alpha
 from riskcvar.cost import CostConfig, costmap
+from riskcvar.deploy.bag_options import BAG_OPTIONS, POSE_METAVAR
+from riskcvar.deploy.bag_options import add_arguments as add_bag_arguments
+from riskcvar.deploy.bag_options import config_from_args as bag_config
 from riskcvar.deploy.predictor import Predictor, load_predictor, load_section
-from riskcvar.deploy.rosbag import BAG_OPTIONS, POSE_METAVAR, BagLog, is_bag
-from riskcvar.deploy.rosbag import add_arguments as add_bag_arguments
-from riskcvar.deploy.rosbag import config_from_args as bag_config
+from riskcvar.deploy.result import RiskCostmap
 from riskcvar.deploy.sources import SensorPose, cloud_from_file
-from riskcvar.grid import GridSpec
 from riskcvar.io.pointcloud import KITTI_BEAM_SPACING_DEG, PointCloud
+from riskcvar.io.rosbag import BagLog, is_bag
 from riskcvar.mapping import MappingConfig, build_map
 
 log = logging.getLogger("riskcvar.deploy")
+#: The loggers a command shows: its own, the readers' and the dataset writers'.
+LOGGERS = ("riskcvar.deploy", "riskcvar.io", "riskcvar.data")
 #: The labels' pose uncertainty (``LabelConfig.pose_sigma``): what the training maps carried.
 POSE_SIGMA = 0.05
 
 
-def parse_alpha(text: str | float) -> float | str:
-    """A risk level: a number in [0, 1], or ``radial``."""
-    if isinstance(text, str) and text.strip().lower() == "radial":
-        return "radial"
-    try:
-        value = float(text)
-    except (TypeError, ValueError):
-        raise ValueError(f"alpha must be a number in [0, 1] or 'radial', got {text!r}") from None
-    if not 0.0 <= value <= 1.0:
-        raise ValueError(f"alpha must lie in [0, 1] (or be 'radial'), got {value:g}")
-    return value
+def save(result: RiskCostmap, npz: str | Path, png: str | Path | None = None) -> None:
+    """Write the costmap's npz (``RiskCostmap.arrays``) and (``png``) its figure
+    (``riskcvar.deploy.figure``)."""
+    npz = Path(npz)
+    npz.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(npz, **result.arrays())
+    if png is not None:
+        import matplotlib.pyplot as plt
 
+        from riskcvar.deploy.figure import costmap_figure
 
-def alpha_image(alpha: float | str, grid: GridSpec) -> np.ndarray:
-    """The (H, W) alpha image of ``riskcvar.alpha`` for a constant or ``radial``."""
-    alpha = parse_alpha(alpha)
-    h, w = grid.shape
-    img = radial_alpha(1, h, w) if alpha == "radial" else constant_alpha(1, h, w, float(alpha))
-    return img[0, 0].numpy()
-
-
-@dataclass
-class RiskCostmap:
-    """One costmap: the learned VaR / CVaR at ``alpha`` (NaN where unknown), the known mask,
-    the handcrafted baseline (None with ``baseline=False``), the elevation, and where it is:
-    ``map_frame`` (world_T_map of the grid's frame; the identity for a single file), ``time``
-    (relative bag time of the newest scan, NaN for a file)."""
-
-    grid: GridSpec
-    alpha_spec: str
-    alpha: np.ndarray
-    var: np.ndarray
-    cvar: np.ndarray
-    known: np.ndarray
-    elevation: np.ndarray
-    mu: np.ndarray | None
-    sigma: np.ndarray | None
-    handcrafted_var: np.ndarray | None
-    handcrafted_cvar: np.ndarray | None
-    map_frame: np.ndarray
-    time: float
-    source: str
-    model: str
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        """What the npz holds (numeric arrays and two strings; ``np.load`` needs no pickle)."""
-        out = {
-            "var": self.var,
-            "cvar": self.cvar,
-            "known": self.known,
-            "alpha": self.alpha,
-            "alpha_spec": np.asarray(self.alpha_spec),
-            "elevation": self.elevation,
-            "resolution": np.float64(self.grid.resolution),
-            "size": np.int64(self.grid.size),
-            "origin": np.asarray(self.grid.origin, np.float64),
-            "map_frame": self.map_frame,
-            "time": np.float64(self.time),
-            "source": np.asarray(self.source),
-            "model": np.asarray(self.model),
-        }
-        if self.mu is not None:
-            out.update(
-                mu=self.mu,
-                sigma=self.sigma,
-                handcrafted_var=self.handcrafted_var,
-                handcrafted_cvar=self.handcrafted_cvar,
-            )
-        return out
-
-    def save(self, npz: str | Path, png: str | Path | None = None) -> None:
-        """Write the npz and (``png``) the figure of ``riskcvar.deploy.figure``."""
-        npz = Path(npz)
-        npz.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(npz, **self.arrays())
-        if png is not None:
-            import matplotlib.pyplot as plt
-
-            from riskcvar.deploy.figure import costmap_figure
-
-            fig = costmap_figure(self)
-            fig.savefig(png, dpi=110)
-            plt.close(fig)
+        fig = costmap_figure(result)
+        fig.savefig(png, dpi=110)
+        plt.close(fig)
 
 
 def risk_costmap(
@@ -335,19 +269,20 @@ def run(args: argparse.Namespace) -> RiskCostmap:
     )
     npz = args.out or Path("outputs/costmap") / f"{name}.npz"
     png = None if args.no_png else npz.with_suffix(".png")
-    result.save(npz, png)
+    save(result, npz, png)
     log.info("wrote %s%s", npz, "" if png is None else f" and {png}")
     return result
 
 
 def configure_logging(quiet: bool, prog: str) -> None:
-    """Progress messages of ``riskcvar.deploy`` on stderr, prefixed with the command's name."""
-    logger = logging.getLogger("riskcvar.deploy")
-    logger.handlers.clear()
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter(f"{prog}: %(message)s"))
-    logger.addHandler(handler)
-    logger.setLevel(logging.WARNING if quiet else logging.INFO)
+    """Progress messages of the ``LOGGERS`` on stderr, prefixed with the command's name."""
+    for name in LOGGERS:
+        logger = logging.getLogger(name)
+        logger.handlers.clear()
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter(f"{prog}: %(message)s"))
+        logger.addHandler(handler)
+        logger.setLevel(logging.WARNING if quiet else logging.INFO)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -4,18 +4,14 @@ cells grey, the robot at the centre (x to the right, y up, metres)."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from riskcvar.deploy.result import RiskCostmap
 from riskcvar.plots import RISK_CMAP
-
-if TYPE_CHECKING:
-    from riskcvar.deploy.costmap import RiskCostmap
 
 
 def costmap_figure(result: RiskCostmap, title: str = "") -> plt.Figure:

@@ -17,8 +17,14 @@ from pathlib import Path
 import numpy as np
 
 from riskcvar.cost import RobotSpec
-from riskcvar.frames import aggregate, pose_from_rpy
-from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, PointCloud, drop_nonfinite, read_points
+from riskcvar.frames import pose_from_rpy
+from riskcvar.io.pointcloud import (
+    KITTI_SENSOR_HEIGHT,
+    PointCloud,
+    aggregate,
+    drop_nonfinite,
+    read_points,
+)
 
 log = logging.getLogger("riskcvar.deploy")
 

@@ -1,7 +1,8 @@
-"""Point clouds and their files: the ``PointCloud`` type, file readers, sanitising.
+"""Point clouds: the ``PointCloud`` type, file readers, sanitising, scan aggregation.
 
-A file is read in its own (sensor) frame; ``riskcvar.frames.aggregate`` brings scans into the
-robot frame that everything downstream (``riskcvar.mapping``, ``riskcvar.cost``) works in.
+A file is read in its own (sensor) frame; ``aggregate`` brings scans, with their poses
+(``riskcvar.frames``), into the robot frame that everything downstream (``riskcvar.mapping``,
+``riskcvar.cost``) works in.
 """
 
 from __future__ import annotations
@@ -9,10 +10,12 @@ from __future__ import annotations
 import warnings
 import zipfile
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+
+from riskcvar.frames import check_pose, invert, robot_frame
 
 #: Where a point array lies inside a ``.npz`` file: (N, 3) xyz or (N, 4) xyz + intensity.
 NPZ_KEY = "points"
@@ -323,3 +326,69 @@ def sanitize(cloud: PointCloud, *, source: str = "point cloud") -> PointCloud:
             f"{source}: dropped {dropped} of {len(cloud)} points with NaN/inf values", stacklevel=2
         )
     return clean
+
+
+# ---------------------------------------------------------------------------------------------
+# scans in the robot frame
+
+
+def transform(cloud: PointCloud, T: np.ndarray) -> PointCloud:
+    """The cloud with its points mapped by pose ``T`` (``x' = R x + t``), attributes kept."""
+    T = check_pose(T, "T")
+    xyz = cloud.xyz.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+    return replace(cloud, xyz=xyz.astype(np.float32))
+
+
+def aggregate(
+    scans: Sequence[PointCloud],
+    poses: Sequence[np.ndarray],
+    robot_pose: np.ndarray,
+    times: Sequence[float] | None = None,
+    *,
+    base_height: float = 0.0,
+    now: float | None = None,
+) -> PointCloud:
+    """Scans (each in its sensor frame, at ``world_T_sensor`` pose) in the robot frame.
+
+    ``robot_pose`` is ``world_T_base`` now, ``base_height`` the height of its origin above the
+    ground (0 for a footprint frame; 1.73 m for KITTI's Velodyne as the "robot"). The world
+    frame must be gravity-aligned (z up), as odometry with an IMU is. ``ranges`` are the
+    points' distances from their sensor; ``age = now - time`` of each scan (``now`` defaults to
+    the latest time; a scan's own per-point age adds to it). One scan with its pose also covers
+    "a file and the sensor pose": ``aggregate([cloud], [T], T, base_height=h)``.
+    """
+    if len(scans) != len(poses):
+        raise ValueError(f"aggregate: {len(scans)} scans but {len(poses)} poses")
+    if times is not None and len(times) != len(scans):
+        raise ValueError(f"aggregate: {len(scans)} scans but {len(times)} times")
+    to_robot = invert(robot_frame(robot_pose, base_height))
+    if times is not None:
+        t = np.asarray(times, dtype=np.float64)
+        now = float(t.max()) if now is None and len(t) else now
+        ages = now - t if len(t) else t
+        if (ages < 0).any():
+            raise ValueError(f"aggregate: scan times after now={now}: {t[ages < 0]}")
+    out = []
+    for i, (scan, pose) in enumerate(zip(scans, poses, strict=True)):
+        moved = transform(scan, to_robot @ check_pose(pose, f"poses[{i}]"))
+        ranges = scan.ranges if scan.ranges is not None else np.linalg.norm(scan.xyz, axis=1)
+        age = None
+        if times is not None:
+            age = np.full(len(scan), ages[i], np.float32)
+            if scan.age is not None:
+                age += scan.age
+        elif scan.age is not None:
+            age = scan.age
+        out.append(replace(moved, ranges=ranges, age=age))
+    return PointCloud.concat(out)
+
+
+def to_robot_frame(
+    cloud: PointCloud, sensor_pose: np.ndarray | None = None, *, base_height: float = 0.0
+) -> PointCloud:
+    """One scan (sensor frame) in the robot frame, the sensor at ``sensor_pose`` (world_T_sensor,
+    identity by default) taken as the robot, ``base_height`` above the ground; roll and pitch
+    of the pose are removed. A KITTI scan: ``to_robot_frame(read_points(p),
+    base_height=KITTI_SENSOR_HEIGHT)``."""
+    pose = np.eye(4) if sensor_pose is None else sensor_pose
+    return aggregate([cloud], [pose], pose, base_height=base_height)

@@ -6,7 +6,7 @@
 One sample per scan window (``BagConfig``: ``history_s`` of scans, every ``scan_stride``-th,
 aggregated with the odometry), one window every ``period_s`` seconds from the first full one,
 written with ``riskcvar.data.store`` exactly as ``riskcvar.data.generate`` writes simulated
-samples (the arrays, dtypes and shapes of ``SAMPLE_ARRAYS``, a checksummed manifest, a
+samples (the arrays, dtypes and shapes of ``riskcvar.data.writer.SAMPLE_ARRAYS``, a checksummed manifest, a
 ``dataset.yaml`` with the mapping, cost and label settings), so ``Dataset`` and the training
 DataModule read it: ``riskcvar-train data=bag data.root=data/myrobot`` (conf/data/bag.yaml:
 the default mapping's 160 x 160 grid, nothing generated; its grid must be the import's). An
@@ -47,32 +47,25 @@ from tqdm import tqdm
 
 from riskcvar.config import to_dict
 from riskcvar.cost import CostConfig, costmap
-from riskcvar.data.generate import summary, to_disk
 from riskcvar.data.sample import (
     COST_PARAMETERS,
     ROBOT_PARAMETERS,
     LabelConfig,
     label_draw,
-    pose_columns,
+    sample_arrays,
 )
-from riskcvar.data.store import (
-    append_journal,
-    completed,
-    prepare_root,
-    repair_journal,
-    sample_path,
-    write_manifest,
-    write_sample,
-)
+from riskcvar.data.store import append_journal, sample_path, write_manifest
+from riskcvar.data.writer import open_dataset, write_entry
+from riskcvar.deploy.bag_options import add_arguments as add_bag_arguments
+from riskcvar.deploy.bag_options import config_from_args as bag_config
 from riskcvar.deploy.costmap import configure_logging
 from riskcvar.deploy.predictor import load_section
-from riskcvar.deploy.rosbag import BagConfig, BagLog, ScanWindow
-from riskcvar.deploy.rosbag import add_arguments as add_bag_arguments
-from riskcvar.deploy.rosbag import config_from_args as bag_config
+from riskcvar.io.rosbag import BagConfig, BagLog
+from riskcvar.io.windows import ScanWindow
 from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.sim.odometry import OdometryConfig, registration_errors
 
-log = logging.getLogger("riskcvar.deploy")
+log = logging.getLogger("riskcvar.data")
 
 
 @dataclass
@@ -130,7 +123,8 @@ def window_sample(
     cfg: BagImportConfig,
     rng: np.random.Generator,
 ) -> dict[str, np.ndarray]:
-    """The arrays of one window's sample (float32 / float64; ``to_disk`` makes them float16)."""
+    """The arrays of one window's sample (float32 / float64; ``riskcvar.data.writer.to_disk``
+    makes them float16)."""
     cost = replace(cost, robot=replace(cost.robot, sensor_height=window.sensor_height))
     products = build_map(window.cloud(), mapping, cfg.labels.pose_sigma)
     base = costmap(products.elevation, products.obstacles, cost)
@@ -143,20 +137,10 @@ def window_sample(
         cloud = window.cloud(poses, robot)  # draws nothing: the rng order is as before
         labels[i], params[i] = label_draw(cloud, mapping, cost, cfg.labels, draw_rng)
     unknown = np.full(mapping.grid.shape, np.nan, np.float32)
-    return {
-        "features": products.features,
-        "voxels": products.voxels,
-        "known": products.elevation.known,
-        "labels": labels,
-        "truth": unknown,
-        "truth_elevation": unknown,
-        "mu": base.mu,
-        "sigma": base.sigma,
-        "interaction": params,
-        "pose": window.robot_pose,
-        "believed_pose": window.robot_pose,
-        "map_frame": window.map_frame,
-    }
+    return sample_arrays(
+        products, base, labels, params, truth=unknown, truth_elevation=unknown,
+        pose=window.robot_pose, believed_pose=window.robot_pose, map_frame=window.map_frame,
+    )  # fmt: skip
 
 
 def dataset_config(
@@ -188,13 +172,11 @@ def import_bag(
     """Import ``bag`` into the dataset at ``root`` (module docstring); returns its manifest."""
     cfg, mapping, cost = cfg or BagImportConfig(), mapping or MappingConfig(), cost or CostConfig()
     root = Path(root)
-    root.mkdir(parents=True, exist_ok=True)
     with BagLog(bag, cfg.bag) as log_:
         topics = {"cloud_topic": log_.cloud_topic, "odom_topic": log_.odom_topic}
-        prepare_root(root, dataset_config(Path(bag), cfg, mapping, cost, topics), overwrite)
+        config = dataset_config(Path(bag), cfg, mapping, cost, topics)
+        done = open_dataset(root, config, overwrite)
         log_.window_level = logging.DEBUG  # one line per sample is too many; tqdm counts them
-        repair_journal(root)
-        done = completed(root)
         start = cfg.bag.history_s if cfg.start_s is None else cfg.start_s
         ends = itertools.count(start, cfg.period_s)
         rows = []
@@ -210,23 +192,12 @@ def import_bag(
                 window.times
             )
             rng = np.random.default_rng([cfg.seed, index])
-            disk = to_disk(window_sample(window, distance, mapping, cost, cfg, rng))
-            entry = write_sample(root, rel, disk)
-            row = {
-                "environment": cfg.environment,
-                "sample": index,
-                "world": 0,
-                "world_seed": -1,
-                "time": window.relative_time,
-                **pose_columns(window.robot_pose),
-                **entry,
-                **summary(disk),
-                "seconds": time.perf_counter() - t,
-                "bag_time": window.time,
-                "scans": len(window.scans),
-                "points": window.points,
-                "dropped": window.dropped,
-            }
+            arrays = window_sample(window, distance, mapping, cost, cfg, rng)
+            ids = {"environment": cfg.environment, "sample": index, "world": 0,
+                   "world_seed": -1, "time": window.relative_time}  # fmt: skip
+            extra = {"bag_time": window.time, "scans": len(window.scans),
+                     "points": window.points, "dropped": window.dropped}  # fmt: skip
+            row = write_entry(root, rel, arrays, ids, t, extra)
             append_journal(root, row)
             rows.append(row)
             bar.update()
