@@ -54,7 +54,6 @@ from riskcvar.config import compose_yaml, default_choice, to_dataclass
 from riskcvar.cost import CostConfig, costmap, with_kitti_sensor
 from riskcvar.data.generate import Task, WorldContext, data_config, sample_rng, sample_time
 from riskcvar.data.sample import cloud_of
-from riskcvar.deploy.costmap import POSE_SIGMA
 from riskcvar.deploy.predictor import load_checkpoint
 from riskcvar.deploy.runtime import keep_freed_memory
 from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, PointCloud, read_points, to_robot_frame
@@ -157,7 +156,7 @@ def measure(args: argparse.Namespace) -> tuple[dict[str, list[float]], dict]:
         for i in tqdm(range(args.n + WARMUP), desc="timing samples", leave=False):
             k = i % len(clouds)
             st: dict[str, float] = {}
-            maps = build_map(clouds[k][1], mapping, POSE_SIGMA, voxels=False, timings=st)
+            maps = build_map(clouds[k][1], mapping, voxels=False, timings=st)
             t0 = time.perf_counter()
             costmap(maps.elevation, maps.obstacles, costs[k]).cvar(alpha)
             lap = {"handcrafted": _ms(t0)}

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import time
 from pathlib import Path
 from typing import Any
@@ -25,13 +26,15 @@ from lightning.pytorch.callbacks import LearningRateMonitor
 from omegaconf import DictConfig, OmegaConf
 
 from riskcvar.config import CONF_DIR as CONF_PATH
-from riskcvar.config import to_dict
+from riskcvar.config import to_dataclass, to_dict
 from riskcvar.data.datamodule import CostmapDataModule, holdout_env
-from riskcvar.data.generate import data_config
+from riskcvar.data.store import read_config
+from riskcvar.mapping import MappingConfig
 from riskcvar.training.callbacks import TestReport
 from riskcvar.training.module import CostmapModule
 
 CONF_DIR = str(CONF_PATH)
+log = logging.getLogger("riskcvar.train")
 
 
 def split_name(holdout: Any) -> str:
@@ -80,12 +83,38 @@ def flat_hparams(cfg: DictConfig) -> dict[str, Any]:
     return pd.json_normalize(_container(OmegaConf.create(keep)), sep=".").iloc[0].to_dict()
 
 
+def check_data_config(data: dict[str, Any]) -> None:
+    """Fail at start on a key no dataset or DataModule knows (a misspelt one), naming it;
+    the simulator's config classes load here, open3d does not (``riskcvar.sim.sensors``)."""
+    from riskcvar.data.generate import data_config
+
+    data_config(data)
+
+
+def dataset_mapping(root: str | Path, composed: Any) -> MappingConfig:
+    """The mapping a dataset's inputs were made with: its ``dataset.yaml``'s, so a model trains
+    on inputs that match its labels and deploys with the same mapping, whatever ``mapping``
+    the run composed; the composed one only for a dataset about to be generated from it."""
+    recorded = read_config(root).get("mapping")
+    mapping = to_dataclass(MappingConfig, composed)
+    if recorded is None:
+        return mapping
+    if to_dataclass(MappingConfig, recorded) != mapping:
+        log.warning(
+            "%s was mapped with another mapping config than the run composed: training and "
+            "deploying with the dataset's own (dataset.yaml)",
+            root,
+        )
+    return to_dataclass(MappingConfig, recorded)
+
+
 def build(cfg: DictConfig) -> tuple[CostmapDataModule, CostmapModule, L.Trainer, TestReport]:
     """Everything a run needs, from the composed config."""
     out_dir = Path(cfg.paths.output_dir)
     data = _container(cfg.data)
+    check_data_config(data)
     datamodule = CostmapDataModule(**data, split_seed=int(cfg.seed))
-    mapping = data_config(data).mapping
+    mapping = dataset_mapping(datamodule.root, data.get("mapping"))
     module = CostmapModule(
         model=_container(cfg.model),
         loss=_container(cfg.loss),

@@ -17,7 +17,7 @@ from riskcvar.mapping import ElevationMap, MappingConfig, ObstaclePoints, build_
 from riskcvar.risk import gaussian_cvar
 
 GRID = GridSpec(64, 0.25)
-MCFG = MappingConfig(grid=GRID)
+MCFG = MappingConfig(grid=GRID, pose_sigma=0.0)  # the scenes add their own noise; no pose error
 CCFG = CostConfig()
 X, Y = GRID.centres()
 

@@ -130,7 +130,7 @@ def test_point_variance_grows_with_range_and_attitude_error():
     r = np.hypot(f[:, 0], f[:, 1])
     maps = build_map(PointCloud(f, ranges=r), CFG)
     e = CFG.elevation
-    expected = e.sensor_sigma**2 + (e.range_sigma * r) ** 2
+    expected = e.sensor_sigma**2 + (e.range_sigma * r) ** 2 + CFG.pose_sigma**2
     expected += (r * math.tan(math.radians(e.attitude_sigma_deg))) ** 2
     row, col, _ = GRID.cell_of(f)
     np.testing.assert_allclose(maps.elevation.var[row, col], expected, rtol=1e-4)

@@ -83,3 +83,19 @@ def test_manifest_reads_with_pandas(tmp_path):
     assert ds[1]["a"].tolist() == [1, 1] and ds.check() == []
     with pytest.raises(DatasetError, match="generate the data first"):
         Dataset(tmp_path / "nowhere")
+
+
+def test_a_dataset_yaml_from_before_pose_sigma_moved_reads_as_today(tmp_path):
+    """``labels.pose_sigma`` of older datasets is ``mapping.pose_sigma`` now: such a dataset
+    still resumes (prepare_root sees the same settings) and reports its mapping's pose_sigma."""
+    from omegaconf import OmegaConf
+
+    from riskcvar.data.store import CONFIG, prepare_root, read_config
+
+    today = {"mapping": {"grid": {"size": 8}, "pose_sigma": 0.2}, "labels": {"truth": 3}}
+    old = {"mapping": {"grid": {"size": 8}}, "labels": {"truth": 3, "pose_sigma": 0.2}}
+    (tmp_path / CONFIG).write_text(OmegaConf.to_yaml(OmegaConf.create(old)))
+    assert read_config(tmp_path) == today
+    prepare_root(tmp_path, today)  # no "generated with other settings"
+    with pytest.raises(ValueError, match="mapping"):
+        prepare_root(tmp_path, {**today, "mapping": {"grid": {"size": 8}, "pose_sigma": 0.3}})

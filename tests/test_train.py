@@ -139,3 +139,32 @@ def test_report_collects_runs_and_renders_the_figures(tiny_run, tmp_path):
     assert "CVaR model (l1 fit), ood test" in summary and "handcrafted, id test" in summary
     with pytest.raises(FileNotFoundError, match=r"no metrics\.parquet"):
         report_main([str(tmp_path / "empty")])
+
+
+def test_training_maps_as_its_dataset_did(tmp_path):
+    """Data generated at 0.5 m cells and pose_sigma 0.1 while the composed run says 0.25 m and
+    0.05: the run trains and records the dataset's mapping (its dataset.yaml), and the checkpoint
+    carries it, pose_sigma included."""
+    root = tmp_path / "coarse"
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        gen = compose("generate", overrides=[
+            "data=tiny", f"data.root={root}", "data.grid.resolution=0.5",
+            "data.environments={SA: 2, LM: 2}", "data.label_draws=2",
+            "data.mapping.pose_sigma=0.1",
+        ])  # fmt: skip
+    generate(gen.data, progress=False)
+    cfg = _cfg(root, tmp_path / "run", "data.environments={SA: 2, LM: 2}", "trainer.max_epochs=1",
+               "logger=none", "test=false")  # fmt: skip
+    assert cfg.data.grid.resolution == 0.25 and cfg.data.mapping.pose_sigma == 0.05
+    run(cfg)
+    hp = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=True)
+    mapping = hp["hyper_parameters"]["mapping"]
+    assert mapping["grid"]["resolution"] == 0.5 and mapping["pose_sigma"] == 0.1
+
+
+@pytest.mark.parametrize("key", ["label_draw", "batchsize"])
+def test_a_misspelt_data_key_fails_at_start_naming_it(tmp_path, key):
+    cfg = _cfg(tmp_path / "none", tmp_path / "run", f"+data.{key}=4")
+    with pytest.raises(ValueError, match=f"data.{key}"):
+        run(cfg)
+    assert not (tmp_path / "none").exists()  # nothing was generated

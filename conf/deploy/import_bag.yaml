@@ -36,5 +36,4 @@ labels:                 # riskcvar.data.sample.LabelConfig
     max_drop: [0.2, 0.4]
     max_slope_deg: [24.0, 36.0]
     roughness_lethal: [0.07, 0.14]
-  pose_sigma: 0.05      # the position uncertainty the elevation map carries (m)
   truth_subsamples: 3   # unused for bags (no truth)

@@ -21,6 +21,7 @@ features:                   # riskcvar.mapping.features (the 10 BEV channels)
   hbin_start: -0.05         # lower edge of height bin 0, relative to the elevation
   hbin_size: 0.1            # the paper's 0.1 m bins
   obstacle_decay_s: 10.0    # obstacle weight exp(-age / this); 0: no decay
+pose_sigma: 0.05            # robot position uncertainty (m) the elevation variance carries
 voxels:                     # riskcvar.channels.VoxelSpec (the LinkNet input)
   voxel_size: 0.5
   z_min: -2.0

@@ -126,7 +126,7 @@ def window_sample(
     """The arrays of one window's sample (float32 / float64; ``riskcvar.data.writer.to_disk``
     makes them float16)."""
     cost = replace(cost, robot=replace(cost.robot, sensor_height=window.sensor_height))
-    products = build_map(window.cloud(), mapping, cfg.labels.pose_sigma)
+    products = build_map(window.cloud(), mapping)
     base = costmap(products.elevation, products.obstacles, cost)
     k = cfg.label_draws
     labels = np.full((k, *mapping.grid.shape), np.nan, np.float32)

@@ -63,16 +63,15 @@ def interacting(cost: CostConfig, params: dict[str, float]) -> CostConfig:
 
 @dataclass
 class LabelConfig:
-    """How labels are drawn: the robot-interaction ranges, the pose uncertainty the mapping is
-    told (m; its elevation variance carries it), and the truth's sub-samples per cell side."""
+    """How labels are drawn: the robot-interaction ranges and the truth's sub-samples per cell
+    side (the pose uncertainty the mapping is told is ``MappingConfig.pose_sigma``)."""
 
     interaction: InteractionConfig = field(default_factory=InteractionConfig)
-    pose_sigma: float = 0.05
     truth_subsamples: int = 3
 
     def __post_init__(self) -> None:
-        if self.truth_subsamples < 1 or self.pose_sigma < 0:
-            raise ValueError(f"need truth_subsamples >= 1 and pose_sigma >= 0: {self}")
+        if self.truth_subsamples < 1:
+            raise ValueError(f"need truth_subsamples >= 1: {self}")
 
 
 def cloud_of(real: Realisation) -> PointCloud:
@@ -112,7 +111,7 @@ def label_draw(
     t = time.perf_counter()
     p = cfg.interaction.draw(rng)
     t = timer.add("realisations", t)
-    prod = build_map(cloud, mapping, cfg.pose_sigma, features=False, voxels=False)
+    prod = build_map(cloud, mapping, features=False, voxels=False)
     t = timer.add("mapping", t)
     mu = costmap(prod.elevation, prod.obstacles, interacting(cost, p), with_sigma=False).mu
     timer.add("cost", t)
@@ -175,7 +174,7 @@ def make_sample(
     real = realisation(rec, trajectory, sim, streams[0])
     cloud = cloud_of(real)
     t = timer.add("realisations", t)
-    products = build_map(cloud, mapping, cfg.pose_sigma)
+    products = build_map(cloud, mapping)
     t = timer.add("mapping", t)
     base = costmap(products.elevation, products.obstacles, cost)
     t = timer.add("cost", t)

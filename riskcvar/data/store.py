@@ -180,6 +180,27 @@ def completed(root: str | Path, verify: bool = True) -> dict[str, dict[str, Any]
     return out
 
 
+def upgrade_config(config: Mapping[str, Any]) -> dict[str, Any]:
+    """A ``dataset.yaml`` of an older version in today's form: ``labels.pose_sigma`` (before
+    the pose uncertainty was part of the mapping config) becomes ``mapping.pose_sigma``."""
+    out = dict(config)
+    labels, mapping = out.get("labels"), out.get("mapping")
+    if isinstance(labels, Mapping) and "pose_sigma" in labels and isinstance(mapping, Mapping):
+        labels = dict(labels)
+        out["mapping"] = {**mapping, "pose_sigma": labels.pop("pose_sigma")}
+        out["labels"] = labels
+    return out
+
+
+def read_config(root: str | Path) -> dict[str, Any]:
+    """The config a dataset was made with (its ``dataset.yaml``, ``upgrade_config``d); empty
+    when there is none."""
+    path = Path(root) / CONFIG
+    if not path.is_file():
+        return {}
+    return upgrade_config(OmegaConf.to_container(OmegaConf.load(path), resolve=True))
+
+
 def prepare_root(
     root: str | Path,
     config: Mapping[str, Any],
@@ -193,7 +214,7 @@ def prepare_root(
     mine = dict(config)
     path = root / CONFIG
     if path.is_file() and not overwrite:
-        theirs = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+        theirs = read_config(root)
         skip = set(runtime_keys)
         differ = sorted(
             k for k in set(mine) | set(theirs) if k not in skip and mine.get(k) != theirs.get(k)
@@ -244,10 +265,7 @@ class Dataset:
         self.root = Path(root)
         self.verify = verify
         self.manifest = read_manifest(self.root)
-        cfg = self.root / CONFIG
-        self.config: dict[str, Any] = (
-            OmegaConf.to_container(OmegaConf.load(cfg), resolve=True) if cfg.is_file() else {}
-        )
+        self.config: dict[str, Any] = read_config(self.root)
 
     def __len__(self) -> int:
         return len(self.manifest)

@@ -43,8 +43,6 @@ from riskcvar.mapping import MappingConfig, build_map
 log = logging.getLogger("riskcvar.deploy")
 #: The loggers a command shows: its own, the readers' and the dataset writers'.
 LOGGERS = ("riskcvar.deploy", "riskcvar.io", "riskcvar.data")
-#: The labels' pose uncertainty (``LabelConfig.pose_sigma``): what the training maps carried.
-POSE_SIGMA = 0.05
 
 
 def save(result: RiskCostmap, npz: str | Path, png: str | Path | None = None) -> None:
@@ -69,13 +67,14 @@ def risk_costmap(
     alpha: float | str,
     cost: CostConfig | None = None,
     *,
-    pose_sigma: float = POSE_SIGMA,
+    pose_sigma: float | None = None,
     map_frame: np.ndarray | None = None,
     time: float = float("nan"),
     source: str = "",
 ) -> RiskCostmap:
-    """Map a robot-frame cloud with the predictor's mapping config, run the model at alpha,
-    and (``cost`` given) the handcrafted baseline at the same alpha image."""
+    """Map a robot-frame cloud with the predictor's mapping config (``pose_sigma``: its own
+    unless given), run the model at alpha, and (``cost`` given) the handcrafted baseline at the
+    same alpha image."""
     alpha = parse_alpha(alpha)
     mapping: MappingConfig = predictor.mapping
     products = build_map(cloud, mapping, pose_sigma, voxels=predictor.needs_voxels)
@@ -178,9 +177,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--pose-sigma",
         type=float,
-        default=POSE_SIGMA,
-        help=f"robot position uncertainty (m) the elevation map carries "
-        f"(default {POSE_SIGMA}, as the training data)",
+        help="robot position uncertainty (m) the elevation map carries "
+        "(default: the model's mapping.pose_sigma, as its training data)",
     )
     p.add_argument(
         "--beam-spacing-deg",

@@ -8,6 +8,7 @@ deployment all call, on simulated and on real scans alike. The cost follows from
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -41,8 +42,13 @@ class MappingConfig:
     elevation: ElevationConfig = field(default_factory=ElevationConfig)
     features: FeatureConfig = field(default_factory=FeatureConfig)
     voxels: VoxelSpec = field(default_factory=VoxelSpec)
+    #: the robot's position uncertainty (m) that the elevation variance carries; the training
+    #: data's maps and a deployed model's must carry the same
+    pose_sigma: float = 0.05
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.pose_sigma) and self.pose_sigma >= 0):
+            raise ValueError(f"mapping.pose_sigma must be finite and >= 0, got {self.pose_sigma}")
         voxel_shape(self.grid, self.voxels)  # the voxel grid must tile the costmap's extent
 
 
@@ -73,7 +79,7 @@ class MapProducts:
 def build_map(
     cloud: PointCloud,
     cfg: MappingConfig,
-    pose_sigma: float = 0.0,
+    pose_sigma: float | None = None,
     *,
     features: bool = True,
     voxels: bool = True,
@@ -82,7 +88,8 @@ def build_map(
     """Segment, fuse and featurise a cloud in the robot frame (``riskcvar.io.pointcloud``).
 
     ``pose_sigma`` (m) is the robot's position uncertainty, which the elevation variance
-    carries. Points outside the grid are left out; NaN / inf points are dropped with a warning.
+    carries (None: the config's ``pose_sigma``). Points outside the grid are left out; NaN /
+    inf points are dropped with a warning.
     ``features=False`` / ``voxels=False`` skip what a caller (a label realisation) does not need.
     An empty cloud gives an all-unknown map. ``timings``, when given, receives each stage's
     wall time in seconds (prepare, segmentation, elevation, features, voxels) and, under
@@ -112,7 +119,7 @@ def build_map(
         None if age is None else age[ground],
         grid,
         cfg.elevation,
-        pose_sigma,
+        cfg.pose_sigma if pose_sigma is None else pose_sigma,
     )
     obstacle = seg.labels == OBSTACLE
     obstacles = ObstaclePoints(

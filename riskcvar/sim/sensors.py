@@ -11,7 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import open3d as o3d
 
 from riskcvar.sim.world import MATERIALS, REFLECTIVITY, World, world_meshes
 
@@ -146,6 +145,8 @@ class Scene:
     """A world's meshes in an open3d RaycastingScene, with a material per triangle."""
 
     def __init__(self, world: World, nthreads: int = 0) -> None:
+        import open3d as o3d  # here, not at import: the config classes above load without it
+
         self.world = world
         self.nthreads = nthreads
         self._scene = o3d.t.geometry.RaycastingScene()
@@ -166,6 +167,8 @@ class Scene:
 
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> dict[str, np.ndarray]:
         """Raw first hits: ``t`` (inf on a miss), ``material`` (-1: none or water), ``cos``."""
+        import open3d as o3d
+
         rays = np.concatenate([origins, directions], axis=-1).reshape(-1, 6)
         ans = self._scene.cast_rays(
             o3d.core.Tensor(np.ascontiguousarray(rays, dtype=np.float32)), nthreads=self.nthreads
