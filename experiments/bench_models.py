@@ -41,7 +41,7 @@ from riskcvar.models.export import example_inputs, export_onnx, onnx_session, ru
 
 PAPER_LEARNED_MS = 48.94  # the paper's Table computation_time, CVaR-learning costmap
 TARGET_UNET_MS = 60.0
-#: the U-Net config ``make train`` trains (conf/train.yaml), timed beside pconv_unet
+#: the U-Net config ``make train`` trains (riskcvar/conf/train.yaml), timed beside pconv_unet
 DEFAULT_MODEL = default_choice("model")
 MATMUL_N = 1024
 MATMUL = f"matmul {MATMUL_N}^3 fp32"
@@ -49,7 +49,7 @@ Stage = Callable[[], object]
 
 
 def model_config(name: str) -> ModelConfig:
-    """A model config YAML (a path ending in ``.yaml``, or conf/model/<name>.yaml when
+    """A model config YAML (a path ending in ``.yaml``, or riskcvar/conf/model/<name>.yaml when
     present), else the defaults of backbone ``name``."""
     path = Path(name) if name.endswith(".yaml") else CONF_DIR / "model" / f"{name}.yaml"
     if path.is_file() or name.endswith(".yaml"):  # a missing YAML path: compose_yaml says so

@@ -16,15 +16,16 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
-from pathlib import Path
 
 from hydra import compose, initialize_config_dir
 
-from riskcvar.data.generate import Task, WorldContext, build_sample, data_config, to_disk
+from riskcvar.config import CONF_DIR
+from riskcvar.data.generate import Task, WorldContext, build_sample, data_config
 from riskcvar.data.sample import Timer
 from riskcvar.data.store import write_sample
+from riskcvar.data.writer import to_disk
 
-CONF = str(Path(__file__).resolve().parents[1] / "conf")
+CONF = str(CONF_DIR)
 STAGES = ("raycast", "realisations", "mapping", "cost", "write")
 
 

@@ -1,11 +1,12 @@
 """Inference cost of PartialConv U-Net configurations side by side, every figure from one run.
 
-For each configuration -- a conf/model name or YAML path, or a built-in sweep entry (overrides
-of conf/model/pconv_unet.yaml) -- prints the parameters, the GFLOP of one forward pass and
-the median batch-1 inference time at 400 x 400 in eager PyTorch and in onnxruntime. Stages are
-timed in rounds (a few calls of each configuration per round, as ``bench_models.py`` does), so
-slow spells of a shared machine hit them alike. The handcrafted / learned ratio needs the
-mapping pipeline's real inputs and runs in ``experiments/timing.py --model <name>``.
+For each configuration -- a riskcvar/conf/model name or YAML path, or a built-in sweep entry
+(overrides of riskcvar/conf/model/pconv_unet.yaml) -- prints the parameters, the GFLOP of one
+forward pass and the median batch-1 inference time at 400 x 400 in eager PyTorch and in
+onnxruntime. Stages are timed in rounds (a few calls of each configuration per round, as
+``bench_models.py`` does), so slow spells of a shared machine hit them alike. The handcrafted /
+learned ratio needs the mapping pipeline's real inputs and runs in ``experiments/timing.py
+--model <name>``.
 
     python experiments/bench_unet_configs.py [pconv_unet pconv_unet_fast ...] [--sweep]
                                              [--repeats 30] [--threads 2] [--no-onnx]
@@ -37,7 +38,7 @@ from riskcvar.models.export import example_inputs, export_onnx, onnx_session, ru
 
 MODEL_CONF = CONF_DIR / "model"
 SIZE = 400
-#: Cheap configurations worth a look: overrides of conf/model/pconv_unet.yaml's section.
+#: Cheap configurations worth a look: overrides of riskcvar/conf/model/pconv_unet.yaml's section.
 SWEEP: dict[str, str] = {
     "d4 w8-64 k5,3 f3": "depth=4 widths=[8,16,32,64] kernels=[5,3]",
     "d4 w8-64 k5,3 f1": "depth=4 widths=[8,16,32,64] kernels=[5,3] final_kernel=1",
@@ -55,7 +56,7 @@ Stage = Callable[[], object]
 
 
 def sweep_config(overrides: str) -> ModelConfig:
-    """conf/model/pconv_unet.yaml with ``pconv_unet.<override>`` applied for each
+    """riskcvar/conf/model/pconv_unet.yaml with ``pconv_unet.<override>`` applied for each
     space-separated override."""
     with initialize_config_dir(config_dir=str(MODEL_CONF), version_base=None):
         node = compose("pconv_unet", overrides=[f"pconv_unet.{o}" for o in overrides.split()])
@@ -88,7 +89,7 @@ def stages(configs: dict[str, ModelConfig], workdir: Path, onnx: bool):
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("configs", nargs="*", help="conf/model names or YAML paths")
+    p.add_argument("configs", nargs="*", help="riskcvar/conf/model names or YAML paths")
     p.add_argument("--sweep", action="store_true", help="also the built-in SWEEP entries")
     p.add_argument("--repeats", type=int, default=30)
     p.add_argument("--threads", type=int, help="torch / onnxruntime threads (default: cores)")

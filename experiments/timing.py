@@ -14,7 +14,7 @@ the other on the same cores, so slow spells of a shared machine hit all stages a
 * BEV features: the learned costmap's input (the paper's table has no row for it);
 * handcrafted costmap: mu and sigma (``riskcvar.cost.costmap``) and the Gaussian CVaR at alpha;
 * CVaR-learning costmap: the network's forward pass on the (10, 400, 400) features, mask and
-  alpha image, batch 1 -- the default PartialConv U-Net (conf/train.yaml's model, or
+  alpha image, batch 1 -- the default PartialConv U-Net (riskcvar/conf/train.yaml's model, or
   ``--model``) freshly initialised, or the network of ``--checkpoint`` (timing does not
   depend on the weights) -- in eager PyTorch and in onnxruntime (fp32, as ``riskcvar-export``
   writes it).
@@ -50,7 +50,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from tqdm import tqdm
 
 from riskcvar.alpha import alpha_image
-from riskcvar.config import compose_yaml, default_choice, to_dataclass
+from riskcvar.config import CONF_DIR, compose_yaml, default_choice, to_dataclass
 from riskcvar.cost import CostConfig, costmap, with_kitti_sensor
 from riskcvar.data.generate import Task, WorldContext, data_config, sample_rng, sample_time
 from riskcvar.data.sample import cloud_of
@@ -64,7 +64,7 @@ from riskcvar.sim.environments import ENVIRONMENTS
 from riskcvar.sim.recording import realisation, record
 
 ROOT = Path(__file__).resolve().parents[1]
-CONF = str(ROOT / "conf")
+CONF = str(CONF_DIR)
 #: Table computation_time of the paper: (mean, std) ms over N = 250 samples.
 PAPER_MS = {
     "ground": (13.97, 3.88),
@@ -107,13 +107,13 @@ def simulated_clouds(n: int) -> tuple[MappingConfig, CostConfig, list[tuple[str,
 
 
 def network(checkpoint: Path | None, model: str) -> tuple[CostmapNet, str]:
-    """The timed network: a checkpoint's, or conf/model/<model>.yaml freshly initialised."""
+    """The timed network: a checkpoint's, or riskcvar/conf/model/<model>.yaml, initialised."""
     if checkpoint is not None:
         ckpt = load_checkpoint(checkpoint)
         if ckpt.net.needs_voxels:
             raise ValueError(f"{checkpoint}: a voxel model; the table times the U-Net")
         return ckpt.net, f"{checkpoint} ({ckpt.model.backbone}, {ckpt.model.head} head)"
-    path = Path(model) if model.endswith(".yaml") else ROOT / "conf" / "model" / f"{model}.yaml"
+    path = Path(model) if model.endswith(".yaml") else CONF_DIR / "model" / f"{model}.yaml"
     cfg = to_dataclass(ModelConfig, compose_yaml(path))
     if cfg.backbone != "pconv_unet":
         raise ValueError(f"{path}: the table times the PartialConv U-Net on BEV features")
@@ -222,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--kitti", action="store_true", help="also cycle the two real KITTI scans")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--checkpoint", type=Path, help="time this checkpoint's network")
-    group.add_argument("--model", default=default_choice("model"), help="conf/model config "
+    group.add_argument("--model", default=default_choice("model"), help="model config "
                        "(name or YAML path) of the U-Net timed (default: make train's, "
                        f"{default_choice('model')})")  # fmt: skip
     p.add_argument("--threads", type=int, help="torch / onnxruntime threads (default: cores)")

@@ -15,8 +15,8 @@ from omegaconf import DictConfig, OmegaConf
 
 T = TypeVar("T")
 
-#: the repository's Hydra config tree
-CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+#: the Hydra config tree, shipped inside the package (found wherever riskcvar is installed)
+CONF_DIR = Path(__file__).resolve().parent / "conf"
 
 
 def to_dataclass(cls: type[T], node: Any = None) -> T:
@@ -51,8 +51,8 @@ def to_dict(obj: Any) -> dict[str, Any]:
 
 
 def compose_yaml(path: str | Path) -> DictConfig:
-    """The config of one YAML file of a Hydra group (``conf/model/pconv_unet_paper.yaml``), its
-    ``defaults`` list resolved within the file's directory -- what ``OmegaConf.load`` alone
+    """The config of one YAML file of a Hydra group (``riskcvar/conf/model/pconv_unet_paper.yaml``),
+    its ``defaults`` list resolved within the file's directory -- what ``OmegaConf.load`` alone
     does not do (it keeps ``defaults`` as a key)."""
     from hydra import compose, initialize_config_dir
 
@@ -64,9 +64,9 @@ def compose_yaml(path: str | Path) -> DictConfig:
 
 
 def default_choice(group: str) -> str:
-    """The option of ``group`` that ``conf/train.yaml``'s defaults list picks (``model`` ->
+    """The option of ``group`` that ``riskcvar/conf/train.yaml``'s defaults list picks (``model`` ->
     ``pconv_unet_lite``): benchmarks time what ``make train`` trains."""
     for entry in OmegaConf.load(CONF_DIR / "train.yaml").get("defaults", []):
         if isinstance(entry, DictConfig) and group in entry:
             return str(entry[group])
-    raise KeyError(f"conf/train.yaml picks no default for {group!r}")
+    raise KeyError(f"riskcvar/conf/train.yaml picks no default for {group!r}")

@@ -35,7 +35,7 @@ from riskcvar.train import CONF_DIR
 from tests.conftest import BAG_DRAWS
 from tests.sim_bag import T0, empty_bag, write_bag
 
-REPO_CONF = "conf/deploy/import_bag.yaml"
+REPO_CONF = f"{CONF_DIR}/deploy/import_bag.yaml"
 
 
 def direct_window(log, end: float, history: float = 2.0, stride: int = 2) -> PointCloud:
@@ -223,7 +223,7 @@ def test_import_command_and_its_config(sim_bag, tmp_path, capsys):
     assert cfg == BagImportConfig()  # the YAML mirrors the dataclass
     root = tmp_path / "cli"
     import_main([str(sim_bag), str(root), "--config", REPO_CONF, "--mapping",
-                 "conf/mapping/default.yaml", "--period", "1.5", "--environment", "lab",
+                 f"{CONF_DIR}/mapping/default.yaml", "--period", "1.5", "--environment", "lab",
                  "--label-draws", "2", "--stride", "1"])  # fmt: skip
     assert "2 samples in" in capsys.readouterr().out  # windows ending at 2 and 3.5 s
     ds = Dataset(root)

@@ -14,7 +14,7 @@ import torch
 
 from riskcvar.alpha import alpha_image, parse_alpha
 from riskcvar.channels import VoxelSpec
-from riskcvar.config import to_dict
+from riskcvar.config import CONF_DIR, to_dict
 from riskcvar.cost import CostConfig
 from riskcvar.deploy.costmap import main as costmap_main
 from riskcvar.deploy.export import export_checkpoint
@@ -32,7 +32,7 @@ from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.training.module import CostmapModule
 
 KITTI = Path(__file__).parent / "data" / "kitti"
-MAPPING = "conf/mapping/default.yaml"  # 160 x 160 at 0.25 m: the tiny model's cells, 40 m
+MAPPING = "riskcvar/conf/mapping/default.yaml"  # 160 x 160 at 0.25 m: the tiny model's cells, 40 m
 GRID = GridSpec(160, 0.25)
 ROAD_AHEAD = (4.0, 6.5, -1.5, 1.5)  # boxes of tests/test_kitti.py (x0, x1, y0, y1)
 CAR = (7.0, 10.5, -3.8, -1.8)
@@ -171,10 +171,10 @@ def test_configs_from_checkpoints_and_datasets(checkpoint, bag_dataset, tiny_map
     assert load_section(MappingConfig, checkpoint, "mapping") == tiny_mapping
     assert load_section(MappingConfig, bag_dataset / "dataset.yaml", "mapping") == tiny_mapping
     assert load_section(CostConfig, bag_dataset / "dataset.yaml", "cost") == CostConfig()
-    assert load_section(CostConfig, "conf/cost/spot.yaml", "cost") == CostConfig()
+    assert load_section(CostConfig, CONF_DIR / "cost" / "spot.yaml", "cost") == CostConfig()
     assert load_section(MappingConfig, MAPPING, "mapping") == MappingConfig()
     with pytest.raises(ValueError, match="not a MappingConfig config"):
-        load_section(MappingConfig, "conf/cost/spot.yaml", "mapping")
+        load_section(MappingConfig, CONF_DIR / "cost" / "spot.yaml", "mapping")
 
 
 def test_sensor_pose_levels_a_tilted_scan(checkpoint, tmp_path):

@@ -10,11 +10,12 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from riskcvar.channels import KNOWN, N_FEATURES
+from riskcvar.config import CONF_DIR
 from riskcvar.data.generate import data_config, generate, per_environment
 from riskcvar.data.store import JOURNAL, ChecksumError, Dataset, DatasetError, completed
 from riskcvar.data.writer import SAMPLE_ARRAYS
 
-CONF = str(Path(__file__).resolve().parents[1] / "conf")
+CONF = str(CONF_DIR)
 
 
 def tiny(root, **over):

@@ -8,7 +8,7 @@ from mapping_scenes import box, cloud, floor, lattice, surface
 from omegaconf import OmegaConf
 
 from riskcvar.channels import FEATURE_CHANNELS, N_FEATURES, VoxelSpec
-from riskcvar.config import to_dataclass, to_dict
+from riskcvar.config import CONF_DIR, to_dataclass, to_dict
 from riskcvar.grid import GridSpec
 from riskcvar.io.pointcloud import PointCloud
 from riskcvar.mapping import (
@@ -194,7 +194,7 @@ def test_heightmap_built_directly():
 
 
 def test_yaml_mirrors_the_dataclass_and_builds_it():
-    node = OmegaConf.load("conf/mapping/default.yaml")
+    node = OmegaConf.load(CONF_DIR / "mapping" / "default.yaml")
     assert OmegaConf.to_container(node) == to_dict(MappingConfig())
     cfg = to_dataclass(MappingConfig, {"grid": {"size": 400, "resolution": 0.1}})
     assert cfg.grid == GridSpec(400, 0.1) and cfg.voxels == VoxelSpec()

@@ -1,14 +1,13 @@
 """Costmap networks: shapes, hole invariance, gradients, heads, precision, configs, weights."""
 
 import math
-from pathlib import Path
 
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
 from riskcvar.channels import FEATURE_CHANNELS, N_FEATURES
-from riskcvar.config import to_dataclass
+from riskcvar.config import CONF_DIR, to_dataclass
 from riskcvar.losses import CVaRLoss, GaussianNLLLoss, L1Loss
 from riskcvar.models import (
     FeatureNorm,
@@ -27,7 +26,7 @@ from riskcvar.risk import gaussian_cvar, gaussian_var
 from tests.pconv_reference import reference
 from tests.tiny_models import TINY_LINKNET, TINY_UNET, VOXELS, inputs, tiny
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = CONF_DIR
 LOSSES = {"cvar": CVaRLoss(), "point": L1Loss(), "gaussian": GaussianNLLLoss()}
 
 

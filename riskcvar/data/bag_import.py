@@ -8,7 +8,7 @@ aggregated with the odometry), one window every ``period_s`` seconds from the fi
 written with ``riskcvar.data.store`` exactly as ``riskcvar.data.generate`` writes simulated
 samples (the arrays, dtypes and shapes of ``riskcvar.data.writer.SAMPLE_ARRAYS``, a checksummed manifest, a
 ``dataset.yaml`` with the mapping, cost and label settings), so ``Dataset`` and the training
-DataModule read it: ``riskcvar-train data=bag data.root=data/myrobot`` (conf/data/bag.yaml:
+DataModule read it: ``riskcvar-train data=bag data.root=data/myrobot`` (riskcvar/conf/data/bag.yaml:
 the default mapping's 160 x 160 grid, nothing generated; its grid must be the import's). An
 interrupted import run again does only what is missing.
 
@@ -70,7 +70,7 @@ log = logging.getLogger("riskcvar.data")
 
 @dataclass
 class BagImportConfig:
-    """How a bag becomes samples (module docstring); ``conf/deploy/import_bag.yaml`` mirrors
+    """How a bag becomes samples (module docstring); ``riskcvar/conf/deploy/import_bag.yaml`` mirrors
     it. ``environment``: the samples' environment name (the DataModule's holdout id);
     ``start_s``: the first window's end, seconds after the first scan (None: ``history_s``,
     the first full window)."""
@@ -227,19 +227,19 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--config",
         type=Path,
-        help="a BagImportConfig YAML (conf/deploy/import_bag.yaml); the options below override it",
+        help="a BagImportConfig YAML (riskcvar/conf/deploy/import_bag.yaml); the options below override it",
     )
     p.add_argument(
         "--mapping",
         type=Path,
-        help="mapping config: conf/mapping/*.yaml, a "
+        help="mapping config: riskcvar/conf/mapping/*.yaml, a "
         "dataset.yaml or a .ckpt (map as its training data; default "
-        "conf/mapping/default.yaml)",
+        "riskcvar/conf/mapping/default.yaml)",
     )
     p.add_argument(
         "--cost",
         type=Path,
-        help="cost config: conf/cost/*.yaml or a dataset.yaml (default conf/cost/spot.yaml)",
+        help="cost config: riskcvar/conf/cost/*.yaml or a dataset.yaml (default riskcvar/conf/cost/spot.yaml)",
     )
     add_bag_arguments(p)
     p.add_argument("--period", type=float, help="seconds between samples (default 2)")

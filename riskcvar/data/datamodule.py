@@ -122,7 +122,7 @@ class CostmapDataModule(L.LightningDataModule):
 
     Its arguments are the data config's loading keys; every other key (``root``, ``grid``,
     ``environments``, ``sim``, ``mapping``, ...) is the generation config
-    (``riskcvar.data.generate.DataConfig``), so one ``conf/data/*.yaml`` builds both.
+    (``riskcvar.data.generate.DataConfig``), so one ``riskcvar/conf/data/*.yaml`` builds both.
     """
 
     def __init__(self, holdout: str | None = None, batch_size: int = 4, num_workers: int = 0,

@@ -25,7 +25,7 @@ import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from riskcvar.config import to_dataclass, to_dict
+from riskcvar.config import CONF_DIR, to_dataclass, to_dict
 from riskcvar.cost import CostConfig
 from riskcvar.data.sample import LabelConfig, Timer, make_sample
 from riskcvar.data.store import (
@@ -54,7 +54,7 @@ def _small() -> dict[str, int]:
 @dataclass
 class DataConfig:
     """A dataset: where (``root``), on which grid, how many samples per environment, how many
-    label draws, and the sim / mapping / cost / label settings. ``conf/data/*.yaml`` mirror it
+    label draws, and the sim / mapping / cost / label settings. ``riskcvar/conf/data/*.yaml`` mirror it
     (``mapping.grid`` interpolates ``grid``: one grid for everything)."""
 
     root: str = "data/small"
@@ -81,7 +81,7 @@ class DataConfig:
         if self.mapping.grid != self.grid:
             raise ValueError(
                 f"mapping.grid {self.mapping.grid} differs from grid {self.grid}: "
-                "set grid (conf/data/*.yaml interpolate mapping.grid from it)"
+                "set grid (riskcvar/conf/data/*.yaml interpolate mapping.grid from it)"
             )
 
 
@@ -230,7 +230,7 @@ def generate(cfg: DataConfig | Any, progress: bool = True, limit: int | None = N
     return write_manifest(root, rows)
 
 
-@hydra.main(version_base=None, config_path="../../conf", config_name="generate")
+@hydra.main(version_base=None, config_path=str(CONF_DIR), config_name="generate")
 def main(cfg: DictConfig) -> None:
     """The Hydra entry point: generate ``cfg.data`` and print the per-environment summary."""
     manifest = generate(cfg.data)

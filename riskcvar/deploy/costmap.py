@@ -165,13 +165,13 @@ def parser() -> argparse.ArgumentParser:
         "--mapping",
         type=Path,
         help="mapping config instead of the model's: "
-        "conf/mapping/*.yaml, a dataset.yaml or a .ckpt",
+        "riskcvar/conf/mapping/*.yaml, a dataset.yaml or a .ckpt",
     )
     p.add_argument(
         "--cost",
         type=Path,
         help="cost config of the handcrafted baseline: "
-        "conf/cost/*.yaml or a dataset.yaml (default conf/cost/spot.yaml)",
+        "riskcvar/conf/cost/*.yaml or a dataset.yaml (default riskcvar/conf/cost/spot.yaml)",
     )
     p.add_argument("--no-baseline", action="store_true", help="skip the handcrafted baseline")
     p.add_argument(

@@ -115,7 +115,7 @@ def parser() -> argparse.ArgumentParser:
         "--mapping",
         type=Path,
         help="mapping config for a checkpoint that records "
-        "none: conf/mapping/*.yaml or a dataset.yaml",
+        "none: riskcvar/conf/mapping/*.yaml or a dataset.yaml",
     )
     p.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
     p.add_argument("--no-check", action="store_true", help="skip the onnxruntime parity check")

@@ -255,7 +255,7 @@ def onnx_metadata(ckpt: Checkpoint, mapping: MappingConfig, outputs: str) -> dic
 
 
 def load_section(cls: type, path: str | Path, section: str) -> Any:
-    """A config dataclass from a YAML file: the file itself (``conf/mapping/default.yaml``),
+    """A config dataclass from a YAML file: the file itself (``riskcvar/conf/mapping/*.yaml``),
     its ``section`` (a dataset's ``dataset.yaml``), or, for a ``.ckpt``, the checkpoint's
     recorded ``section`` (its training data's mapping)."""
     path = Path(path)

@@ -1,7 +1,7 @@
 # The default dataset: 1/20 of the paper's samples per environment, 160 x 160 cells of 0.25 m
 # (40 m, the paper's extent), K = 8 label draws. Mirrors riskcvar.data.generate.DataConfig;
 # paper.yaml and tiny.yaml start from this file. The mapping and the nominal robot's cost come
-# from conf/mapping/default.yaml and conf/cost/spot.yaml (one grid: mapping.grid is `grid`).
+# from riskcvar/conf/mapping/default.yaml and riskcvar/conf/cost/spot.yaml (one grid: mapping.grid is `grid`).
 defaults:
   - /mapping@mapping: default
   - /cost@cost: spot
@@ -88,10 +88,10 @@ sim:  # riskcvar.sim.recording.SimConfig
     bob: 0.01
     step: 0.05
 
-mapping:  # riskcvar.mapping.MappingConfig, from conf/mapping/default.yaml
+mapping:  # riskcvar.mapping.MappingConfig, from riskcvar/conf/mapping/default.yaml
   grid: ${..grid}
 
-# cost: riskcvar.cost.CostConfig, from conf/cost/spot.yaml: the nominal robot (input, truth)
+# cost: riskcvar.cost.CostConfig, from riskcvar/conf/cost/spot.yaml: the nominal robot (input, truth)
 
 labels:  # riskcvar.data.sample.LabelConfig
   interaction:  # per label draw, uniform in [low, high]
