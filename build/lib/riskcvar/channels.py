@@ -1,0 +1,54 @@
+"""What the network inputs hold, channel by channel: the contract between mapping and models.
+
+The mapping pipeline writes raw physical values (metres, point counts); models normalise them
+with a fixed, documented transform of their own, so a deployed model (ONNX included) takes
+exactly what ``riskcvar.mapping`` produces. Unknown cells hold 0 in every channel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+#: The paper's Figure input_features, in order: elevation (m, relative to the ground under the
+#: robot), number of points, obstacle points (older points weigh less), five 0.1 m height bins
+#: relative to the elevation (point counts), distance from the robot (m), known mask (0/1).
+FEATURE_CHANNELS: tuple[str, ...] = (
+    "elevation",
+    "n_points",
+    "obstacle",
+    "hbin_0",
+    "hbin_1",
+    "hbin_2",
+    "hbin_3",
+    "hbin_4",
+    "distance",
+    "known",
+)
+N_FEATURES = len(FEATURE_CHANNELS)
+#: Channels that hold (possibly age-weighted) point counts: heavy-tailed, log1p them.
+COUNT_CHANNELS: tuple[int, ...] = (1, 2, 3, 4, 5, 6, 7)
+ELEVATION, DISTANCE, KNOWN = 0, 8, 9
+
+
+@dataclass(frozen=True)
+class VoxelSpec:
+    """The LinkNet input: ``voxel_size`` voxels over the costmap's extent, height layers from
+    ``z_min`` to ``z_max`` (relative to the ground under the robot) as channels.
+
+    Channels: the mean intensity of the points in each layer's voxel, then (with
+    ``occupancy``) each layer's point count. Intensity alone, the paper's choice, cannot tell an
+    empty voxel from one of dark returns (KITTI reflectance is often 0), hence the counts.
+    """
+
+    voxel_size: float = 0.5
+    z_min: float = -2.0
+    z_max: float = 3.0
+    occupancy: bool = True
+
+    @property
+    def n_layers(self) -> int:
+        return round((self.z_max - self.z_min) / self.voxel_size)
+
+    @property
+    def n_channels(self) -> int:
+        return self.n_layers * (2 if self.occupancy else 1)

@@ -1,0 +1,72 @@
+"""Turning Hydra / OmegaConf nodes into the dataclasses that configure each part.
+
+Every part of the pipeline is configured by a dataclass (``MappingConfig``, ``CostConfig``,
+...); its YAML under ``conf/`` mirrors the dataclass field by field. ``to_dataclass`` merges a
+node onto the dataclass defaults, so unknown keys and wrong types fail loudly, at start-up.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any, TypeVar
+
+from omegaconf import DictConfig, OmegaConf
+
+T = TypeVar("T")
+
+#: the Hydra config tree, shipped inside the package (found wherever riskcvar is installed)
+CONF_DIR = Path(__file__).resolve().parent / "conf"
+
+
+def to_dataclass(cls: type[T], node: Any = None) -> T:
+    """Build ``cls`` (a dataclass, nested ones included) from a dict / DictConfig / instance."""
+    if isinstance(node, cls):
+        return node
+    base = OmegaConf.structured(cls)
+    _writable(base)
+    if node is not None:
+        if dataclasses.is_dataclass(node):
+            node = OmegaConf.structured(node)
+        base = OmegaConf.merge(
+            base, node if isinstance(node, DictConfig) else OmegaConf.create(node)
+        )
+    return OmegaConf.to_object(base)
+
+
+def _writable(node: DictConfig) -> None:
+    """Clear the read-only flag that frozen dataclasses (GridSpec, VoxelSpec) put on their nodes,
+    at every depth: a nested frozen node would refuse the merge. ``to_object`` builds frozen
+    instances again."""
+    OmegaConf.set_readonly(node, False)
+    for key in node:
+        child = node._get_node(key)
+        if isinstance(child, DictConfig):
+            _writable(child)
+
+
+def to_dict(obj: Any) -> dict[str, Any]:
+    """Plain-dict form of a config dataclass (for saving with a dataset or a checkpoint)."""
+    return OmegaConf.to_container(OmegaConf.structured(obj), resolve=True)
+
+
+def compose_yaml(path: str | Path) -> DictConfig:
+    """The config of one YAML file of a Hydra group (``riskcvar/conf/model/pconv_unet_paper.yaml``),
+    its ``defaults`` list resolved within the file's directory -- what ``OmegaConf.load`` alone
+    does not do (it keeps ``defaults`` as a key)."""
+    from hydra import compose, initialize_config_dir
+
+    path = Path(path).resolve()
+    if not path.is_file():
+        raise FileNotFoundError(f"no config file {path}")
+    with initialize_config_dir(config_dir=str(path.parent), version_base=None):
+        return compose(config_name=path.stem)
+
+
+def default_choice(group: str) -> str:
+    """The option of ``group`` that ``riskcvar/conf/train.yaml``'s defaults list picks (``model`` ->
+    ``pconv_unet_lite``): benchmarks time what ``make train`` trains."""
+    for entry in OmegaConf.load(CONF_DIR / "train.yaml").get("defaults", []):
+        if isinstance(entry, DictConfig) and group in entry:
+            return str(entry[group])
+    raise KeyError(f"riskcvar/conf/train.yaml picks no default for {group!r}")

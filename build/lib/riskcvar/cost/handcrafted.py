@@ -1,0 +1,288 @@
+"""The handcrafted geometric traversability cost: mean mu and std sigma, 0 safe .. 1 lethal.
+
+After the paper's "Computing Traversability Cost" (Fan et al. 2021, STEP): five components from
+the elevation map and the obstacle points, each a linear ramp ``clip((x - safe) / (lethal -
+safe), 0, 1)`` of a geometric quantity x (``riskcvar.cost.scaling``). The lethal thresholds are
+the robot's limits (``RobotSpec``), the safe ones and the window sizes live in ``CostConfig``.
+Windows are squares of half-width ``*_radius`` (at least one cell). Defaults in brackets.
+
+* **slope**: x = the angle ``atan |grad z|`` (deg) of the least-squares plane through the known
+  cells of the ``slope_radius`` (0.3 m) window; safe ``slope_safe_deg`` (10), lethal
+  ``robot.max_slope_deg`` (30).
+* **step**: x = ``max z - min z`` over the ``step_radius`` (0.2 m) window (m); safe
+  ``step_safe`` (0.1), lethal ``robot.max_step`` (0.3).
+* **roughness**: x = that plane's residual std ``sqrt(RSS / (n - 3))`` (m); safe
+  ``roughness_safe`` (0.02), lethal ``roughness_lethal`` (0.1).
+* **negative** (drops, unknown below): x = the larger of the drop seen, ``z - min z`` over the
+  ``negative_radius`` (0.6 m, about half the body) window, and the largest depth bound of
+  unseen ground (``terrain.shadow_depth``) over that window; safe ``negative_safe`` (0.1),
+  lethal ``robot.max_drop`` (0.3). The depth bound follows the sensor's line of sight: the
+  beam after the one that hit a cell (at ``robot.sensor_beam_spacing_deg`` less) returned
+  nothing over the gap of unknown cells beyond it (traced up to ``negative_lookahead``, 3 m),
+  so the ground there lies at least ``D tan(theta - dtheta) - (h - z)`` below the cell: ring
+  gaps that the beam spacing explains cost nothing, a long gap near the robot does.
+* **collision**: x = the distance d (m) from the cell to the nearest cell holding at least
+  ``collision_min_points`` (1) obstacle points between ``robot.body_clearance`` (0.3 m) and
+  ``robot.height`` (0.8 m) above the ground; cost 1 for ``d <= robot.inscribed_radius``
+  (0.25 m: any heading hits), 0 for ``d >= robot.circumscribed_radius`` (0.60 m: none does),
+  linear in between.
+
+**mu** combines the components of the elevation mean (the best guess, which is also what a
+training label is): ``noisy_or`` ``1 - prod(1 - c_k)`` by default, or ``max``. **sigma** is
+the std of the cost of the true map when each cell's height is ``N(mean, var)``, independent:
+each geometric quantity of the true map is taken as Gaussian with its posterior mean and std
+(the plane fit's covariance ``A^-1 V A^-1`` for the slope, with ``std(angle) = std(|grad z|) /
+(1 + |grad z|^2)``; the noise's share of the roughness; the order statistics of the window's
+noise for the step and the seen drop, whose noise alone makes a flat window's range about
+``2 e(n) sigma``; the derivative of the depth bound; collision is certain), the ramp's exact
+Gaussian moments give each component's ``E[c]`` and ``E[c^2]``, and the combination's variance
+follows for independent components (``_moments``). Checked against sampled elevation maps in
+the tests: correlation ~0.98, about 0.8 of the sampled std (the components share the noise, so
+their independence understates it). Unknown cells are NaN in mu, sigma and every component.
+
+The Gaussian VaR / CVaR baseline of the paper is ``CostMap.var(alpha)`` / ``.cvar(alpha)``:
+``riskcvar.risk.gaussian_var / gaussian_cvar`` of (mu, sigma), unclipped.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import riskcvar.cost.terrain as terrain
+from riskcvar.cost.robot import RobotSpec
+from riskcvar.cost.scaling import COMBINE, combine, ramp, ramp_moments
+from riskcvar.grid import GridSpec
+from riskcvar.mapping.elevation import ElevationMap
+from riskcvar.mapping.segmentation import ObstaclePoints
+from riskcvar.risk import gaussian_cvar, gaussian_var
+
+COMPONENTS = ("slope", "step", "roughness", "negative", "collision")
+
+
+@dataclass(frozen=True)
+class CostConfig:
+    """The robot (whose limits are the lethal thresholds), the safe thresholds, the window
+    half-widths and the combination (m, deg); each is described in the module docstring.
+    A label realisation with another robot-ground interaction:
+    ``replace(cfg, robot=replace(cfg.robot, max_step=0.25))``."""
+
+    robot: RobotSpec = field(default_factory=RobotSpec)
+    slope_radius: float = 0.3
+    slope_safe_deg: float = 10.0
+    step_radius: float = 0.2
+    step_safe: float = 0.1
+    roughness_safe: float = 0.02
+    roughness_lethal: float = 0.1
+    negative_radius: float = 0.6
+    negative_lookahead: float = 3.0
+    negative_safe: float = 0.1
+    collision_min_points: int = 1
+    combine: str = "noisy_or"
+
+    def __post_init__(self) -> None:
+        r = self.robot
+        pairs = {
+            "slope": (self.slope_safe_deg, r.max_slope_deg),
+            "step": (self.step_safe, r.max_step),
+            "roughness": (self.roughness_safe, self.roughness_lethal),
+            "negative": (self.negative_safe, r.max_drop),
+        }
+        for name, (safe, lethal) in pairs.items():
+            if not 0 <= safe < lethal:
+                raise ValueError(f"{name}: need 0 <= safe < lethal, got {safe} and {lethal}")
+        radii = (self.slope_radius, self.step_radius, self.negative_radius)
+        if min(radii) <= 0 or self.negative_lookahead <= 0:
+            raise ValueError(f"window radii and negative_lookahead must be > 0: {self}")
+        if self.collision_min_points < 1:
+            raise ValueError("collision_min_points must be >= 1")
+        if self.combine not in COMBINE:
+            raise ValueError(f"combine must be one of {COMBINE}, got '{self.combine}'")
+
+
+@dataclass
+class CostMap:
+    """``mu``, ``sigma`` (H, W) float32, NaN where unknown (``sigma`` None when skipped);
+    ``known`` (H, W) bool; ``components`` the five component costs; ``geometry`` the raw
+    quantities they came from (slope_deg, step, roughness, drop in m, obstacle_distance in m,
+    plane_valid, collision_cells)."""
+
+    grid: GridSpec
+    mu: np.ndarray
+    sigma: np.ndarray | None
+    known: np.ndarray
+    components: dict[str, np.ndarray]
+    geometry: dict[str, np.ndarray]
+
+    def var(self, alpha: float | np.ndarray) -> np.ndarray:
+        """Gaussian VaR_alpha of (mu, sigma): the handcrafted baseline."""
+        return gaussian_var(self.mu, self._sigma(), alpha)
+
+    def cvar(self, alpha: float | np.ndarray) -> np.ndarray:
+        """Gaussian CVaR_alpha of (mu, sigma): the handcrafted baseline."""
+        return gaussian_cvar(self.mu, self._sigma(), alpha)
+
+    def _sigma(self) -> np.ndarray:
+        if self.sigma is None:
+            raise ValueError("this CostMap was computed with with_sigma=False")
+        return self.sigma
+
+
+def collision_cells(
+    obstacles: ObstaclePoints | np.ndarray | None, grid: GridSpec, cfg: CostConfig
+) -> np.ndarray:
+    """(H, W) bool: cells holding at least ``collision_min_points`` obstacle points between the
+    body clearance and the robot's height above the ground. A bool (H, W) array is taken as
+    that answer already (e.g. from a simulator's world geometry); None means no obstacles."""
+    if obstacles is None:
+        return np.zeros(grid.shape, dtype=bool)
+    if isinstance(obstacles, ObstaclePoints):
+        if obstacles.grid != grid:
+            raise ValueError(f"obstacles are on {obstacles.grid}, the elevation map on {grid}")
+        r = cfg.robot
+        return obstacles.count(r.body_clearance, r.height) >= cfg.collision_min_points
+    blocked = np.asarray(obstacles)
+    if blocked.shape != grid.shape or blocked.dtype != bool:
+        raise ValueError(
+            f"an obstacle grid must be bool {grid.shape}, got {blocked.dtype} {blocked.shape}"
+        )
+    return blocked
+
+
+def costmap(
+    elevation: ElevationMap,
+    obstacles: ObstaclePoints | np.ndarray | None,
+    cfg: CostConfig,
+    *,
+    with_sigma: bool = True,
+) -> CostMap:
+    """The handcrafted cost of an elevation map and obstacles (module docstring for formulas).
+
+    ``elevation`` may come from ``riskcvar.mapping.build_map`` or be built directly
+    (``ElevationMap.from_heightmap``); ``obstacles`` is the map's ``ObstaclePoints``, a bool
+    (H, W) grid of collision cells, or None. ``with_sigma=False`` skips the variance
+    propagation (labels need only mu; mu is the same either way).
+    """
+    grid, robot = elevation.grid, cfg.robot
+    res = grid.resolution
+    known = elevation.known
+    z = np.where(known, elevation.mean, 0.0).astype(np.float64)
+    var = np.where(known, elevation.var, 0.0).astype(np.float64) if with_sigma else None
+
+    plane = terrain.plane_fit(z, known, var, res, terrain.window_cells(cfg.slope_radius, res))
+    slope_deg = np.degrees(np.arctan(plane.slope))
+
+    k_step = terrain.window_cells(cfg.step_radius, res)
+    high = terrain.window_max(np.where(known, z, -np.inf), k_step, -np.inf)
+    step = np.where(known, high - terrain.window_min(np.where(known, z, np.inf), k_step), 0.0)
+
+    k_neg = terrain.window_cells(cfg.negative_radius, res)
+    drop_seen = np.where(known, z - terrain.window_min(np.where(known, z, np.inf), k_neg), 0.0)
+    depth, ddepth_dz = terrain.shadow_depth(
+        z,
+        known,
+        grid,
+        robot.sensor_height,
+        robot.sensor_beam_spacing_deg,
+        cfg.negative_lookahead,
+    )
+    depth = np.where(known, terrain.window_max(depth, k_neg), 0.0)
+    drop = np.maximum(drop_seen, depth)
+
+    blocked = collision_cells(obstacles, grid, cfg)
+    clearance = terrain.obstacle_distance(blocked, res)
+    r_in, r_out = robot.inscribed_radius, robot.circumscribed_radius
+
+    at = np.flatnonzero(known)  # ramps and moments run on known cells only
+
+    def take(a: np.ndarray) -> np.ndarray:
+        return a.reshape(-1)[at]
+
+    quantities = {  # name: (x, safe, lethal)
+        "slope": (take(slope_deg), cfg.slope_safe_deg, robot.max_slope_deg),
+        "step": (take(step), cfg.step_safe, robot.max_step),
+        "roughness": (take(plane.roughness), cfg.roughness_safe, cfg.roughness_lethal),
+        "negative": (take(drop), cfg.negative_safe, robot.max_drop),
+        "collision": (-take(clearance), -r_out, -r_in),
+    }
+    costs = {name: ramp(q, safe, lethal) for name, (q, safe, lethal) in quantities.items()}
+    moments = None
+    if with_sigma:
+        moments = _moments(
+            quantities, plane, step, drop_seen, depth, ddepth_dz, var, known, (k_step, k_neg), take
+        )
+    mu, sigma = combine(list(costs.values()), moments, cfg.combine)
+
+    def full(values: np.ndarray) -> np.ndarray:
+        out = np.full(known.size, np.nan, dtype=np.float32)
+        out[at] = values
+        return out.reshape(known.shape)
+
+    def masked(a: np.ndarray) -> np.ndarray:
+        return full(take(a))
+
+    geometry = {
+        "slope_deg": masked(slope_deg),
+        "step": masked(step),
+        "roughness": masked(plane.roughness),
+        "drop": masked(drop),
+        "obstacle_distance": clearance.astype(np.float32),
+        "plane_valid": plane.valid,
+        "collision_cells": blocked,
+    }
+    return CostMap(
+        grid,
+        full(mu),
+        None if sigma is None else full(sigma),
+        known.copy(),
+        {name: full(c) for name, c in costs.items()},
+        geometry,
+    )
+
+
+def _moments(quantities, plane, step, drop_seen, depth, ddepth_dz, var, known, windows, take):
+    """(E[c], E[c^2]) of each component when the true map is N(mean, var) cell by cell.
+
+    Each geometric quantity of the true map is taken as Gaussian with its posterior mean and
+    std: the slope from the plane fit's covariance; the roughness with the noise's share
+    (``PlaneFit``); the window extremes from the order statistics of the n known cells'
+    noise (``e(n)``, ``s(n)``: mean and std of the largest of n standard normals, sigma the
+    window's largest std): ``step ~ N(sqrt(step^2 + (2 e(n) sigma)^2), 2 s(n)^2 sigma^2)``, the
+    seen drop ``~ N(sqrt(drop^2 + (e(n) sigma)^2), (1 + s(n)^2) sigma^2)`` (noise alone makes a
+    flat window's range about 2 e(n) sigma, a real step adds to it), the depth bound with its
+    derivative, collision certain.
+    """
+    k_step, k_neg = windows
+    e, s = terrain.gaussian_extremes(max(k_step, k_neg) ** 2)
+    n_step = take(terrain.window_count(known, k_step))
+    sd_step = np.sqrt(take(terrain.window_max(var, k_step)))
+    n_neg = take(terrain.window_count(known, k_neg))
+    sd_neg = np.sqrt(take(terrain.window_max(var, k_neg)))
+    seen = take(drop_seen) >= take(depth)
+    drop_centre = np.where(seen, np.hypot(take(drop_seen), e[n_neg] * sd_neg), take(depth))
+    depth_var = (
+        take(terrain.window_max(ddepth_dz**2 * var, k_neg))
+        if (~seen).any()
+        else np.zeros(len(seen))
+    )
+    drop_sd = np.where(seen, sd_neg * np.sqrt(1.0 + s[n_neg] ** 2), np.sqrt(depth_var))
+    slope = take(plane.slope)
+    gaussians = {  # name: (centre, sd)
+        "slope": (
+            quantities["slope"][0],
+            np.degrees(np.sqrt(take(plane.slope_var)) / (1.0 + slope**2)),
+        ),
+        "step": (
+            np.hypot(take(step), 2.0 * e[n_step] * sd_step),
+            math.sqrt(2.0) * s[n_step] * sd_step,
+        ),
+        "roughness": (take(plane.roughness_mean), np.sqrt(take(plane.roughness_var))),
+        "negative": (drop_centre, drop_sd),
+        "collision": (quantities["collision"][0], np.zeros(len(slope))),
+    }
+    return [
+        ramp_moments(*gaussians[name], safe, lethal)
+        for name, (_, safe, lethal) in quantities.items()
+    ]

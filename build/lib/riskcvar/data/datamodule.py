@@ -1,0 +1,214 @@
+"""The Lightning DataModule over a generated dataset: splits, loading, the risk reference.
+
+Splits (seeded, per sample, as the paper's):
+
+* ``holdout: null`` -- ``random``: 90 : 5 : 5 train / val / test over all environments;
+* ``holdout: LC`` (any id) -- train and validate on the other environments' 90 / 5 parts, ID
+  test on their 5 % test part, OOD test on *all* of the held-out environment. The held-out
+  environment never reaches train or validation.
+
+Consecutive samples of a traverse are 2 s apart and overlap, so a per-sample random split
+leaks neighbours into the test set (the paper's protocol); the OOD holdout does not.
+
+Batches are dicts of float32 tensors -- features (B, 10, H, W), mask (B, 1, H, W), labels
+(B, K, H, W) with NaN where a draw saw nothing, truth / mu / sigma (B, 1, H, W), voxels
+(B, C, Hv, Wv) -- plus ``env`` (list of str) and ``sample`` (B,) manifest row numbers. The
+training step picks one of the K draws (``riskcvar.training.module``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Sampler
+from torch.utils.data import Dataset as TorchDataset
+
+from riskcvar.data.store import Dataset, DatasetError
+from riskcvar.evaluate import RiskReference
+
+#: (name in the sample file, name in the batch, whether an (H, W) map gets a channel axis)
+ARRAYS = (("features", "features", False), ("known", "mask", True), ("labels", "labels", False),
+          ("truth", "truth", True), ("mu", "mu", True), ("sigma", "sigma", True),
+          ("voxels", "voxels", False))  # fmt: skip
+
+
+class SampleSet(TorchDataset):
+    """Samples of a dataset by manifest row number, as float32 tensors."""
+
+    def __init__(self, data: Dataset, rows: np.ndarray) -> None:
+        self.data, self.rows = data, np.asarray(rows, dtype=np.int64)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        row = int(self.rows[i])
+        arrays = self.data[row]
+        out: dict[str, Any] = {}
+        for name, key, add_channel in ARRAYS:
+            if name in arrays:
+                a = torch.from_numpy(np.asarray(arrays[name], dtype=np.float32))
+                out[key] = a[None] if add_channel else a
+        out["env"] = str(self.data.manifest["environment"].iloc[row])
+        out["sample"] = row
+        return out
+
+
+class EpochSampler(Sampler[int]):
+    """A permutation seeded by (seed, epoch): the same order after a resume from a checkpoint
+    (Lightning calls ``set_epoch`` on samplers that have it)."""
+
+    def __init__(self, n: int, seed: int) -> None:
+        self.n, self.seed, self.epoch = n, seed, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __iter__(self):
+        g = torch.Generator().manual_seed(self.seed * 7919 + self.epoch)
+        return iter(torch.randperm(self.n, generator=g).tolist())
+
+
+def split_rows(environments: np.ndarray, holdout: str | None, seed: int,
+               fractions: tuple[float, float, float] = (0.9, 0.05, 0.05)
+               ) -> dict[str, np.ndarray]:
+    """Manifest row numbers of train / val / test_id (/ test_ood with a holdout)."""
+    if not np.isclose(sum(fractions), 1.0) or min(fractions) < 0:
+        raise ValueError(f"split fractions must be >= 0 and sum to 1, got {fractions}")
+    envs = np.asarray(environments).astype(str)
+    if holdout is not None and holdout not in set(envs):
+        raise ValueError(f"holdout {holdout!r} is not in the dataset's environments "
+                         f"{sorted(set(envs))}")  # fmt: skip
+    rng = np.random.default_rng(seed)
+    pool = np.flatnonzero(envs != holdout) if holdout else np.arange(len(envs))
+    pool = rng.permutation(pool)
+    n_val = max(1, round(fractions[1] * len(pool))) if len(pool) > 2 else 0
+    n_test = max(1, round(fractions[2] * len(pool))) if len(pool) > 2 else 0
+    out = {"val": np.sort(pool[:n_val]), "test_id": np.sort(pool[n_val : n_val + n_test]),
+           "train": np.sort(pool[n_val + n_test :])}  # fmt: skip
+    if holdout:
+        out["test_ood"] = np.flatnonzero(envs == holdout)
+    return out
+
+
+def _collate(items: list[dict[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key in items[0]:
+        values = [it[key] for it in items]
+        if isinstance(values[0], torch.Tensor):
+            out[key] = torch.stack(values)
+        elif key == "sample":
+            out[key] = torch.tensor(values)
+        else:
+            out[key] = values
+    return out
+
+
+def holdout_env(holdout: Any) -> str | None:
+    """The held-out environment of a ``data.holdout`` value, None for the random split (also
+    for the strings a command line gives for null)."""
+    return None if holdout in (None, "", "None", "null") else str(holdout)
+
+
+class CostmapDataModule(L.LightningDataModule):
+    """Loads (and first generates, when missing) the dataset a ``data`` config describes.
+
+    Its arguments are the data config's loading keys; every other key (``root``, ``grid``,
+    ``environments``, ``sim``, ``mapping``, ...) is the generation config
+    (``riskcvar.data.generate.DataConfig``), so one ``riskcvar/conf/data/*.yaml`` builds both.
+    """
+
+    def __init__(self, holdout: str | None = None, batch_size: int = 4, num_workers: int = 0,
+                 fractions: tuple[float, float, float] = (0.9, 0.05, 0.05),
+                 generate_if_missing: bool = True, reference_values: int = 2_000_000,
+                 split_seed: int = 0, name: str | None = None, **generation: Any) -> None:
+        super().__init__()
+        self.generation = dict(generation)
+        self.root = Path(self.generation.get("root", "data/small"))
+        self.holdout = holdout_env(holdout)
+        self.batch_size, self.num_workers = int(batch_size), int(num_workers)
+        self.fractions = tuple(float(f) for f in fractions)
+        self.generate_if_missing = generate_if_missing
+        self.reference_values = int(reference_values)
+        self.seed, self.name = int(split_seed), name
+        self.data: Dataset | None = None
+        self.rows: dict[str, np.ndarray] = {}
+        self._reference: dict[tuple[float, ...], RiskReference] = {}
+
+    @property
+    def test_split_names(self) -> list[str]:
+        return ["id", "ood"] if self.holdout else ["id"]
+
+    def prepare_data(self) -> None:
+        try:
+            Dataset(self.root, verify=False)
+        except DatasetError:
+            if not self.generate_if_missing:
+                raise
+            from riskcvar.data.generate import generate
+
+            print(f"dataset {self.root} missing: generating it first")
+            generate(self.generation)
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.data is not None:
+            return
+        self.data = Dataset(self.root, verify=True)
+        bad = self.data.check()
+        if bad:
+            raise DatasetError(f"{len(bad)} sample file(s) of {self.root} fail their checksum, "
+                               f"e.g. {bad[0]}: regenerate them")  # fmt: skip
+        self.data.verify = False  # checked once above; no hashing per training step
+        self.rows = split_rows(self.data.manifest["environment"].to_numpy(), self.holdout,
+                               self.seed, self.fractions)  # fmt: skip
+        if len(self.rows["train"]) == 0:
+            raise DatasetError(f"{self.root}: no training samples after the split")
+
+    def _loader(self, rows: np.ndarray, train: bool = False) -> DataLoader:
+        data = SampleSet(self.data, rows)
+        sampler = EpochSampler(len(data), self.seed) if train else None
+        return DataLoader(data, batch_size=self.batch_size, sampler=sampler,
+                          num_workers=self.num_workers, collate_fn=_collate,
+                          persistent_workers=self.num_workers > 0, drop_last=False)  # fmt: skip
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader(self.rows["train"], train=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader(self.rows["val"])
+
+    def test_dataloader(self) -> list[DataLoader]:
+        names = {"id": "test_id", "ood": "test_ood"}
+        return [self._loader(self.rows[names[s]]) for s in self.test_split_names]
+
+    def risk_reference(self, alphas: tuple[float, ...]) -> RiskReference:
+        """The constant alpha-VaR / alpha-CVaR of the training labels (all draws, known
+        cells, pooled: every value weighs the same, a sample with more known cells more):
+        the pseudo-R2 reference, computed once per set of alphas."""
+        key = tuple(alphas)
+        if key not in self._reference:
+            self.setup()
+            train = self.rows["train"]
+            manifest = self.data.manifest
+            frac = 1.0
+            if "known" in manifest.columns:  # known share per sample: subsample every value alike
+                first = self.data[int(train[0])]
+                per_known = np.asarray(first["labels"]).shape[0] * first["known"].size
+                total = float(manifest["known"].iloc[train].sum()) * per_known
+                frac = min(1.0, self.reference_values / max(total, 1.0))
+            rng = np.random.default_rng(self.seed)
+            values = []
+            for row in train:
+                s = self.data[int(row)]
+                v = np.asarray(s["labels"], np.float32)[:, np.asarray(s["known"]) > 0.5].ravel()
+                v = v[np.isfinite(v)]
+                values.append(v[rng.random(v.size) < frac] if frac < 1.0 else v)
+            self._reference[key] = RiskReference.from_labels(np.concatenate(values), None, key)
+        return self._reference[key]

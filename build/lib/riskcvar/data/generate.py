@@ -1,0 +1,255 @@
+"""Generate a dataset: ``python -m riskcvar.data.generate data=small`` (or ``data=paper``,
+``data=tiny``; any key can be overridden, e.g. ``data.workers=1 data.root=/tmp/d``).
+
+Each environment's samples come from ``ceil(n / samples_per_world)`` worlds (world seed
+``1000 * seed + w``), one sample every ``sim.sample_period_s`` of the robot's traverse. Work
+runs over ``workers`` processes, each building the worlds it needs from their seeds; samples
+are written atomically and journaled, so an interrupted run started again does only what is
+missing. The dataset's full config goes to ``dataset.yaml``: training and deployment read the
+mapping and cost settings from there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import multiprocessing as mp
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import hydra
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig, OmegaConf
+from tqdm import tqdm
+
+from riskcvar.config import CONF_DIR, to_dataclass, to_dict
+from riskcvar.cost import CostConfig
+from riskcvar.data.sample import LabelConfig, Timer, make_sample
+from riskcvar.data.store import (
+    DatasetError,
+    append_journal,
+    completed,
+    sample_path,
+    write_manifest,
+)
+from riskcvar.data.writer import open_dataset, write_entry
+from riskcvar.grid import GridSpec
+from riskcvar.mapping import MappingConfig
+from riskcvar.sim.environments import ENVIRONMENTS, make_world
+from riskcvar.sim.recording import SimConfig, sensor_groups
+from riskcvar.sim.sensors import Scene
+from riskcvar.sim.trajectory import Trajectory
+
+#: Environment samples in the paper's Table datasets.
+PAPER_SAMPLES = {"SA": 1585, "SO": 2883, "LM": 942, "LC": 331, "TA": 852, "TB": 1148}
+
+
+def _small() -> dict[str, int]:
+    return {k: round(v / 20) for k, v in PAPER_SAMPLES.items()}
+
+
+@dataclass
+class DataConfig:
+    """A dataset: where (``root``), on which grid, how many samples per environment, how many
+    label draws, and the sim / mapping / cost / label settings. ``riskcvar/conf/data/*.yaml`` mirror it
+    (``mapping.grid`` interpolates ``grid``: one grid for everything)."""
+
+    root: str = "data/small"
+    grid: GridSpec = field(default_factory=GridSpec)
+    environments: dict[str, int] = field(default_factory=_small)
+    samples_per_world: int = 40
+    label_draws: int = 8
+    seed: int = 0
+    workers: int = 2
+    overwrite: bool = False
+    sim: SimConfig = field(default_factory=SimConfig)
+    mapping: MappingConfig = field(default_factory=MappingConfig)
+    cost: CostConfig = field(default_factory=CostConfig)
+    labels: LabelConfig = field(default_factory=LabelConfig)
+
+    def __post_init__(self) -> None:
+        unknown = [e for e in self.environments if e not in ENVIRONMENTS]
+        if unknown:
+            raise ValueError(f"unknown environments {unknown}; expected {list(ENVIRONMENTS)}")
+        if min(self.environments.values(), default=0) < 0 or self.samples_per_world < 1:
+            raise ValueError("need samples >= 0 per environment and samples_per_world >= 1")
+        if self.label_draws < 1 or self.workers < 1:
+            raise ValueError("need label_draws >= 1 and workers >= 1")
+        if self.mapping.grid != self.grid:
+            raise ValueError(
+                f"mapping.grid {self.mapping.grid} differs from grid {self.grid}: "
+                "set grid (riskcvar/conf/data/*.yaml interpolate mapping.grid from it)"
+            )
+
+
+#: Keys that do not change what is generated (a resume may change them).
+RUNTIME_KEYS = ("root", "workers", "overwrite")
+
+
+def loading_keys() -> set[str]:
+    """The keys of a ``data`` config that the training DataModule takes (``batch_size``,
+    ``holdout``, ...): its own arguments, so they are named in one place."""
+    import inspect
+
+    from riskcvar.data.datamodule import CostmapDataModule
+
+    params = inspect.signature(CostmapDataModule.__init__).parameters.values()
+    return {p.name for p in params if p.kind is p.POSITIONAL_OR_KEYWORD and p.name != "self"}
+
+
+def data_config(node: Any) -> DataConfig:
+    """A DataConfig from a ``data`` config node. The training DataModule's keys
+    (``loading_keys``) are left out; any other key that is not DataConfig's -- a misspelt
+    one -- is an error naming it, at start-up (nested keys are checked by ``to_dataclass``)."""
+    if isinstance(node, DataConfig):
+        return node
+    if isinstance(node, DictConfig):
+        node = OmegaConf.to_container(node, resolve=True)
+    names = {f.name for f in dataclasses.fields(DataConfig)}
+    unknown = sorted(set(node) - names - loading_keys())
+    if unknown:
+        raise ValueError(
+            f"unknown key(s) {', '.join('data.' + k for k in unknown)} in the data config: "
+            f"a dataset takes {sorted(names)}, its loading {sorted(loading_keys())}"
+        )
+    return to_dataclass(DataConfig, {k: v for k, v in dict(node).items() if k in names})
+
+
+@dataclass(frozen=True)
+class Task:
+    """One sample: environment, world index and seed, index within the world and overall."""
+
+    env: str
+    world: int
+    world_seed: int
+    local: int
+    sample: int
+
+
+def tasks(cfg: DataConfig) -> list[Task]:
+    """Every sample of the dataset, grouped by world (so a worker reuses the world it built)."""
+    out = []
+    for env, n in cfg.environments.items():
+        for w in range(math.ceil(n / cfg.samples_per_world)):
+            for j in range(min(cfg.samples_per_world, n - w * cfg.samples_per_world)):
+                out.append(Task(env, w, 1000 * cfg.seed + w, j, w * cfg.samples_per_world + j))
+    return out
+
+
+def sample_time(cfg: DataConfig, local: int) -> float:
+    """When (s into the traverse) the ``local``-th sample of a world is taken."""
+    return cfg.sim.history_s + 1.0 + local * cfg.sim.sample_period_s
+
+
+@dataclass
+class WorldContext:
+    """A built world, its ray-casting scene, the robot's traverse of it, its sensors."""
+
+    world: Any
+    scene: Scene
+    trajectory: Trajectory
+    groups: list
+
+    @classmethod
+    def build(cls, cfg: DataConfig, env: str, world_seed: int, nthreads: int = 1) -> WorldContext:
+        world = make_world(env, world_seed)
+        duration = sample_time(cfg, cfg.samples_per_world) + 5.0
+        traj = Trajectory(world, duration, cfg.sim.trajectory, seed=world_seed)
+        return cls(world, Scene(world, nthreads), traj, sensor_groups(cfg.sim))
+
+
+def sample_rng(cfg: DataConfig, task: Task) -> np.random.Generator:
+    """The sample's own random stream: independent of worker scheduling and of other samples."""
+    env_id = list(ENVIRONMENTS).index(task.env)
+    return np.random.default_rng([cfg.seed, env_id, task.world, task.local])
+
+
+def build_sample(
+    cfg: DataConfig, ctx: WorldContext, task: Task, timer: Timer | None = None, **kw: Any
+) -> dict[str, np.ndarray]:
+    """The arrays of one task's sample (float32; see ``riskcvar.data.writer.to_disk``)."""
+    return make_sample(
+        ctx.world, ctx.scene, ctx.trajectory, ctx.groups, sample_time(cfg, task.local), cfg.sim,
+        cfg.mapping, cfg.cost, cfg.labels, cfg.label_draws, sample_rng(cfg, task), timer, **kw,
+    )  # fmt: skip
+
+
+_CACHE: dict[str, Any] = {}
+
+
+def _worker_init(cfg_dict: dict) -> None:
+    _CACHE.clear()
+    _CACHE["cfg"] = data_config(cfg_dict)
+
+
+def run_task(task: Task, cfg: DataConfig | None = None) -> dict[str, Any]:
+    """Make, write (atomically) and describe one sample; a worker keeps its last world."""
+    cfg = cfg or _CACHE["cfg"]
+    key = (task.env, task.world_seed)
+    if _CACHE.get("key") != key:
+        _CACHE["ctx"] = WorldContext.build(cfg, task.env, task.world_seed)
+        _CACHE["key"] = key
+    t = time.perf_counter()
+    arrays = build_sample(cfg, _CACHE["ctx"], task)
+    ids = {"environment": task.env, "sample": task.sample, "world": task.world,
+           "world_seed": task.world_seed, "time": sample_time(cfg, task.local)}  # fmt: skip
+    return write_entry(cfg.root, sample_path(task.env, task.world, task.local), arrays, ids, t)
+
+
+def generate(cfg: DataConfig | Any, progress: bool = True, limit: int | None = None) -> pd.DataFrame:
+    """Generate (or finish) the dataset ``cfg`` describes; returns its manifest. ``limit``
+    stops after that many new samples (to test resuming)."""
+    cfg = data_config(cfg)
+    root = Path(cfg.root)
+    done = open_dataset(root, to_dict(cfg), cfg.overwrite, RUNTIME_KEYS)
+    wanted = tasks(cfg)
+    todo = [t for t in wanted if sample_path(t.env, t.world, t.local) not in done]
+    if limit is not None:
+        todo = todo[:limit]
+    bar = tqdm(total=len(wanted), initial=len(wanted) - len(todo), disable=not progress,
+               desc=f"generating {root}", unit="sample", dynamic_ncols=True)  # fmt: skip
+    if cfg.workers == 1 or len(todo) <= 1:
+        _worker_init(to_dict(cfg))
+        for t in todo:
+            append_journal(root, run_task(t))
+            bar.update()
+    else:
+        chunk = max(1, min(8, len(todo) // (4 * cfg.workers)))
+        with mp.get_context().Pool(cfg.workers, _worker_init, (to_dict(cfg),)) as pool:
+            for row in pool.imap_unordered(run_task, todo, chunksize=chunk):
+                append_journal(root, row)
+                bar.update()
+    bar.close()
+    files = {sample_path(t.env, t.world, t.local) for t in wanted}
+    rows = [r for f, r in completed(root, verify=False).items() if f in files]
+    if len(rows) < len(wanted) and limit is None:
+        raise DatasetError(f"{root}: {len(wanted) - len(rows)} samples are missing after the run")
+    return write_manifest(root, rows)
+
+
+@hydra.main(version_base=None, config_path=str(CONF_DIR), config_name="generate")
+def main(cfg: DictConfig) -> None:
+    """The Hydra entry point: generate ``cfg.data`` and print the per-environment summary."""
+    manifest = generate(cfg.data)
+    print(per_environment(manifest).to_string(float_format=lambda v: f"{v:.3f}"))
+
+
+def per_environment(manifest: pd.DataFrame) -> pd.DataFrame:
+    """Samples, mean handcrafted cost, label spread share and seconds per sample, per env."""
+    g = manifest.groupby("environment", sort=False)
+    out = pd.DataFrame({
+        "samples": g.size(),
+        "mean_cost": g["mu_mean"].mean(),
+        "label_spread_gt_0.05": g["label_spread"].mean(),
+        "known": g["known"].mean(),
+        "seconds_per_sample": g["seconds"].mean(),
+    })  # fmt: skip
+    order = [e for e in ENVIRONMENTS if e in out.index]
+    return out.loc[order]
+
+
+if __name__ == "__main__":
+    main()

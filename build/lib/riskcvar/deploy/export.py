@@ -1,0 +1,148 @@
+"""``riskcvar-export``: a training checkpoint -> an ONNX file that onnxruntime runs.
+
+    riskcvar-export logs/train/runs/<run>/checkpoints/last.ckpt -o model.onnx
+    riskcvar-export model.ckpt -o model_400.onnx --grid-size 400 --resolution 0.1
+
+The grid (H, W are fixed in the graph) is the checkpoint's recorded mapping grid unless
+``--grid-size`` / ``--resolution`` give another (the network is convolutional, but features
+per cell change with the resolution: stay at the training resolution). The mapping, model and
+voxel configs go into the file's metadata, so ``riskcvar-costmap --model model.onnx`` maps a
+cloud exactly as the checkpoint's data were. The gaussian head's VaR / CVaR need Phi^-1, which
+ONNX has no operator for: its file returns (mu, log_var) and ``riskcvar-costmap`` applies
+``riskcvar.risk`` outside. After writing, onnxruntime's outputs are compared with eager
+PyTorch on random inputs (``--no-check`` skips it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from riskcvar.deploy.costmap import configure_logging
+from riskcvar.deploy.predictor import (
+    ModelFileError,
+    load_checkpoint,
+    load_section,
+    onnx_metadata,
+)
+from riskcvar.grid import GridSpec
+from riskcvar.mapping import MappingConfig
+from riskcvar.mapping.features import voxel_shape
+from riskcvar.models import GaussianHead
+from riskcvar.models.export import Outputs, example_inputs, export_onnx, onnx_parity
+
+log = logging.getLogger("riskcvar.deploy")
+#: onnxruntime against eager PyTorch: the largest absolute difference accepted.
+PARITY_TOL = 1e-4
+
+
+def export_checkpoint(
+    checkpoint: str | Path,
+    out: str | Path,
+    *,
+    grid_size: int | None = None,
+    resolution: float | None = None,
+    mapping: MappingConfig | None = None,
+    opset: int = 17,
+    check: bool = True,
+) -> tuple[Path, float | None]:
+    """Write ``checkpoint``'s network to ``out`` as ONNX for a grid of ``grid_size`` cells of
+    ``resolution`` m (each defaults to the mapping's); returns the path and the parity error
+    (None without ``check``). ``mapping`` overrides the recorded one."""
+    ckpt = load_checkpoint(checkpoint)
+    mapping = ckpt.mapping_for(mapping)
+    if grid_size is not None or resolution is not None:
+        base = mapping.grid
+        grid = GridSpec(grid_size or base.size, resolution or base.resolution)
+        if abs(grid.resolution - mapping.grid.resolution) > 1e-9:
+            log.warning(
+                "exporting at %g m cells; the model was trained at %g m",
+                grid.resolution,
+                mapping.grid.resolution,
+            )
+        mapping = replace(mapping, grid=grid)
+    outputs: Outputs = "maps" if isinstance(ckpt.net.head, GaussianHead) else "var_cvar"
+    vox = voxel_shape(mapping.grid, ckpt.voxels)[1:] if ckpt.net.needs_voxels else None
+    inputs = example_inputs(ckpt.net, mapping.grid.shape, vox, voxels=ckpt.voxels)
+    path = export_onnx(ckpt.net, out, inputs, outputs, opset)
+    write_metadata(path, onnx_metadata(ckpt, mapping, outputs))
+    g = mapping.grid
+    log.info(
+        "wrote %s: %s head, %s outputs, %d x %d grid at %g m",
+        path,
+        ckpt.model.head,
+        outputs,
+        g.size,
+        g.size,
+        g.resolution,
+    )
+    if not check:
+        return path, None
+    error = onnx_parity(ckpt.net, path, inputs, outputs)
+    log.info(
+        "onnxruntime vs eager PyTorch: max |difference| %.2e (tolerance %.0e)", error, PARITY_TOL
+    )
+    if error > PARITY_TOL:
+        raise ModelFileError(
+            f"{path}: onnxruntime differs from PyTorch by {error:.2e} > {PARITY_TOL:.0e}"
+        )
+    return path, error
+
+
+def write_metadata(path: Path, props: dict[str, str]) -> None:
+    """Store ``props`` as the ONNX file's metadata (onnxruntime: ``custom_metadata_map``)."""
+    import onnx
+
+    model = onnx.load(str(path))
+    onnx.helper.set_model_props(model, props)
+    onnx.save(model, str(path))
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="riskcvar-export", description="Export a riskcvar checkpoint to ONNX."
+    )
+    p.add_argument("checkpoint", type=Path, help="a .ckpt of riskcvar-train")
+    p.add_argument(
+        "-o", "--out", type=Path, help="the .onnx file (default: next to the checkpoint, same name)"
+    )
+    p.add_argument("--grid-size", type=int, help="cells per side (default: the checkpoint's)")
+    p.add_argument("--resolution", type=float, help="m per cell (default: the checkpoint's)")
+    p.add_argument(
+        "--mapping",
+        type=Path,
+        help="mapping config for a checkpoint that records "
+        "none: riskcvar/conf/mapping/*.yaml or a dataset.yaml",
+    )
+    p.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
+    p.add_argument("--no-check", action="store_true", help="skip the onnxruntime parity check")
+    p.add_argument("-q", "--quiet", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = parser()
+    args = p.parse_args(argv)
+    configure_logging(args.quiet, p.prog)
+    try:
+        mapping = load_section(MappingConfig, args.mapping, "mapping") if args.mapping else None
+        out = args.out or args.checkpoint.with_suffix(".onnx")
+        export_checkpoint(
+            args.checkpoint,
+            out,
+            grid_size=args.grid_size,
+            resolution=args.resolution,
+            mapping=mapping,
+            opset=args.opset,
+            check=not args.no_check,
+        )
+    except (ValueError, FileNotFoundError) as err:
+        p.exit(2, f"{p.prog}: error: {err}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

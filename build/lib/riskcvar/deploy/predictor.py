@@ -1,0 +1,275 @@
+"""A trained costmap model for deployment: a Lightning checkpoint (.ckpt) or an ONNX file.
+
+Both give ``predictor.var_cvar(features, known, alpha, voxels)`` -> (VaR, CVaR) maps (H, W)
+and carry the ``MappingConfig`` the model's training data were mapped with, so a robot's clouds
+are mapped the same way. A checkpoint holds it in its hyperparameters (``mapping``, with
+``model`` and ``voxels``: plain dicts, loaded with ``weights_only=True``); an ONNX file written
+by ``riskcvar-export`` holds them in its metadata (``METADATA_KEYS``). The gaussian head's
+VaR / CVaR need Phi^-1, which ONNX lacks: its file returns the head's maps (mu, log_var) and
+the head's own ``var_cvar`` (``riskcvar.risk``) runs on them here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+
+from riskcvar.channels import VoxelSpec
+from riskcvar.config import to_dataclass, to_dict
+from riskcvar.mapping import MappingConfig
+from riskcvar.models import HEADS, CostmapNet, ModelConfig, build_head, build_model
+from riskcvar.models.export import onnx_session, run_onnx
+from riskcvar.models.heads import project
+
+log = logging.getLogger("riskcvar.deploy")
+
+#: ONNX metadata written by ``riskcvar-export``: JSON of the configs, and what the graph returns.
+METADATA_KEYS = (
+    "riskcvar.mapping",
+    "riskcvar.model",
+    "riskcvar.voxels",
+    "riskcvar.outputs",
+    "riskcvar.head",
+    "riskcvar.checkpoint",
+)
+MODEL_SUFFIXES = (".ckpt", ".onnx")
+
+
+class ModelFileError(ValueError):
+    """A model file that cannot be used; the message names the file."""
+
+
+@dataclass
+class Checkpoint:
+    """What deployment needs from a training checkpoint: the network (eval mode, CPU), its
+    model config and voxel spec, and the training data's mapping config (None if unrecorded)."""
+
+    net: CostmapNet
+    model: ModelConfig
+    voxels: VoxelSpec
+    mapping: MappingConfig | None
+    path: Path
+
+    def mapping_for(self, override: MappingConfig | None = None) -> MappingConfig:
+        """``override``, else the recorded mapping config; an error when there is neither, or
+        when a voxel model would get voxels of another spec than it was built for."""
+        if override is None and self.mapping is None:
+            raise ModelFileError(
+                f"{self.path}: the checkpoint records no mapping config (trained before it "
+                "was recorded): pass one (--mapping)"
+            )
+        mapping = override or self.mapping
+        if mapping.voxels != self.voxels and self.net.needs_voxels:
+            raise ModelFileError(
+                f"{self.path}: the mapping's voxels {mapping.voxels} differ from "
+                f"the model's {self.voxels}"
+            )
+        return mapping
+
+
+def load_checkpoint(path: str | Path) -> Checkpoint:
+    """Rebuild the network of a ``CostmapModule`` checkpoint from its hyperparameters and
+    state dict (no Lightning, no loss; ImageNet weights are not looked for: the state dict has
+    the trained ones)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # pickle / zip errors of a file that is not a checkpoint
+        raise ModelFileError(f"{path}: not a readable checkpoint ({err})") from err
+    hp = ckpt.get("hyper_parameters") if isinstance(ckpt, dict) else None
+    if not hp or "model" not in hp or "state_dict" not in ckpt:
+        raise ModelFileError(
+            f"{path}: not a riskcvar CostmapModule checkpoint (no "
+            "hyper_parameters.model or state_dict)"
+        )
+    model = to_dataclass(ModelConfig, hp["model"])
+    model = replace(model, linknet_voxel=replace(model.linknet_voxel, pretrained=None))
+    voxels = to_dataclass(VoxelSpec, hp.get("voxels"))
+    mapping = to_dataclass(MappingConfig, hp["mapping"]) if hp.get("mapping") else None
+    if mapping is not None and mapping.voxels != voxels:
+        raise ModelFileError(
+            f"{path}: the model's voxels {voxels} differ from its mapping's {mapping.voxels}"
+        )
+    net = build_model(model, voxels)
+    state = {k[len("net.") :]: v for k, v in ckpt["state_dict"].items() if k.startswith("net.")}
+    try:
+        net.load_state_dict(state)
+    except RuntimeError as err:
+        raise ModelFileError(f"{path}: weights do not fit its model config: {err}") from err
+    return Checkpoint(net.eval(), model, voxels, mapping, path)
+
+
+class Predictor:
+    """VaR / CVaR of one grid of mapping features; see the module docstring."""
+
+    mapping: MappingConfig
+    needs_voxels: bool
+    path: Path
+
+    def var_cvar(
+        self,
+        features: np.ndarray,
+        known: np.ndarray,
+        alpha: np.ndarray,
+        voxels: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(VaR, CVaR), each (H, W) float32, of ``features`` (10, H, W), ``known`` (H, W),
+        ``alpha`` (H, W) and, for voxel models, ``voxels`` (C, Hv, Wv)."""
+        shape = self.mapping.grid.shape
+        if features.shape[1:] != shape or known.shape != shape or alpha.shape != shape:
+            raise ValueError(
+                f"{self.path}: inputs {features.shape} / {known.shape} / "
+                f"{alpha.shape} do not fit its {shape} grid"
+            )
+        if self.needs_voxels and voxels is None:
+            raise ValueError(f"{self.path}: this model needs the voxel grid")
+        inputs = [  # no copies of float32 maps: the networks read their inputs, never write
+            features[None].astype(np.float32, copy=False),
+            known[None, None].astype(np.float32, copy=False),
+            alpha[None, None].astype(np.float32, copy=False),
+        ]
+        if self.needs_voxels:
+            inputs.append(voxels[None].astype(np.float32))
+        var, cvar = self._run(inputs)
+        return np.asarray(var, np.float32)[0, 0], np.asarray(cvar, np.float32)[0, 0]
+
+    def _run(self, inputs: list[np.ndarray]) -> tuple[Any, Any]:
+        raise NotImplementedError
+
+
+class TorchPredictor(Predictor):
+    """A checkpoint's network in eager PyTorch (CPU)."""
+
+    def __init__(self, ckpt: Checkpoint, mapping: MappingConfig) -> None:
+        self.net, self.mapping, self.path = ckpt.net.eval(), mapping, ckpt.path
+        self.needs_voxels = self.net.needs_voxels
+        self.head = ckpt.model.head
+
+    @torch.no_grad()
+    def _run(self, inputs: list[np.ndarray]) -> tuple[Any, Any]:
+        return tuple(t.numpy() for t in self.net.var_cvar(*map(torch.from_numpy, inputs)))
+
+
+class OnnxPredictor(Predictor):
+    """An exported model in onnxruntime; the head's maps go through the head's ``var_cvar``
+    when the file returns maps (the gaussian head)."""
+
+    def __init__(
+        self, path: Path, mapping: MappingConfig | None = None, threads: int | None = None
+    ) -> None:
+        self.path = path
+        try:
+            self.session = onnx_session(path, threads)
+        except Exception as err:  # onnxruntime's InvalidProtobuf / Fail
+            raise ModelFileError(f"{path}: not a readable ONNX model ({err})") from err
+        meta = self.session.get_modelmeta().custom_metadata_map
+        names = [o.name for o in self.session.get_outputs()]
+        inputs = [i.name for i in self.session.get_inputs()]
+        self.needs_voxels = "voxels" in inputs
+        self.outputs = meta.get("riskcvar.outputs") or (
+            "var_cvar" if names == ["var", "cvar"] else "maps"
+        )
+        self.head = meta.get("riskcvar.head") or _head_of(names)
+        if self.outputs == "maps":
+            if self.head not in HEADS:
+                raise ModelFileError(f"{path}: outputs {names} match no head ({sorted(HEADS)})")
+            self.head_module = build_head(self.head)
+        support = json.loads(meta.get("riskcvar.model", "{}")).get("support")
+        self.support = None if support is None else tuple(support)
+        if mapping is None:
+            if "riskcvar.mapping" not in meta:
+                raise ModelFileError(
+                    f"{path}: no mapping config in its metadata (not written "
+                    "by riskcvar-export): pass one (--mapping)"
+                )
+            mapping = to_dataclass(MappingConfig, json.loads(meta["riskcvar.mapping"]))
+        self.mapping = mapping
+        h, w = self.session.get_inputs()[0].shape[2:]
+        if (h, w) != mapping.grid.shape:
+            raise ModelFileError(
+                f"{path}: exported for a {h} x {w} grid, the mapping config's "
+                f"is {mapping.grid.shape}: export it again for this grid "
+                "(riskcvar-export --grid-size)"
+            )
+
+    def _run(self, inputs: list[np.ndarray]) -> tuple[Any, Any]:
+        out = run_onnx(self.session, inputs)
+        if self.outputs == "var_cvar":
+            return out[0], out[1]
+        maps = {k: torch.from_numpy(v) for k, v in zip(self.head_module.keys, out, strict=True)}
+        var, cvar = project(*self.head_module.var_cvar(maps, torch.from_numpy(inputs[2])),
+                            self.support)  # fmt: skip
+        return var.numpy(), cvar.numpy()
+
+
+def _head_of(output_names: list[str]) -> str:
+    return next((name for name, cls in HEADS.items() if list(cls.keys) == output_names), "?")
+
+
+def load_predictor(
+    path: str | Path, mapping: MappingConfig | None = None, threads: int | None = None
+) -> Predictor:
+    """A ``.ckpt`` or ``.onnx`` model (by suffix); ``mapping`` overrides the recorded config."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no model file at {path}")
+    suffix = path.suffix.lower()
+    if suffix == ".onnx":
+        pred: Predictor = OnnxPredictor(path, mapping, threads)
+    elif suffix == ".ckpt":
+        ckpt = load_checkpoint(path)
+        pred = TorchPredictor(ckpt, ckpt.mapping_for(mapping))
+    else:
+        raise ModelFileError(f"{path}: unknown model format {suffix!r} (use {MODEL_SUFFIXES})")
+    g = pred.mapping.grid
+    log.info(
+        "model %s (%s head): %d x %d grid at %g m", path, pred.head, g.size, g.size, g.resolution
+    )
+    return pred
+
+
+def onnx_metadata(ckpt: Checkpoint, mapping: MappingConfig, outputs: str) -> dict[str, str]:
+    """The metadata ``riskcvar-export`` writes into an ONNX file (``METADATA_KEYS``)."""
+    values = (
+        to_dict(mapping),
+        to_dict(ckpt.model),
+        to_dict(ckpt.voxels),
+        outputs,
+        ckpt.model.head,
+        ckpt.path.name,
+    )
+    return {
+        k: v if isinstance(v, str) else json.dumps(v)
+        for k, v in zip(METADATA_KEYS, values, strict=True)
+    }
+
+
+def load_section(cls: type, path: str | Path, section: str) -> Any:
+    """A config dataclass from a YAML file: the file itself (``riskcvar/conf/mapping/*.yaml``),
+    its ``section`` (a dataset's ``dataset.yaml``), or, for a ``.ckpt``, the checkpoint's
+    recorded ``section`` (its training data's mapping)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no config file at {path}")
+    if path.suffix.lower() == ".ckpt":
+        hp = torch.load(path, map_location="cpu", weights_only=True).get("hyper_parameters", {})
+        if not hp.get(section):
+            raise ValueError(f"{path}: the checkpoint records no {section!r} config")
+        return to_dataclass(cls, hp[section])
+    node = OmegaConf.load(path)
+    if section in node and section not in {f.name for f in dataclasses.fields(cls)}:
+        node = node[section]
+    try:
+        return to_dataclass(cls, node)
+    except Exception as err:  # omegaconf's validation errors name the key
+        raise ValueError(f"{path}: not a {cls.__name__} config ({err})") from err

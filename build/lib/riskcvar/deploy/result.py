@@ -1,0 +1,59 @@
+"""One deployed costmap and what its npz holds."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from riskcvar.grid import GridSpec
+
+
+@dataclass
+class RiskCostmap:
+    """One costmap: the learned VaR / CVaR at ``alpha`` (NaN where unknown), the known mask,
+    the handcrafted baseline (None with ``baseline=False``), the elevation, and where it is:
+    ``map_frame`` (world_T_map of the grid's frame; the identity for a single file), ``time``
+    (relative bag time of the newest scan, NaN for a file)."""
+
+    grid: GridSpec
+    alpha_spec: str
+    alpha: np.ndarray
+    var: np.ndarray
+    cvar: np.ndarray
+    known: np.ndarray
+    elevation: np.ndarray
+    mu: np.ndarray | None
+    sigma: np.ndarray | None
+    handcrafted_var: np.ndarray | None
+    handcrafted_cvar: np.ndarray | None
+    map_frame: np.ndarray
+    time: float
+    source: str
+    model: str
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """What the npz holds (numeric arrays and two strings; ``np.load`` needs no pickle)."""
+        out = {
+            "var": self.var,
+            "cvar": self.cvar,
+            "known": self.known,
+            "alpha": self.alpha,
+            "alpha_spec": np.asarray(self.alpha_spec),
+            "elevation": self.elevation,
+            "resolution": np.float64(self.grid.resolution),
+            "size": np.int64(self.grid.size),
+            "origin": np.asarray(self.grid.origin, np.float64),
+            "map_frame": self.map_frame,
+            "time": np.float64(self.time),
+            "source": np.asarray(self.source),
+            "model": np.asarray(self.model),
+        }
+        if self.mu is not None:
+            out.update(
+                mu=self.mu,
+                sigma=self.sigma,
+                handcrafted_var=self.handcrafted_var,
+                handcrafted_cvar=self.handcrafted_cvar,
+            )
+        return out

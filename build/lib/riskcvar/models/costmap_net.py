@@ -1,0 +1,101 @@
+"""``CostmapNet``: a backbone and a head, combined by name from one config dataclass.
+
+``model(features, mask, alpha, voxels=None)`` returns the head's named (B, 1, H, W) maps at
+the costmap grid (``cvar``: var, cvar_excess; ``point``: pred; ``gaussian``: mu, log_var),
+the dict the losses of ``riskcvar.losses`` read; ``model.var_cvar(...)`` gives (VaR, CVaR) at
+the alpha image for every head. Raw maps are cast to fp32 before the head, so losses and
+risk measures never run in a reduced autocast precision (the Huber knot h = 1e-3 is finer
+than bf16's resolution near 1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from torch import Tensor, nn
+
+from riskcvar.channels import VoxelSpec
+from riskcvar.models.heads import Head, build_head, project
+from riskcvar.models.inputs import InputNormConfig
+from riskcvar.models.linknet import LinkNetConfig, LinkNetVoxel
+from riskcvar.models.unet import PConvUNet, PConvUNetConfig
+
+BACKBONES = ("pconv_unet", "linknet_voxel")
+
+
+@dataclass
+class ModelConfig:
+    """``backbone``: ``pconv_unet`` | ``linknet_voxel``, configured by the section of the same
+    name (the other is ignored); ``head``: ``cvar`` | ``point`` | ``gaussian``."""
+
+    backbone: str = "pconv_unet"
+    head: str = "cvar"
+    #: ``[low, high]``: ``var_cvar`` projects VaR and CVaR onto the costs' range, which can
+    #: only bring a prediction closer to any cost in it (VaR / CVaR R2 rise) -- but it piles
+    #: predictions onto the atoms at 0 and 1, where the paper's implied alpha counts every
+    #: tie as "below"; ``implied_alpha_rand`` breaks those ties at random and scores them
+    #: fairly. The configs under riskcvar/conf/model set [0, 1]; ``None`` leaves outputs unbounded.
+    support: list[float] | None = None
+    norm: InputNormConfig = field(default_factory=InputNormConfig)
+    pconv_unet: PConvUNetConfig = field(default_factory=PConvUNetConfig)
+    linknet_voxel: LinkNetConfig = field(default_factory=LinkNetConfig)
+
+
+class CostmapNet(nn.Module):
+    """Backbone (raw channels on the costmap grid) + head (named maps, VaR / CVaR)."""
+
+    def __init__(
+        self, backbone: nn.Module, head: Head, support: tuple[float, float] | None = None
+    ) -> None:
+        super().__init__()
+        if getattr(backbone, "out_channels", None) != head.n_outputs:
+            raise ValueError(
+                f"backbone gives {getattr(backbone, 'out_channels', '?')} channels, "
+                f"head {type(head).__name__} needs {head.n_outputs}"
+            )
+        self.backbone, self.head = backbone, head
+        if support is not None and not support[0] < support[1]:
+            raise ValueError(f"support must be [low, high] with low < high, got {support}")
+        self.support = None if support is None else (float(support[0]), float(support[1]))
+
+    @property
+    def needs_voxels(self) -> bool:
+        return bool(getattr(self.backbone, "needs_voxels", False))
+
+    def forward(
+        self, features: Tensor, mask: Tensor, alpha: Tensor, voxels: Tensor | None = None
+    ) -> dict[str, Tensor]:
+        if self.needs_voxels and voxels is None:
+            raise ValueError(f"{type(self.backbone).__name__} needs the voxel grid (voxels=None)")
+        raw = self.backbone(features, mask, alpha, voxels)
+        return self.head(raw.float())
+
+    def var_cvar(
+        self, features: Tensor, mask: Tensor, alpha: Tensor, voxels: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """(VaR, CVaR), each (B, 1, H, W), at the alpha image (one forward pass), projected
+        onto the cost support when the model has one."""
+        return project(*self.head.var_cvar(self(features, mask, alpha, voxels), alpha),
+                       self.support)  # fmt: skip
+
+
+def build_model(cfg: ModelConfig | None = None, voxels: VoxelSpec | None = None) -> CostmapNet:
+    """The model ``cfg`` describes (backbones start Xavier-initialised; LinkNet then loads
+    ImageNet VGG19 weights when ``linknet_voxel.pretrained`` names a file). ``voxels`` is the
+    data's voxel spec."""
+    cfg = cfg or ModelConfig()
+    head = build_head(cfg.head)
+    if cfg.backbone == "pconv_unet":
+        backbone: nn.Module = PConvUNet(head.n_outputs, cfg.pconv_unet, cfg.norm)
+    elif cfg.backbone == "linknet_voxel":
+        backbone = LinkNetVoxel(head.n_outputs, cfg.linknet_voxel, cfg.norm, voxels)
+    else:
+        raise ValueError(f"unknown backbone {cfg.backbone!r}; expected one of {BACKBONES}")
+    if isinstance(backbone, LinkNetVoxel) and cfg.linknet_voxel.pretrained:
+        backbone.load_vgg19(cfg.linknet_voxel.pretrained)
+    return CostmapNet(backbone, head, cfg.support)
+
+
+def n_parameters(model: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)

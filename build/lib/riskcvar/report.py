@@ -1,0 +1,147 @@
+"""Collect every run under a run or sweep directory and render the paper's figures.
+
+``python -m riskcvar.report DIR [--out OUT]`` reads each ``metrics.parquet`` (and
+``run.json``) below DIR into one pandas table and writes, to OUT (default ``DIR/report``):
+
+* ``id_boxplots.png``: per-sample implied alpha, VaR R2 and CVaR R2 against alpha, ID test;
+* ``id_per_env.png``: the same per environment;
+* ``ood_<ENV>.png``: for each held-out environment, its OOD metrics against ID (the held-out
+  environment's samples seen by a model trained on all, when such a run is present; else
+  the holdout run's own ID split);
+* ``baselines.png``: pooled metrics per method -- CVaR model(s), handcrafted, L1, NLL;
+* ``network_outputs.png``: the network-output figure of the first run that has one;
+* ``summary.md`` and ``metrics.parquet``: the runs, their times and pooled tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import pandas as pd
+
+from riskcvar import plots
+from riskcvar.evaluate import pooled
+
+LOSS_LABELS = {"cvar": "CVaR model (l1 fit)", "cvar_mean": "CVaR model (mean fit)",
+               "l1": "L1 model", "gaussian_nll": "Gaussian NLL model"}  # fmt: skip
+
+
+def collect(root: Path) -> pd.DataFrame:
+    """All metric rows below ``root``, with run directory and timing columns."""
+    frames = []
+    for path in sorted(root.rglob("metrics.parquet")):
+        if "report" in path.relative_to(root).parts[:-1]:
+            continue
+        df = pd.read_parquet(path).assign(run_dir=str(path.parent))
+        info = path.parent / "run.json"
+        if info.exists():
+            meta = json.loads(info.read_text())
+            df = df.assign(fit_seconds=meta.get("fit_seconds"))
+        frames.append(df)
+    if not frames:
+        raise FileNotFoundError(f"no metrics.parquet below {root}: run riskcvar.train first")
+    rows = pd.concat(frames, ignore_index=True)
+    return rows.assign(
+        label=[_label(m, loss) for m, loss in zip(rows["method"], rows["loss_name"], strict=True)]
+    )
+
+
+def _label(method: str, loss: str) -> str:
+    if method == "handcrafted":
+        return "handcrafted"
+    return LOSS_LABELS.get(str(loss), f"{loss} model")
+
+
+def one_handcrafted(rows: pd.DataFrame) -> pd.DataFrame:
+    """Every model row, and the handcrafted baseline's rows of one run per (split, holdout):
+    all runs on the same split score it on the same samples, so copies would only repeat."""
+    hand = rows[rows["method"] == "handcrafted"]
+    first = hand.groupby(["split", "holdout"])["run_dir"].transform("first")
+    return pd.concat([rows[rows["method"] != "handcrafted"], hand[hand["run_dir"] == first]],
+                     ignore_index=True)  # fmt: skip
+
+
+def _baselines(rows: pd.DataFrame) -> pd.DataFrame:
+    """ID rows of every model plus one copy of the handcrafted baseline."""
+    return one_handcrafted(rows[rows["split"] == "id"])
+
+
+def render(rows: pd.DataFrame, out: Path) -> list[Path]:
+    """Write every figure the rows allow; returns the paths written."""
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+
+    def save(fig: plt.Figure, name: str) -> None:
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        written.append(out / name)
+
+    cvar_models = rows[(rows["method"] == "model") & rows["loss_name"].str.startswith("cvar")]
+    id_rows = cvar_models[cvar_models["split"] == "id"]
+    if len(id_rows):
+        save(plots.metric_boxplots(id_rows, title="ID test, CVaR model"), "id_boxplots.png")
+        save(plots.metric_boxplots(id_rows, hue="env", title="ID test per environment"),
+             "id_per_env.png")  # fmt: skip
+    for env in sorted(cvar_models.loc[cvar_models["split"] == "ood", "env"].unique()):
+        ood = cvar_models[(cvar_models["split"] == "ood") & (cvar_models["env"] == env)]
+        trained_on_all = id_rows[(id_rows["env"] == env) & (id_rows["holdout"] == "")]
+        ref = trained_on_all if len(trained_on_all) else id_rows[id_rows["holdout"] == env]
+        name = "ID (trained on all)" if len(trained_on_all) else "ID (other environments)"
+        both = pd.concat([ood.assign(test=f"OOD {env}"), ref.assign(test=name)])
+        save(plots.metric_boxplots(both, hue="test", title=f"held out: {env}"), f"ood_{env}.png")
+    base = _baselines(rows)
+    if base["label"].nunique() > 1:
+        table = pooled(base, ["label", "alpha"])
+        save(plots.method_comparison(table, title="ID test, pooled"), "baselines.png")
+    for run_dir in rows["run_dir"].unique():
+        src = Path(run_dir) / "network_outputs_id.png"
+        if src.exists():
+            shutil.copy(src, out / "network_outputs.png")
+            written.append(out / "network_outputs.png")
+            break
+    return written
+
+
+def summary_markdown(rows: pd.DataFrame) -> str:
+    runs = rows.groupby("run_dir", sort=True).agg(
+        run=("run", "first"),
+        model=("model_name", "first"),
+        loss=("loss_name", "first"),
+        holdout=("holdout", "first"),
+        fit_seconds=("fit_seconds", "first"),
+    )
+    lines = ["# riskcvar report", "", "## Runs", "", runs.to_markdown(index=False), ""]
+    table = pooled(one_handcrafted(rows), ["label", "split", "alpha"])
+    for (label, split), part in table.groupby(["label", "split"]):
+        lines += [f"## {label}, {split} test (pooled)", "",
+                  part[["alpha", "n_samples", "implied_alpha", "implied_alpha_rand", "var_r2",
+                        "cvar_r2",
+                        "var_oracle_mae", "cvar_oracle_mae"]].to_markdown(
+                      index=False, floatfmt=".3f"), ""]  # fmt: skip
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> Path:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("dir", type=Path, help="a run or sweep directory (searched recursively)")
+    p.add_argument("--out", type=Path, default=None, help="default: DIR/report")
+    args = p.parse_args(argv)
+    out = args.out or args.dir / "report"
+    rows = collect(args.dir)
+    written = render(rows, out)
+    rows.to_parquet(out / "metrics.parquet", index=False)
+    (out / "summary.md").write_text(summary_markdown(rows))
+    print(f"{rows['run_dir'].nunique()} run(s), {len(rows)} rows -> {out}")
+    for path in written:
+        print(f"  {path}")
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,148 @@
+"""Risk measures: VaR (the alpha-quantile) and CVaR (the tail mean above it).
+
+Every function works on numpy arrays and on torch tensors alike (the namespace is picked from
+the input), vectorized over any shape, with ``alpha`` a scalar or an array that broadcasts.
+
+Conventions (right-tail risk, high alpha = more risk, as in the paper):
+
+* ``VaR_a(R) = inf{z : P(R <= z) >= a}`` -- for samples, the ``ceil(a*K)``-th order statistic
+  (numpy's ``inverted_cdf`` quantile).
+* ``CVaR_a(R) = VaR_a + E[(R - VaR_a)_+] / (1 - a)`` (Rockafellar-Uryasev). For continuous R it
+  equals the paper's ``E[R | R >= VaR_a]``; unlike that form it stays right when R has atoms,
+  and traversability costs do (many cells are exactly 0 or 1). At ``a = 1`` it is ``max R``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+
+Array = Any  # np.ndarray | torch.Tensor
+
+#: alpha is clamped to this where the Gaussian quantile Phi^-1(alpha) is needed.
+ALPHA_MAX = 0.999
+
+
+def is_torch(x: Array) -> bool:
+    return isinstance(x, torch.Tensor)
+
+
+def as_alpha(alpha: Array | float, like: Array) -> Array:
+    """``alpha`` as an array of ``like``'s kind (dtype and device), checked to lie in [0, 1]."""
+    if is_torch(like):
+        a = torch.as_tensor(
+            alpha, dtype=like.dtype if like.is_floating_point() else None, device=like.device
+        )
+        bad = bool(((a < 0) | (a > 1) | torch.isnan(a)).any())
+    else:
+        a = np.asarray(alpha, dtype=np.result_type(np.asarray(like).dtype, np.float32))
+        bad = bool(((a < 0) | (a > 1) | np.isnan(a)).any())
+    if bad:
+        raise ValueError("alpha must lie in [0, 1]")
+    return a
+
+
+def _sort(x: Array, axis: int) -> Array:
+    return torch.sort(x, dim=axis).values if is_torch(x) else np.sort(x, axis=axis)
+
+
+def _take(x: Array, idx: Array, axis: int) -> Array:
+    if is_torch(x):
+        return torch.take_along_dim(x, idx, dim=axis)
+    return np.take_along_axis(x, idx, axis)
+
+
+def _order_index(alpha: Array, k: int, shape: tuple[int, ...], axis: int, like: Array) -> Array:
+    """0-based index of the ceil(alpha*k)-th order statistic, shaped to gather along ``axis``."""
+    if is_torch(like):
+        idx = torch.clamp(torch.ceil(alpha * k).long() - 1, 0, k - 1)
+        idx = torch.broadcast_to(idx.unsqueeze(axis), shape)
+    else:
+        idx = np.clip(np.ceil(alpha * k).astype(np.int64) - 1, 0, k - 1)
+        idx = np.broadcast_to(np.expand_dims(idx, axis), shape)
+    return idx
+
+
+def empirical_var(samples: Array, alpha: Array | float, axis: int = 0) -> Array:
+    """Empirical VaR of ``samples`` along ``axis``; ``alpha`` broadcasts against the other axes."""
+    axis = axis % samples.ndim
+    a = as_alpha(alpha, samples)
+    k = samples.shape[axis]
+    if k == 0:
+        raise ValueError("empirical_var needs at least one sample along the axis")
+    rest = tuple(s for i, s in enumerate(samples.shape) if i != axis)
+    a = torch.broadcast_to(a, rest) if is_torch(samples) else np.broadcast_to(a, rest)
+    shape = (*samples.shape[:axis], 1, *samples.shape[axis + 1 :])
+    idx = _order_index(a, k, shape, axis, samples)
+    out = _take(_sort(samples, axis), idx, axis)
+    return out.squeeze(axis) if is_torch(out) else np.squeeze(out, axis)
+
+
+def empirical_cvar(samples: Array, alpha: Array | float, axis: int = 0) -> Array:
+    """Empirical CVaR (Rockafellar-Uryasev superquantile) of ``samples`` along ``axis``."""
+    axis = axis % samples.ndim
+    a = as_alpha(alpha, samples)
+    var = empirical_var(samples, a, axis)
+    tail = 1.0 - a  # at alpha = 1 the excess is 0 and CVaR = VaR = max
+    if is_torch(samples):
+        excess = relu(samples - var.unsqueeze(axis)).mean(dim=axis)
+        return var + excess / torch.clamp(tail, min=1e-12)
+    excess = relu(samples - np.expand_dims(var, axis)).mean(axis=axis)
+    return var + excess / np.maximum(tail, 1e-12)
+
+
+def _ndtri(a: Array) -> Array:
+    if is_torch(a):
+        return torch.special.ndtri(a)
+    from scipy.special import ndtri
+
+    return ndtri(a)
+
+
+def _exp(x: Array) -> Array:
+    return torch.exp(x) if is_torch(x) else np.exp(x)
+
+
+def relu(x: Array) -> Array:
+    """``max(x, 0)`` for either kind of array."""
+    return torch.relu(x) if is_torch(x) else np.maximum(x, 0.0)
+
+
+def gaussian_var(mu: Array, sigma: Array, alpha: Array | float) -> Array:
+    """VaR of N(mu, sigma^2): ``mu + sigma * Phi^-1(alpha)`` (alpha clamped to 1e-3..ALPHA_MAX)."""
+    a = _clamp_alpha(as_alpha(alpha, mu))
+    return mu + sigma * _ndtri(a)
+
+
+def gaussian_cvar(mu: Array, sigma: Array, alpha: Array | float) -> Array:
+    """CVaR of N(mu, sigma^2): ``mu + sigma * phi(z) / (1 - alpha)``, ``z = Phi^-1(alpha)``."""
+    a = _clamp_alpha(as_alpha(alpha, mu))
+    z = _ndtri(a)
+    pdf = _exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)
+    return mu + sigma * pdf / (1.0 - a)
+
+
+def _clamp_alpha(a: Array) -> Array:
+    """Keep Phi^-1 finite: alpha in [1 - ALPHA_MAX, ALPHA_MAX]."""
+    lo = 1.0 - ALPHA_MAX
+    return torch.clamp(a, lo, ALPHA_MAX) if is_torch(a) else np.clip(a, lo, ALPHA_MAX)
+
+
+def pinball(error: Array, alpha: Array | float) -> Array:
+    """Koenker-Bassett check function of ``error = R - VaR``: ``a*e_+ + (1-a)*(-e)_+``.
+
+    The paper writes ``(1-a)(R-V)_-`` with ``(x)_- = min(x, 0)``, which is negative and would
+    reward under-prediction; this is the intended (and standard) non-negative form.
+    """
+    return alpha * relu(error) + (1.0 - alpha) * relu(-error)
+
+
+def ru_cvar_score(r: Array, var: Array, alpha: Array | float) -> Array:
+    """The paper's per-sample CVaR score ``V + (R - V)_+ / (1 - a)``; its mean is CVaR_a at the
+    true VaR (Rockafellar-Uryasev). alpha is clamped to ALPHA_MAX so a = 1 stays finite."""
+    a = as_alpha(alpha, r)
+    a = torch.clamp(a, max=ALPHA_MAX) if is_torch(a) else np.minimum(a, ALPHA_MAX)
+    return var + relu(r - var) / (1.0 - a)

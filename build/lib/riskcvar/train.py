@@ -1,0 +1,181 @@
+"""Train and evaluate one costmap model: ``python -m riskcvar.train [overrides]``.
+
+A thin entry point (lightning-hydra-template style): build the data module, the
+LightningModule, callbacks, loggers and trainer from the composed config; fit; test on the ID
+split (and the OOD environment with ``data.holdout=ENV``) for the model and the handcrafted
+baseline; print a short table. Multirun works for any key:
+``python -m riskcvar.train -m model=pconv_unet,linknet_voxel data.holdout=LC,TA``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import hydra
+import lightning as L
+import pandas as pd
+import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate
+from lightning.pytorch.callbacks import LearningRateMonitor
+from omegaconf import DictConfig, OmegaConf
+
+from riskcvar.config import CONF_DIR as CONF_PATH
+from riskcvar.config import to_dataclass, to_dict
+from riskcvar.data.datamodule import CostmapDataModule, holdout_env
+from riskcvar.data.store import read_config
+from riskcvar.mapping import MappingConfig
+from riskcvar.training.callbacks import TestReport
+from riskcvar.training.module import CostmapModule
+
+CONF_DIR = str(CONF_PATH)
+log = logging.getLogger("riskcvar.train")
+
+
+def split_name(holdout: Any) -> str:
+    """``random`` or ``holdout-ENV``: names runs and their directories."""
+    env = holdout_env(holdout)
+    return "random" if env is None else f"holdout-{env}"
+
+
+if not OmegaConf.has_resolver("split_name"):
+    OmegaConf.register_new_resolver("split_name", split_name)
+
+
+def _container(node: Any) -> Any:
+    return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
+
+
+LOSS_NAMES = {"CVaRLoss": "cvar", "L1Loss": "l1", "GaussianNLLLoss": "gaussian_nll"}
+
+
+def loss_name(loss: Any) -> str:
+    """``cvar`` / ``cvar_mean`` / ``l1`` / ``gaussian_nll``, from the loss config itself."""
+    cls = str(loss.get("_target_", "?")).rsplit(".", 1)[-1]
+    name = LOSS_NAMES.get(cls, cls)
+    return f"{name}_mean" if name == "cvar" and loss.get("fit") == "mean" else name
+
+
+def run_info(cfg: DictConfig) -> dict[str, Any]:
+    """Columns that identify a run in the collected metrics tables."""
+    model = str(cfg.model.get("backbone", "?"))
+    with contextlib.suppress(ValueError):  # composed without @hydra.main (tests): no choices
+        model = HydraConfig.get().runtime.choices.get("model", model)
+    return {
+        "run": str(cfg.run_name),
+        "model_name": model,
+        "loss_name": loss_name(cfg.loss),
+        "holdout": holdout_env(cfg.data.get("holdout")) or "",
+        "seed": int(cfg.seed),
+    }
+
+
+def flat_hparams(cfg: DictConfig) -> dict[str, Any]:
+    """The config keys shown in TensorBoard's HPARAMS tab."""
+    keep = {"model": cfg.model, "loss": cfg.loss, "module": cfg.module, "seed": cfg.seed,
+            "holdout": cfg.data.get("holdout"), "data": cfg.data.get("name"),
+            "max_epochs": cfg.trainer.get("max_epochs")}  # fmt: skip
+    return pd.json_normalize(_container(OmegaConf.create(keep)), sep=".").iloc[0].to_dict()
+
+
+def check_data_config(data: dict[str, Any]) -> None:
+    """Fail at start on a key no dataset or DataModule knows (a misspelt one), naming it;
+    the simulator's config classes load here, open3d does not (``riskcvar.sim.sensors``)."""
+    from riskcvar.data.generate import data_config
+
+    data_config(data)
+
+
+def dataset_mapping(root: str | Path, composed: Any) -> MappingConfig:
+    """The mapping a dataset's inputs were made with: its ``dataset.yaml``'s, so a model trains
+    on inputs that match its labels and deploys with the same mapping, whatever ``mapping``
+    the run composed; the composed one only for a dataset about to be generated from it."""
+    recorded = read_config(root).get("mapping")
+    mapping = to_dataclass(MappingConfig, composed)
+    if recorded is None:
+        return mapping
+    if to_dataclass(MappingConfig, recorded) != mapping:
+        log.warning(
+            "%s was mapped with another mapping config than the run composed: training and "
+            "deploying with the dataset's own (dataset.yaml)",
+            root,
+        )
+    return to_dataclass(MappingConfig, recorded)
+
+
+def build(cfg: DictConfig) -> tuple[CostmapDataModule, CostmapModule, L.Trainer, TestReport]:
+    """Everything a run needs, from the composed config."""
+    out_dir = Path(cfg.paths.output_dir)
+    data = _container(cfg.data)
+    check_data_config(data)
+    datamodule = CostmapDataModule(**data, split_seed=int(cfg.seed))
+    mapping = dataset_mapping(datamodule.root, data.get("mapping"))
+    module = CostmapModule(
+        model=_container(cfg.model),
+        loss=_container(cfg.loss),
+        seed=int(cfg.seed),
+        voxels=to_dict(mapping.voxels),
+        mapping=to_dict(mapping),  # deployment maps a robot's clouds as these data were
+        **_container(cfg.module),
+    )
+    report = TestReport(out_dir, run_info(cfg), flat_hparams(cfg))
+    loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values()]
+    callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values()]
+    if not loggers:  # logger=none: a learning-rate monitor would have nowhere to write
+        callbacks = [c for c in callbacks if not isinstance(c, LearningRateMonitor)]
+    callbacks.append(report)
+    trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+    return datamodule, module, trainer, report
+
+
+def run(cfg: DictConfig) -> pd.DataFrame | None:
+    """Fit, then test; returns the test rows (also in ``<run dir>/metrics.parquet``)."""
+    L.seed_everything(int(cfg.seed), workers=True)
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
+    if cfg.get("deterministic"):
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    out_dir = Path(cfg.paths.output_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    datamodule, module, trainer, report = build(cfg)
+    start = time.perf_counter()
+    trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+    timing = {"fit_seconds": time.perf_counter() - start, "global_step": trainer.global_step}
+    if cfg.get("test", True):
+        start = time.perf_counter()
+        trainer.test(module, datamodule=datamodule)
+        timing["test_seconds"] = time.perf_counter() - start
+    (out_dir / "run.json").write_text(json.dumps({**run_info(cfg), **timing}, indent=2))
+    if report.table is not None:
+        print_summary(report.table, out_dir)
+    return report.rows
+
+
+def print_summary(table: pd.DataFrame, out_dir: Path) -> None:
+    """The pooled ``table`` (by split, method and alpha) per split: model against the
+    handcrafted baseline."""
+    for split, part in table.groupby("split"):
+        wide = part.pivot(
+            index="alpha",
+            columns="method",
+            values=["implied_alpha", "implied_alpha_rand", "var_r2", "cvar_r2"],
+        )
+        wide.columns = [f"{m}[{meth}]" for m, meth in wide.columns]
+        print(f"\n{split} test ({int(part['n_samples'].max())} samples), pooled:")
+        print(wide.to_markdown(floatfmt=".3f"))
+    print(f"\nrun directory: {out_dir}")
+    print(f"TensorBoard:   tensorboard --logdir {out_dir.parent}")
+
+
+@hydra.main(config_path=CONF_DIR, config_name="train", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()

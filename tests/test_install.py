@@ -1,0 +1,66 @@
+"""The package as a user installs it: a (non-editable) wheel in a fresh virtual environment,
+used from a directory outside the source tree -- the console scripts and a one-epoch
+``data=tiny`` training run find the Hydra configs inside the package."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import sysconfig
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow
+
+
+def _run(args: list[str], cwd: Path, **kw) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # no source tree on the path
+    done = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, **kw)
+    assert done.returncode == 0, f"{args}\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
+    return done
+
+
+@pytest.fixture(scope="module")
+def venv(tmp_path_factory) -> Path:
+    """A fresh venv holding the riskcvar wheel; its dependencies come from this interpreter's
+    site-packages through a .pth file (no network: the wheel itself is installed, not linked)."""
+    tmp = tmp_path_factory.mktemp("install")
+    wheels = tmp / "wheels"
+    _run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation",
+          "-w", str(wheels), str(REPO)], cwd=tmp)  # fmt: skip
+    venv = tmp / "venv"
+    _run([sys.executable, "-m", "venv", "--without-pip", str(venv)], cwd=tmp)
+    py = venv / "bin" / "python"
+    site = Path(_run([str(py), "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
+                     cwd=tmp).stdout.strip())  # fmt: skip
+    (site / "deps.pth").write_text(sysconfig.get_path("purelib") + "\n")
+    wheel = next(wheels.glob("riskcvar-*.whl"))
+    _run([sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps",
+          str(wheel)], cwd=tmp)  # fmt: skip
+    return venv
+
+
+def test_the_wheel_installs_the_package_and_its_configs(venv, tmp_path):
+    out = _run([str(venv / "bin" / "python"), "-c",
+                "import riskcvar, riskcvar.config as c; print(riskcvar.__file__); "
+                "print((c.CONF_DIR / 'train.yaml').is_file())"], cwd=tmp_path).stdout  # fmt: skip
+    path, has_conf = out.split()
+    assert Path(path).is_relative_to(venv) and has_conf == "True"
+
+
+@pytest.mark.parametrize("command", ["riskcvar-costmap", "riskcvar-export", "riskcvar-import-bag"])
+def test_console_scripts_run_outside_the_tree(venv, tmp_path, command):
+    assert "usage:" in _run([str(venv / "bin" / command), "--help"], cwd=tmp_path).stdout
+
+
+def test_one_epoch_tiny_train_outside_the_tree(venv, tmp_path):
+    _run([str(venv / "bin" / "python"), "-m", "riskcvar.train", "data=tiny",
+          f"data.root={tmp_path / 'tiny'}", "trainer.max_epochs=1", "logger=none",
+          "trainer.enable_progress_bar=false", "~callbacks.progress_bar",
+          f"hydra.run.dir={tmp_path / 'run'}"], cwd=tmp_path, timeout=900)  # fmt: skip
+    assert (tmp_path / "tiny" / "dataset.yaml").is_file()
+    assert (tmp_path / "run" / "checkpoints" / "last.ckpt").is_file()
+    assert (tmp_path / "run" / "metrics.parquet").is_file()
