@@ -20,6 +20,18 @@ from riskcvar.grid import GridSpec
 
 #: The constant alphas the evaluation reports (the paper's box plots).
 EVAL_ALPHAS: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
+#: The risk levels validation reports every epoch (as the evaluation alphas nearest them).
+VALIDATION_LEVELS: tuple[float, ...] = (0.1, 0.5, 0.9)
+
+
+def validation_alphas(
+    eval_alphas: tuple[float, ...], levels: tuple[float, ...] = VALIDATION_LEVELS
+) -> tuple[float, ...]:
+    """The evaluation alphas nearest ``levels``, sorted, each once: validation scores against
+    the risk reference made for the evaluation alphas, so its alphas are taken from them."""
+    if not eval_alphas:
+        raise ValueError("need at least one evaluation alpha")
+    return tuple(sorted({min(eval_alphas, key=lambda a: abs(a - x)) for x in levels}))
 
 
 def random_alpha(

@@ -19,7 +19,7 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from riskcvar.risk import pinball
+from riskcvar.risk import LOG_VAR_RANGE, pinball
 
 CVaRFit = Literal["l1", "mean"]
 #: Smallest ``1 - alpha`` used to weight the ``mean`` CVaR fit (see ``cvar_residual_loss``).
@@ -231,8 +231,8 @@ class L1Loss:
 class GaussianNLLLoss:
     """The Gaussian NLL baseline; needs a head that returns ``mu`` and ``log_var``."""
 
-    log_var_min: float = -12.0
-    log_var_max: float = 4.0
+    log_var_min: float = LOG_VAR_RANGE[0]
+    log_var_max: float = LOG_VAR_RANGE[1]
 
     needs_shift = False
 

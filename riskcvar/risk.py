@@ -24,6 +24,8 @@ Array = Any  # np.ndarray | torch.Tensor
 
 #: alpha is clamped to this where the Gaussian quantile Phi^-1(alpha) is needed.
 ALPHA_MAX = 0.999
+#: The range a Gaussian model's log-variance is clamped to, in its loss and in its VaR / CVaR.
+LOG_VAR_RANGE = (-12.0, 4.0)
 
 
 def is_torch(x: Array) -> bool:
@@ -123,6 +125,19 @@ def gaussian_cvar(mu: Array, sigma: Array, alpha: Array | float) -> Array:
     z = _ndtri(a)
     pdf = _exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)
     return mu + sigma * pdf / (1.0 - a)
+
+
+def handcrafted_var_cvar(
+    mu: Array, sigma: Array, alpha: Array | float, support: tuple[float, float] | None = None
+) -> tuple[Array, Array]:
+    """The handcrafted baseline: Gaussian VaR and CVaR of the mapping pipeline's (mu, sigma),
+    projected onto the cost ``support`` (low, high) when given, as the models' outputs are --
+    training, evaluation and deployment all score it through this one function."""
+    var, cvar = gaussian_var(mu, sigma, alpha), gaussian_cvar(mu, sigma, alpha)
+    if support is not None:
+        lo, hi = support
+        var, cvar = (x.clamp(lo, hi) if is_torch(x) else np.clip(x, lo, hi) for x in (var, cvar))
+    return var, cvar
 
 
 def _clamp_alpha(a: Array) -> Array:

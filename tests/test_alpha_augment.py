@@ -75,3 +75,12 @@ def test_voxel_grid_moves_with_the_costmap():
 def test_warp_rejects_bad_shapes():
     with pytest.raises(ValueError, match="expected"):
         warp(affine_matrix(**_params(2)), {"x": torch.zeros(3, 1, 4, 4)})
+
+
+def test_validation_alphas_are_evaluation_alphas():
+    from riskcvar.alpha import EVAL_ALPHAS, validation_alphas
+
+    assert validation_alphas(EVAL_ALPHAS) == (0.1, 0.5, 0.9)
+    # other evaluation alphas: validation follows them (its risk reference is theirs)
+    assert validation_alphas((0.25, 0.75)) == (0.25, 0.75)
+    assert set(validation_alphas((0.05, 0.45, 0.55, 0.95))) <= {0.05, 0.45, 0.55, 0.95}

@@ -86,3 +86,18 @@ def test_pinball_and_ru_score_hand_values():
     np.testing.assert_allclose(pinball(e, 0.9), [0.45, 0.05, 0.0])
     assert (pinball(np.array([-1.0, 2.0]), 0.3) >= 0).all()  # the paper's sign error fixed
     np.testing.assert_allclose(ru_cvar_score(np.array([1.0, 0.0]), 0.5, 0.9), [5.5, 0.5])
+
+
+def test_handcrafted_var_cvar_is_the_gaussian_pair_projected_onto_the_support():
+    from riskcvar.risk import gaussian_cvar, gaussian_var, handcrafted_var_cvar
+
+    mu, sigma = np.array([0.0, 0.5, 0.98]), np.array([0.1, 0.2, 0.1])
+    var, cvar = handcrafted_var_cvar(mu, sigma, 0.9)
+    np.testing.assert_allclose(var, gaussian_var(mu, sigma, 0.9))
+    np.testing.assert_allclose(cvar, gaussian_cvar(mu, sigma, 0.9))
+    var, cvar = handcrafted_var_cvar(mu, sigma, 0.9, (0.0, 1.0))
+    assert (
+        var.max() <= 1.0 and cvar[2] == 1.0 and cvar[1] == pytest.approx(0.5 + 0.2 * 1.7550, 1e-3)
+    )
+    tv, tc = handcrafted_var_cvar(torch.tensor(mu), torch.tensor(sigma), 0.9, (0.0, 1.0))
+    np.testing.assert_allclose(tv.numpy(), var) and np.testing.assert_allclose(tc.numpy(), cvar)

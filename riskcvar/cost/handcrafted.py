@@ -57,7 +57,7 @@ from riskcvar.cost.scaling import COMBINE, combine, ramp, ramp_moments
 from riskcvar.grid import GridSpec
 from riskcvar.mapping.elevation import ElevationMap
 from riskcvar.mapping.segmentation import ObstaclePoints
-from riskcvar.risk import gaussian_cvar, gaussian_var
+from riskcvar.risk import handcrafted_var_cvar
 
 COMPONENTS = ("slope", "step", "roughness", "negative", "collision")
 
@@ -117,12 +117,12 @@ class CostMap:
     geometry: dict[str, np.ndarray]
 
     def var(self, alpha: float | np.ndarray) -> np.ndarray:
-        """Gaussian VaR_alpha of (mu, sigma): the handcrafted baseline."""
-        return gaussian_var(self.mu, self._sigma(), alpha)
+        """Gaussian VaR_alpha of (mu, sigma): the handcrafted baseline, unclipped."""
+        return handcrafted_var_cvar(self.mu, self._sigma(), alpha)[0]
 
     def cvar(self, alpha: float | np.ndarray) -> np.ndarray:
-        """Gaussian CVaR_alpha of (mu, sigma): the handcrafted baseline."""
-        return gaussian_cvar(self.mu, self._sigma(), alpha)
+        """Gaussian CVaR_alpha of (mu, sigma): the handcrafted baseline, unclipped."""
+        return handcrafted_var_cvar(self.mu, self._sigma(), alpha)[1]
 
     def _sigma(self) -> np.ndarray:
         if self.sigma is None:

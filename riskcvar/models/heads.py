@@ -18,7 +18,7 @@ Heads:
   (``L1Loss``).
 * ``gaussian`` -- the Gaussian NLL baseline: ``mu`` and ``log_var``; VaR and CVaR by the
   Gaussian forms of ``riskcvar.risk`` with ``sigma = exp(log_var / 2)``, ``log_var`` clamped to
-  the loss's range (``GaussianNLLLoss``).
+  ``riskcvar.risk.LOG_VAR_RANGE``, the loss's range too.
 """
 
 from __future__ import annotations
@@ -27,8 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from riskcvar.losses import GaussianNLLLoss
-from riskcvar.risk import gaussian_cvar, gaussian_var
+from riskcvar.risk import LOG_VAR_RANGE, gaussian_cvar, gaussian_var
 
 
 class Head(nn.Module):
@@ -96,8 +95,8 @@ class GaussianHead(Head):
 
     def __init__(
         self,
-        log_var_min: float = GaussianNLLLoss.log_var_min,
-        log_var_max: float = GaussianNLLLoss.log_var_max,
+        log_var_min: float = LOG_VAR_RANGE[0],
+        log_var_max: float = LOG_VAR_RANGE[1],
     ) -> None:
         super().__init__()
         if log_var_min >= log_var_max:

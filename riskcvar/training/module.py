@@ -27,18 +27,23 @@ import torch
 from hydra.utils import instantiate
 from torch import Tensor
 
-from riskcvar.alpha import EVAL_ALPHAS, constant_alpha, radial_alpha, random_alpha
+from riskcvar.alpha import (
+    EVAL_ALPHAS,
+    constant_alpha,
+    radial_alpha,
+    random_alpha,
+    validation_alphas,
+)
 from riskcvar.channels import VoxelSpec
 from riskcvar.config import to_dataclass
 from riskcvar.data.augment import AugmentConfig, random_affine, warp
 from riskcvar.evaluate import RiskReference, sample_metrics, sample_terms
 from riskcvar.metrics import r2_from_terms, safe_ratio
 from riskcvar.models import ModelConfig, build_model
-from riskcvar.risk import gaussian_cvar, gaussian_var
+from riskcvar.risk import handcrafted_var_cvar
 
 #: Maps warped together by the augmentation (those present in the batch).
 SPATIAL_KEYS = ("features", "mask", "labels", "truth", "mu", "sigma", "voxels")
-VAL_ALPHAS = (0.1, 0.5, 0.9)
 
 
 class CostmapModule(L.LightningModule):
@@ -69,6 +74,7 @@ class CostmapModule(L.LightningModule):
         self.augment = to_dataclass(AugmentConfig, augment)
         self.alpha_scale_px = tuple(alpha_scale_px)
         self.eval_alphas = tuple(float(a) for a in eval_alphas)
+        self.val_alphas = validation_alphas(self.eval_alphas)
         self.seed = int(seed)
         if monotonic_every < 1:
             raise ValueError(f"monotonic_every must be >= 1, got {monotonic_every}")
@@ -143,8 +149,10 @@ class CostmapModule(L.LightningModule):
             return
         for i in range(b):
             labels, mask, _ = self._targets(batch, i)
-            var, cvar = self._model_var_cvar(batch, i, VAL_ALPHAS)
-            terms = sample_terms(labels, mask, var, cvar, np.asarray(VAL_ALPHAS), self.reference)
+            var, cvar = self._model_var_cvar(batch, i, self.val_alphas)
+            terms = sample_terms(
+                labels, mask, var, cvar, np.asarray(self.val_alphas), self.reference
+            )
             for key, value in terms.items():
                 self._val_terms[key] = self._val_terms[key] + value
 
@@ -160,7 +168,7 @@ class CostmapModule(L.LightningModule):
         implied = safe_ratio(t["n_below"], t["n_known"])
         var_r2 = r2_from_terms(t["var_r2_num"], t["var_r2_den"])
         cvar_r2 = r2_from_terms(t["cvar_r2_num"], t["cvar_r2_den"])
-        for i, a in enumerate(VAL_ALPHAS):
+        for i, a in enumerate(self.val_alphas):
             self.log(f"val/implied_alpha_{a}", float(implied[i]))
             self.log(f"val/var_r2_{a}", float(var_r2[i]))
             self.log(f"val/cvar_r2_{a}", float(cvar_r2[i]))
@@ -213,10 +221,7 @@ class CostmapModule(L.LightningModule):
         mu = batch["mu"][i, 0].float().cpu().numpy()
         sigma = batch["sigma"][i, 0].float().cpu().numpy()
         a = np.asarray(alphas)[:, None, None]
-        var, cvar = gaussian_var(mu[None], sigma[None], a), gaussian_cvar(mu[None], sigma[None], a)
-        if self.net.support is not None:
-            var, cvar = np.clip(var, *self.net.support), np.clip(cvar, *self.net.support)
-        return var, cvar
+        return handcrafted_var_cvar(mu[None], sigma[None], a, self.net.support)
 
     def _metrics(
         self,

@@ -1,1 +1,0 @@
-# no logger (tests, quick checks)

@@ -1,4 +1,0 @@
-root_dir: .
-data_dir: ${paths.root_dir}/data
-log_dir: ${paths.root_dir}/logs
-output_dir: ${hydra:runtime.output_dir}

@@ -1,1 +1,0 @@
-"""Readers: point cloud files and robot logs (ROS bags), each in its own module."""
