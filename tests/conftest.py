@@ -1,7 +1,9 @@
-"""Session fixtures of the deployment tests (tests/test_deploy_*.py): a simulated robot log
-written as a ROS2 bag, that bag imported as a dataset, and a tiny model trained on it for one
-epoch through ``riskcvar.train.run`` (so its checkpoint records the data's mapping config, as
-every training checkpoint does). Built once per session, lazily: ~10 s."""
+"""The tests' shared configs and datasets, composed in one place: ``tiny_data_config`` and
+``tiny_train_config`` (data=tiny, the tiny U-Net), and session fixtures built lazily once --
+data=tiny generated (``tiny_dataset``), and for the deployment tests (tests/test_deploy_*.py) a
+simulated robot log written as a ROS2 bag, that bag imported as a dataset, and a tiny model
+trained on it for one epoch through ``riskcvar.train.run`` (so its checkpoint records the
+data's mapping config, as every training checkpoint does): ~10 s."""
 
 from __future__ import annotations
 
@@ -18,15 +20,31 @@ from tests.tiny_models import TINY_MODEL
 BAG_DRAWS = 3
 
 
+def tiny_data_config(root: Path, *overrides: str):
+    """The ``data`` node of data=tiny (12 samples, 32 x 32 cells of 0.25 m, K = 4) at ``root``."""
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose("generate", overrides=["data=tiny", f"data.root={root}", *overrides]).data
+
+
 def tiny_train_config(root: Path, out: Path, *overrides: str):
-    """The train config on data=tiny's grid (32 x 32 at 0.25 m) over the dataset at ``root``."""
+    """The train config of the tiny U-Net on data=tiny's grid over the dataset at ``root``,
+    writing to ``out``, no progress bar; ``overrides`` add to (or replace values of) these."""
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         return compose("train", overrides=[
-            "data=tiny", f"data.root={root}", "data.generate_if_missing=false",
-            f"paths.output_dir={out}", "run_name=bag", "trainer.max_epochs=1",
-            "trainer.enable_progress_bar=false", "~callbacks.progress_bar", "logger=none",
-            *TINY_MODEL, *overrides,
+            "data=tiny", f"data.root={root}", f"paths.output_dir={out}",
+            "trainer.enable_progress_bar=false", "~callbacks.progress_bar", *TINY_MODEL,
+            *overrides,
         ])  # fmt: skip
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory) -> Path:
+    """data=tiny generated once per session."""
+    from riskcvar.data.generate import generate
+
+    root = tmp_path_factory.mktemp("data") / "tiny"
+    generate(tiny_data_config(root), progress=False)
+    return root
 
 
 @pytest.fixture(scope="session")
@@ -48,8 +66,7 @@ def sim_bag(sim_log, tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def tiny_mapping():
     """data=tiny's mapping config (32 x 32 cells of 0.25 m)."""
-    cfg = tiny_train_config(Path("unused"), Path("unused"))
-    return data_config(cfg.data).mapping
+    return data_config(tiny_data_config(Path("unused"))).mapping
 
 
 @pytest.fixture(scope="session")
@@ -69,7 +86,8 @@ def bag_run(bag_dataset, tmp_path_factory):
     from riskcvar.train import run
 
     out = tmp_path_factory.mktemp("run")
-    rows = run(tiny_train_config(bag_dataset, out))
+    once = ("data.generate_if_missing=false", "run_name=bag", "trainer.max_epochs=1", "logger=none")
+    rows = run(tiny_train_config(bag_dataset, out, *once))
     return rows, out
 
 

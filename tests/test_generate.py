@@ -14,14 +14,13 @@ from riskcvar.config import CONF_DIR
 from riskcvar.data.generate import data_config, generate, per_environment
 from riskcvar.data.store import JOURNAL, ChecksumError, Dataset, DatasetError, completed
 from riskcvar.data.writer import SAMPLE_ARRAYS
+from tests.conftest import tiny_data_config
 
 CONF = str(CONF_DIR)
 
 
 def tiny(root, **over):
-    with initialize_config_dir(config_dir=CONF, version_base=None):
-        cfg = compose("generate", overrides=["data=tiny", f"data.root={root}"])
-    cfg = data_config(cfg.data)
+    cfg = data_config(tiny_data_config(root))
     for k, v in over.items():
         setattr(cfg, k, v)
     return cfg

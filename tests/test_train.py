@@ -13,36 +13,27 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from riskcvar.data.datamodule import CostmapDataModule, split_rows
 from riskcvar.data.generate import generate
 from riskcvar.evaluate import METRIC_COLUMNS
 from riskcvar.report import main as report_main
-from riskcvar.train import CONF_DIR, run
+from riskcvar.train import run
+from tests.conftest import tiny_data_config, tiny_train_config
 from tests.tiny_models import TINY_MODEL
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def tiny_root(tmp_path_factory) -> Path:
-    """data=tiny generated once for this module (12 samples, 32 x 32)."""
-    root = tmp_path_factory.mktemp("data") / "tiny"
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = compose("generate", overrides=["data=tiny", f"data.root={root}"])
-    generate(cfg.data, progress=False)
-    return root
+def tiny_root(tiny_dataset) -> Path:
+    return tiny_dataset
 
 
 def _cfg(root: Path, out: Path, *overrides: str):
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return compose("train", overrides=[
-            "data=tiny", f"data.root={root}", f"paths.output_dir={out}", "run_name=test",
-            "trainer.max_epochs=2", "trainer.log_every_n_steps=1",
-            "trainer.enable_progress_bar=false", "~callbacks.progress_bar", *TINY_MODEL, *overrides,
-        ])  # fmt: skip
+    return tiny_train_config(root, out, "run_name=test", "trainer.max_epochs=2",
+                             "trainer.log_every_n_steps=1", *overrides)  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -146,13 +137,9 @@ def test_training_maps_as_its_dataset_did(tmp_path):
     0.05: the run trains and records the dataset's mapping (its dataset.yaml), and the checkpoint
     carries it, pose_sigma included."""
     root = tmp_path / "coarse"
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        gen = compose("generate", overrides=[
-            "data=tiny", f"data.root={root}", "data.grid.resolution=0.5",
-            "data.environments={SA: 2, LM: 2}", "data.label_draws=2",
-            "data.mapping.pose_sigma=0.1",
-        ])  # fmt: skip
-    generate(gen.data, progress=False)
+    generate(tiny_data_config(root, "data.grid.resolution=0.5", "data.environments={SA: 2, LM: 2}",
+                              "data.label_draws=2", "data.mapping.pose_sigma=0.1"),
+             progress=False)  # fmt: skip
     cfg = _cfg(root, tmp_path / "run", "data.environments={SA: 2, LM: 2}", "trainer.max_epochs=1",
                "logger=none", "test=false")  # fmt: skip
     assert cfg.data.grid.resolution == 0.25 and cfg.data.mapping.pose_sigma == 0.05
