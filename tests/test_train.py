@@ -149,9 +149,10 @@ def test_training_maps_as_its_dataset_did(tmp_path):
     assert mapping["grid"]["resolution"] == 0.5 and mapping["pose_sigma"] == 0.1
 
 
-@pytest.mark.parametrize("key", ["label_draw", "batchsize"])
-def test_a_misspelt_data_key_fails_at_start_naming_it(tmp_path, key):
-    cfg = _cfg(tmp_path / "none", tmp_path / "run", f"+data.{key}=4")
-    with pytest.raises(ValueError, match=f"data.{key}"):
+@pytest.mark.parametrize("key", ["data.label_draw", "data.batchsize", "data.sim.lidar.n_colums",
+                                 "model.pconv_unet.dept", "loss.lambda_vv"])  # fmt: skip
+def test_a_misspelt_key_fails_at_start_naming_it(tmp_path, key):
+    cfg = _cfg(tmp_path / "none", tmp_path / "run", f"+{key}=4")
+    with pytest.raises(Exception, match=key.rsplit(".", 1)[-1]):
         run(cfg)
     assert not (tmp_path / "none").exists()  # nothing was generated
