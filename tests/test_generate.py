@@ -157,3 +157,14 @@ def test_killed_generator_process_resumes(full, tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     assert "LC" in done.stdout  # the per-environment summary
     _same(Dataset(tmp_path).manifest, manifest)
+
+
+def test_the_loading_keys_are_the_datamodules_arguments():
+    import inspect
+
+    from riskcvar.data.datamodule import CostmapDataModule
+    from riskcvar.data.loading import LOADING_KEYS
+
+    params = inspect.signature(CostmapDataModule.__init__).parameters.values()
+    named = {p.name for p in params if p.kind is p.POSITIONAL_OR_KEYWORD and p.name != "self"}
+    assert set(LOADING_KEYS) == named

@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from riskcvar.config import CONF_DIR, to_dataclass, to_dict
 from riskcvar.cost import CostConfig
+from riskcvar.data.loading import LOADING_KEYS
 from riskcvar.data.sample import LabelConfig, Timer, make_sample
 from riskcvar.data.store import (
     DatasetError,
@@ -89,31 +90,20 @@ class DataConfig:
 RUNTIME_KEYS = ("root", "workers", "overwrite")
 
 
-def loading_keys() -> set[str]:
-    """The keys of a ``data`` config that the training DataModule takes (``batch_size``,
-    ``holdout``, ...): its own arguments, so they are named in one place."""
-    import inspect
-
-    from riskcvar.data.datamodule import CostmapDataModule
-
-    params = inspect.signature(CostmapDataModule.__init__).parameters.values()
-    return {p.name for p in params if p.kind is p.POSITIONAL_OR_KEYWORD and p.name != "self"}
-
-
 def data_config(node: Any) -> DataConfig:
     """A DataConfig from a ``data`` config node. The training DataModule's keys
-    (``loading_keys``) are left out; any other key that is not DataConfig's -- a misspelt
+    (``riskcvar.data.loading.LOADING_KEYS``) are left out; any other key that is not DataConfig's -- a misspelt
     one -- is an error naming it, at start-up (nested keys are checked by ``to_dataclass``)."""
     if isinstance(node, DataConfig):
         return node
     if isinstance(node, DictConfig):
         node = OmegaConf.to_container(node, resolve=True)
     names = {f.name for f in dataclasses.fields(DataConfig)}
-    unknown = sorted(set(node) - names - loading_keys())
+    unknown = sorted(set(node) - names - set(LOADING_KEYS))
     if unknown:
         raise ValueError(
             f"unknown key(s) {', '.join('data.' + k for k in unknown)} in the data config: "
-            f"a dataset takes {sorted(names)}, its loading {sorted(loading_keys())}"
+            f"a dataset takes {sorted(names)}, its loading {sorted(LOADING_KEYS)}"
         )
     return to_dataclass(DataConfig, {k: v for k, v in dict(node).items() if k in names})
 
