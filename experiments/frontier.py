@@ -40,9 +40,9 @@ from riskcvar.deploy.predictor import load_checkpoint
 from riskcvar.deploy.runtime import keep_freed_memory
 from riskcvar.evaluate import pooled
 from riskcvar.grid import GridSpec
+from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, read_points, to_robot_frame
 from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.models.export import export_onnx, onnx_session, run_onnx
-from riskcvar.pointcloud import KITTI_SENSOR_HEIGHT, read_points, to_robot_frame
 
 ROOT = Path(__file__).resolve().parents[1]
 GRID = GridSpec(400, 0.1)

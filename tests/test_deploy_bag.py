@@ -15,23 +15,27 @@ from rosbags.typesys import Stores, get_typestore
 
 from riskcvar.config import to_dataclass
 from riskcvar.cost import CostConfig, costmap
+from riskcvar.data.bag_import import BagImportConfig, import_bag, nominal_interaction
+from riskcvar.data.bag_import import main as import_main
 from riskcvar.data.datamodule import CostmapDataModule
-from riskcvar.data.generate import SAMPLE_ARRAYS, data_config
+from riskcvar.data.generate import data_config
 from riskcvar.data.store import Dataset, DatasetError
+from riskcvar.data.writer import SAMPLE_ARRAYS
 from riskcvar.deploy import costmap as costmap_cmd
-from riskcvar.deploy.bag_import import BagImportConfig, import_bag, nominal_interaction
-from riskcvar.deploy.bag_import import main as import_main
 from riskcvar.deploy.costmap import risk_costmap
 from riskcvar.deploy.predictor import load_predictor
-from riskcvar.deploy.rosbag import BagConfig, BagError, BagLog, Odometry, decode_pointcloud2
+from riskcvar.frames import pose_from_rpy, robot_frame
+from riskcvar.io.odometry import Odometry
+from riskcvar.io.pointcloud import PointCloud, aggregate
+from riskcvar.io.ros_messages import BagError, decode_pointcloud2
+from riskcvar.io.rosbag import BagConfig, BagLog
 from riskcvar.mapping import MappingConfig, build_map
-from riskcvar.pointcloud import PointCloud, aggregate, pose_from_rpy, robot_frame
 from riskcvar.sim.sensors import LidarConfig
 from riskcvar.train import CONF_DIR
 from tests.conftest import BAG_DRAWS
 from tests.sim_bag import T0, empty_bag, write_bag
 
-REPO_CONF = "conf/deploy/import_bag.yaml"
+REPO_CONF = f"{CONF_DIR}/deploy/import_bag.yaml"
 
 
 def direct_window(log, end: float, history: float = 2.0, stride: int = 2) -> PointCloud:
@@ -219,7 +223,7 @@ def test_import_command_and_its_config(sim_bag, tmp_path, capsys):
     assert cfg == BagImportConfig()  # the YAML mirrors the dataclass
     root = tmp_path / "cli"
     import_main([str(sim_bag), str(root), "--config", REPO_CONF, "--mapping",
-                 "conf/mapping/default.yaml", "--period", "1.5", "--environment", "lab",
+                 f"{CONF_DIR}/mapping/default.yaml", "--period", "1.5", "--environment", "lab",
                  "--label-draws", "2", "--stride", "1"])  # fmt: skip
     assert "2 samples in" in capsys.readouterr().out  # windows ending at 2 and 3.5 s
     ds = Dataset(root)

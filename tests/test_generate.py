@@ -10,16 +10,17 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from riskcvar.channels import KNOWN, N_FEATURES
-from riskcvar.data.generate import SAMPLE_ARRAYS, data_config, generate, per_environment
+from riskcvar.config import CONF_DIR
+from riskcvar.data.generate import data_config, generate, per_environment
 from riskcvar.data.store import JOURNAL, ChecksumError, Dataset, DatasetError, completed
+from riskcvar.data.writer import SAMPLE_ARRAYS
+from tests.conftest import tiny_data_config
 
-CONF = str(Path(__file__).resolve().parents[1] / "conf")
+CONF = str(CONF_DIR)
 
 
 def tiny(root, **over):
-    with initialize_config_dir(config_dir=CONF, version_base=None):
-        cfg = compose("generate", overrides=["data=tiny", f"data.root={root}"])
-    cfg = data_config(cfg.data)
+    cfg = data_config(tiny_data_config(root))
     for k, v in over.items():
         setattr(cfg, k, v)
     return cfg
@@ -160,3 +161,14 @@ def test_killed_generator_process_resumes(full, tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     assert "LC" in done.stdout  # the per-environment summary
     _same(Dataset(tmp_path).manifest, manifest)
+
+
+def test_the_loading_keys_are_the_datamodules_arguments():
+    import inspect
+
+    from riskcvar.data.datamodule import CostmapDataModule
+    from riskcvar.data.loading import LOADING_KEYS
+
+    params = inspect.signature(CostmapDataModule.__init__).parameters.values()
+    named = {p.name for p in params if p.kind is p.POSITIONAL_OR_KEYWORD and p.name != "self"}
+    assert set(LOADING_KEYS) == named

@@ -8,8 +8,9 @@ from mapping_scenes import box, cloud, floor, lattice, surface
 from omegaconf import OmegaConf
 
 from riskcvar.channels import FEATURE_CHANNELS, N_FEATURES, VoxelSpec
-from riskcvar.config import to_dataclass, to_dict
+from riskcvar.config import CONF_DIR, to_dataclass, to_dict
 from riskcvar.grid import GridSpec
+from riskcvar.io.pointcloud import PointCloud
 from riskcvar.mapping import (
     CEILING,
     GROUND,
@@ -20,7 +21,6 @@ from riskcvar.mapping import (
     build_map,
 )
 from riskcvar.mapping.elevation import fuse_ground
-from riskcvar.pointcloud import PointCloud
 
 GRID = GridSpec(64, 0.25)
 CFG = MappingConfig(grid=GRID, voxels=VoxelSpec(voxel_size=0.5))
@@ -130,7 +130,7 @@ def test_point_variance_grows_with_range_and_attitude_error():
     r = np.hypot(f[:, 0], f[:, 1])
     maps = build_map(PointCloud(f, ranges=r), CFG)
     e = CFG.elevation
-    expected = e.sensor_sigma**2 + (e.range_sigma * r) ** 2
+    expected = e.sensor_sigma**2 + (e.range_sigma * r) ** 2 + CFG.pose_sigma**2
     expected += (r * math.tan(math.radians(e.attitude_sigma_deg))) ** 2
     row, col, _ = GRID.cell_of(f)
     np.testing.assert_allclose(maps.elevation.var[row, col], expected, rtol=1e-4)
@@ -194,7 +194,7 @@ def test_heightmap_built_directly():
 
 
 def test_yaml_mirrors_the_dataclass_and_builds_it():
-    node = OmegaConf.load("conf/mapping/default.yaml")
+    node = OmegaConf.load(CONF_DIR / "mapping" / "default.yaml")
     assert OmegaConf.to_container(node) == to_dict(MappingConfig())
     cfg = to_dataclass(MappingConfig, {"grid": {"size": 400, "resolution": 0.1}})
     assert cfg.grid == GridSpec(400, 0.1) and cfg.voxels == VoxelSpec()

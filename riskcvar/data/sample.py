@@ -18,12 +18,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from riskcvar.cost import CostConfig, costmap
+from riskcvar.cost import CostConfig, CostMap, costmap
 from riskcvar.mapping import ElevationMap, MappingConfig, build_map
-from riskcvar.pointcloud import PointCloud, aggregate
+from riskcvar.mapping.pipeline import MapProducts
+from riskcvar.io.pointcloud import aggregate
+from riskcvar.io.pointcloud import PointCloud
 from riskcvar.sim.recording import Realisation, Record, SimConfig, realisation, record
 from riskcvar.sim.sensors import RayGroup, Scene
-from riskcvar.sim.trajectory import Trajectory, euler
+from riskcvar.sim.trajectory import Trajectory
 from riskcvar.sim.truth import truth_maps
 from riskcvar.sim.world import World
 
@@ -61,20 +63,19 @@ def interacting(cost: CostConfig, params: dict[str, float]) -> CostConfig:
 
 @dataclass
 class LabelConfig:
-    """How labels are drawn: the robot-interaction ranges, the pose uncertainty the mapping is
-    told (m; its elevation variance carries it), and the truth's sub-samples per cell side."""
+    """How labels are drawn: the robot-interaction ranges and the truth's sub-samples per cell
+    side (the pose uncertainty the mapping is told is ``MappingConfig.pose_sigma``)."""
 
     interaction: InteractionConfig = field(default_factory=InteractionConfig)
-    pose_sigma: float = 0.05
     truth_subsamples: int = 3
 
     def __post_init__(self) -> None:
-        if self.truth_subsamples < 1 or self.pose_sigma < 0:
-            raise ValueError(f"need truth_subsamples >= 1 and pose_sigma >= 0: {self}")
+        if self.truth_subsamples < 1:
+            raise ValueError(f"need truth_subsamples >= 1: {self}")
 
 
 def cloud_of(real: Realisation) -> PointCloud:
-    """A realisation's scans aggregated in its believed robot frame (``riskcvar.pointcloud``)."""
+    """A realisation's scans aggregated in its believed robot frame (``riskcvar.io.pointcloud``)."""
     scans = [PointCloud(s.xyz, s.intensity, None, s.ranges) for s in real.scans]
     return aggregate(
         scans, [s.pose for s in real.scans], real.body_pose, [s.time for s in real.scans],
@@ -110,11 +111,42 @@ def label_draw(
     t = time.perf_counter()
     p = cfg.interaction.draw(rng)
     t = timer.add("realisations", t)
-    prod = build_map(cloud, mapping, cfg.pose_sigma, features=False, voxels=False)
+    prod = build_map(cloud, mapping, features=False, voxels=False)
     t = timer.add("mapping", t)
     mu = costmap(prod.elevation, prod.obstacles, interacting(cost, p), with_sigma=False).mu
     timer.add("cost", t)
     return mu, [p[n] for n in ROBOT_PARAMETERS + COST_PARAMETERS]
+
+
+def sample_arrays(
+    products: MapProducts,
+    base: CostMap,
+    labels: np.ndarray,
+    interaction: np.ndarray,
+    *,
+    truth: np.ndarray,
+    truth_elevation: np.ndarray,
+    pose: np.ndarray,
+    believed_pose: np.ndarray,
+    map_frame: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """The arrays of one sample (``riskcvar.data.writer.SAMPLE_ARRAYS``) from the input
+    realisation's map products and handcrafted cost, the K label draws and their interaction
+    parameters, the truth and the poses: simulated samples and imported bags share it."""
+    return {
+        "features": products.features,
+        "voxels": products.voxels,
+        "known": products.elevation.known,
+        "labels": labels,
+        "truth": truth,
+        "truth_elevation": truth_elevation,
+        "mu": base.mu,
+        "sigma": base.sigma,
+        "interaction": interaction,
+        "pose": pose,
+        "believed_pose": believed_pose,
+        "map_frame": map_frame,
+    }
 
 
 def make_sample(
@@ -133,7 +165,7 @@ def make_sample(
     keep_cloud: bool = False,
 ) -> dict[str, np.ndarray]:
     """The arrays of the sample at time ``now`` of a traverse (float32/float64; the store
-    decides what goes to disk as float16). See ``riskcvar.data.generate.SAMPLE_ARRAYS``."""
+    decides what goes to disk as float16). See ``riskcvar.data.writer.SAMPLE_ARRAYS``."""
     timer = timer or Timer()
     t = time.perf_counter()
     rec: Record = record(scene, trajectory, now, sim, groups)
@@ -142,7 +174,7 @@ def make_sample(
     real = realisation(rec, trajectory, sim, streams[0])
     cloud = cloud_of(real)
     t = timer.add("realisations", t)
-    products = build_map(cloud, mapping, cfg.pose_sigma)
+    products = build_map(cloud, mapping)
     t = timer.add("mapping", t)
     base = costmap(products.elevation, products.obstacles, cost)
     t = timer.add("cost", t)
@@ -161,26 +193,11 @@ def make_sample(
     truth = costmap(ElevationMap.from_heightmap(mapping.grid, elevation), blocked, cost,
                     with_sigma=False)  # fmt: skip
     timer.add("cost", t)
-    out = {
-        "features": products.features,
-        "voxels": products.voxels,
-        "known": products.elevation.known,
-        "labels": labels,
-        "truth": truth.mu,
-        "truth_elevation": elevation,
-        "mu": base.mu,
-        "sigma": base.sigma,
-        "interaction": params,
-        "pose": rec.body_pose,
-        "believed_pose": real.body_pose,
-        "map_frame": rec.map_frame,
-    }
+    out = sample_arrays(
+        products, base, labels, params, truth=truth.mu, truth_elevation=elevation,
+        pose=rec.body_pose, believed_pose=real.body_pose, map_frame=rec.map_frame,
+    )  # fmt: skip
     if keep_cloud:
         out["cloud"] = products.cloud.xyz
         out["cloud_labels"] = products.labels
     return out
-
-
-def pose_columns(pose: np.ndarray) -> dict[str, float]:
-    """Manifest columns x, y, z, roll, pitch, yaw of a 4 x 4 pose."""
-    return dict(zip(("x", "y", "z", "roll", "pitch", "yaw"), map(float, euler(pose)), strict=True))

@@ -2,7 +2,7 @@
 # (40 m, the paper's extent), K = 8 label draws; plus two held-out worlds of every family (the
 # honest ID test) with K = 32 draws, so that the per-cell oracle there is sharp. Mirrors riskcvar.data.generate.DataConfig;
 # paper.yaml and tiny.yaml start from this file. The mapping and the nominal robot's cost come
-# from conf/mapping/default.yaml and conf/cost/spot.yaml (one grid: mapping.grid is `grid`).
+# from riskcvar/conf/mapping/default.yaml and riskcvar/conf/cost/spot.yaml (one grid: mapping.grid is `grid`).
 defaults:
   - /mapping@mapping: default
   - /cost@cost: spot
@@ -89,10 +89,10 @@ sim:  # riskcvar.sim.recording.SimConfig
     bob: 0.01
     step: 0.05
 
-mapping:  # riskcvar.mapping.MappingConfig, from conf/mapping/default.yaml
+mapping:  # riskcvar.mapping.MappingConfig, from riskcvar/conf/mapping/default.yaml
   grid: ${..grid}
 
-# cost: riskcvar.cost.CostConfig, from conf/cost/spot.yaml: the nominal robot (input, truth)
+# cost: riskcvar.cost.CostConfig, from riskcvar/conf/cost/spot.yaml: the nominal robot (input, truth)
 
 heldout_worlds:  # riskcvar.data.generate.HeldoutWorlds: new world seeds, test only
   worlds: 2
@@ -105,7 +105,6 @@ labels:  # riskcvar.data.sample.LabelConfig
     max_drop: [0.2, 0.4]
     max_slope_deg: [24.0, 36.0]
     roughness_lethal: [0.07, 0.14]
-  pose_sigma: 0.05
   truth_subsamples: 3
 
 # --- loading (riskcvar.data.datamodule.CostmapDataModule); generation ignores these keys ---

@@ -1,7 +1,7 @@
-# riskcvar.deploy.bag_import.BagImportConfig, field by field: how riskcvar-import-bag turns a
+# riskcvar.data.bag_import.BagImportConfig, field by field: how riskcvar-import-bag turns a
 # ROS bag into dataset samples (build: riskcvar.config.to_dataclass(BagImportConfig, node);
 # riskcvar-import-bag --config this.yaml, its options override). Units: m, s, rad, degrees.
-bag:                    # riskcvar.deploy.rosbag.BagConfig
+bag:                    # riskcvar.io.rosbag.BagConfig
   cloud_topic: null     # PointCloud2 topic; null: the bag's only one
   odom_topic: null      # Odometry / PoseStamped / PoseWithCovarianceStamped; null: the only one
   history_s: 2.0        # seconds of scans aggregated per sample (the simulator's)
@@ -36,5 +36,4 @@ labels:                 # riskcvar.data.sample.LabelConfig
     max_drop: [0.2, 0.4]
     max_slope_deg: [24.0, 36.0]
     roughness_lethal: [0.07, 0.14]
-  pose_sigma: 0.05      # the position uncertainty the elevation map carries (m)
   truth_subsamples: 3   # unused for bags (no truth)

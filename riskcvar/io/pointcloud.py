@@ -1,13 +1,8 @@
-"""Point clouds in, robot frame out: file readers, sanitising, SE(3) poses and scan aggregation.
+"""Point clouds: the ``PointCloud`` type, file readers, sanitising, scan aggregation.
 
-Everything downstream (``riskcvar.mapping``, ``riskcvar.cost``) works in the robot-centred,
-gravity-aligned frame of ``riskcvar.grid`` (x along the robot's heading, z up, z = 0 at the
-ground under the robot). ``aggregate`` brings scans there: each scan in its sensor frame, its
-sensor pose in a gravity-aligned world frame (odometry), and the robot's current pose.
-
-Poses are 4 x 4 homogeneous matrices ``world_T_frame`` (they map frame coordinates to world
-coordinates), float64. Angles are radians; roll-pitch-yaw is the ROS convention
-``R = Rz(yaw) Ry(pitch) Rx(roll)``; quaternions are ``(x, y, z, w)`` (ROS, scipy).
+A file is read in its own (sensor) frame; ``aggregate`` brings scans, with their poses
+(``riskcvar.frames``), into the robot frame that everything downstream (``riskcvar.mapping``,
+``riskcvar.cost``) works in.
 """
 
 from __future__ import annotations
@@ -19,7 +14,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+from riskcvar.frames import check_pose, invert, robot_frame
 
 #: Where a point array lies inside a ``.npz`` file: (N, 3) xyz or (N, 4) xyz + intensity.
 NPZ_KEY = "points"
@@ -333,56 +329,12 @@ def sanitize(cloud: PointCloud, *, source: str = "point cloud") -> PointCloud:
 
 
 # ---------------------------------------------------------------------------------------------
-# poses
-
-
-def pose_from_rpy(xyz: Sequence[float], rpy: Sequence[float]) -> np.ndarray:
-    """4 x 4 pose from a translation and roll, pitch, yaw (radians, R = Rz Ry Rx)."""
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_euler("xyz", np.asarray(rpy, dtype=np.float64)).as_matrix()
-    T[:3, 3] = np.asarray(xyz, dtype=np.float64)
-    return T
-
-
-def pose_from_quaternion(xyz: Sequence[float], quat_xyzw: Sequence[float]) -> np.ndarray:
-    """4 x 4 pose from a translation and a unit quaternion (x, y, z, w); it is normalised."""
-    q = np.asarray(quat_xyzw, dtype=np.float64)
-    if q.shape != (4,) or not np.isfinite(q).all() or np.linalg.norm(q) < 1e-9:
-        raise ValueError(f"quaternion must be 4 finite numbers (x, y, z, w), not all 0: {q}")
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat(q).as_matrix()
-    T[:3, 3] = np.asarray(xyz, dtype=np.float64)
-    return T
-
-
-def rpy_of(T: np.ndarray) -> np.ndarray:
-    """(roll, pitch, yaw) of a pose, radians."""
-    return Rotation.from_matrix(np.asarray(T, dtype=np.float64)[:3, :3]).as_euler("xyz")
-
-
-def invert(T: np.ndarray) -> np.ndarray:
-    """Inverse of a rigid 4 x 4 pose (R^T, -R^T t)."""
-    T = np.asarray(T, dtype=np.float64)
-    out = np.eye(4)
-    out[:3, :3] = T[:3, :3].T
-    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return out
-
-
-def robot_frame(robot_pose: np.ndarray, base_height: float = 0.0) -> np.ndarray:
-    """``world_T_robot`` of the robot-centred gravity-aligned frame: the robot's heading (the
-    yaw of its x axis projected on the horizontal) with roll and pitch removed, its origin
-    ``base_height`` below the pose's origin (z = 0 at the ground under the robot)."""
-    P = _check_pose(robot_pose, "robot_pose")
-    yaw = np.arctan2(P[1, 0], P[0, 0])
-    out = pose_from_rpy(P[:3, 3], (0.0, 0.0, yaw))
-    out[2, 3] -= base_height
-    return out
+# scans in the robot frame
 
 
 def transform(cloud: PointCloud, T: np.ndarray) -> PointCloud:
     """The cloud with its points mapped by pose ``T`` (``x' = R x + t``), attributes kept."""
-    T = _check_pose(T, "T")
+    T = check_pose(T, "T")
     xyz = cloud.xyz.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
     return replace(cloud, xyz=xyz.astype(np.float32))
 
@@ -418,7 +370,7 @@ def aggregate(
             raise ValueError(f"aggregate: scan times after now={now}: {t[ages < 0]}")
     out = []
     for i, (scan, pose) in enumerate(zip(scans, poses, strict=True)):
-        moved = transform(scan, to_robot @ _check_pose(pose, f"poses[{i}]"))
+        moved = transform(scan, to_robot @ check_pose(pose, f"poses[{i}]"))
         ranges = scan.ranges if scan.ranges is not None else np.linalg.norm(scan.xyz, axis=1)
         age = None
         if times is not None:
@@ -440,13 +392,3 @@ def to_robot_frame(
     base_height=KITTI_SENSOR_HEIGHT)``."""
     pose = np.eye(4) if sensor_pose is None else sensor_pose
     return aggregate([cloud], [pose], pose, base_height=base_height)
-
-
-def _check_pose(T: np.ndarray, name: str) -> np.ndarray:
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4) or not np.isfinite(T).all():
-        raise ValueError(f"{name} must be a finite 4 x 4 pose matrix, got shape {T.shape}")
-    R = T[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or not np.allclose(T[3], (0, 0, 0, 1)):
-        raise ValueError(f"{name} is not a rigid transform (rotation not orthonormal)")
-    return T
