@@ -8,7 +8,9 @@
 * ``ood_<ENV>.png``: for each held-out environment, its OOD metrics against ID (the held-out
   environment's samples seen by a model trained on all, when such a run is present; else
   the holdout run's own ID split);
-* ``baselines.png``: pooled metrics per method -- CVaR model(s), handcrafted, L1, NLL;
+* ``worlds_per_env.png``: the per-sample metrics on the held-out worlds, per environment;
+* ``baselines.png`` / ``baselines_worlds.png``: pooled metrics per method -- CVaR model(s),
+  handcrafted, L1, NLL -- on the ID test and on the held-out worlds;
 * ``network_outputs.png``: the network-output figure of the first run that has one;
 * ``summary.md`` and ``metrics.parquet``: the runs, their times and pooled tables.
 """
@@ -65,9 +67,9 @@ def one_handcrafted(rows: pd.DataFrame) -> pd.DataFrame:
                      ignore_index=True)  # fmt: skip
 
 
-def _baselines(rows: pd.DataFrame) -> pd.DataFrame:
-    """ID rows of every model plus one copy of the handcrafted baseline."""
-    return one_handcrafted(rows[rows["split"] == "id"])
+def _baselines(rows: pd.DataFrame, split: str = "id") -> pd.DataFrame:
+    """A split's rows of every model plus one copy of the handcrafted baseline."""
+    return one_handcrafted(rows[rows["split"] == split])
 
 
 def render(rows: pd.DataFrame, out: Path) -> list[Path]:
@@ -93,10 +95,18 @@ def render(rows: pd.DataFrame, out: Path) -> list[Path]:
         name = "ID (trained on all)" if len(trained_on_all) else "ID (other environments)"
         both = pd.concat([ood.assign(test=f"OOD {env}"), ref.assign(test=name)])
         save(plots.metric_boxplots(both, hue="test", title=f"held out: {env}"), f"ood_{env}.png")
-    base = _baselines(rows)
-    if base["label"].nunique() > 1:
-        table = pooled(base, ["label", "alpha"])
-        save(plots.method_comparison(table, title="ID test, pooled"), "baselines.png")
+    worlds = cvar_models[cvar_models["split"] == "worlds"]
+    if len(worlds):
+        save(plots.metric_boxplots(worlds, hue="env", title="held-out worlds per environment"),
+             "worlds_per_env.png")  # fmt: skip
+    for split, name, title in (
+        ("id", "baselines.png", "ID test, pooled"),
+        ("worlds", "baselines_worlds.png", "held-out worlds, pooled"),
+    ):
+        base = _baselines(rows, split)
+        if base["label"].nunique() > 1:
+            table = pooled(base, ["label", "alpha"])
+            save(plots.method_comparison(table, title=title), name)
     for run_dir in rows["run_dir"].unique():
         src = Path(run_dir) / "network_outputs_id.png"
         if src.exists():

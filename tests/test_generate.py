@@ -36,8 +36,9 @@ def full(tmp_path_factory):
 
 def test_tiny_generates_in_seconds(full):
     root, manifest, seconds = full
-    assert seconds < 30  # a dozen samples; ~5 s on two cores
-    assert len(manifest) == 12 and set(manifest.environment) == {"SA", "SO", "LM", "LC", "TA", "TB"}
+    assert seconds < 45  # 18 samples; ~8 s on two quiet cores
+    assert len(manifest) == 12 + 6  # and one sample of a held-out world per environment
+    assert set(manifest.environment) == {"SA", "SO", "LM", "LC", "TA", "TB"}
     ds = Dataset(root)
     assert ds.check() == [] and ds.config["grid"] == {"size": 32, "resolution": 0.25}
     s = ds[0]
@@ -91,7 +92,7 @@ def test_interrupted_run_resumes_to_the_same_dataset(full, tmp_path):
     (tmp_path / "samples" / "TB" / ".TB_w000_00000.npz.123.tmp").write_bytes(b"partial")
     assert len(completed(tmp_path)) == 1
     resumed = generate(cfg, progress=False)
-    assert len(resumed) == 3
+    assert len(resumed) == 3 + 2  # and each environment's held-out-world sample
     _same(resumed, manifest)
 
 
@@ -118,7 +119,7 @@ def test_resume_refuses_other_settings(tmp_path):
     with pytest.raises(DatasetError, match="label_draws"):
         generate(other, progress=False)
     other.overwrite = True
-    assert len(generate(other, progress=False)) == 1
+    assert len(generate(other, progress=False)) == 1 + 1  # and its held-out-world sample
     assert json.loads((tmp_path / JOURNAL).read_text().splitlines()[0])["environment"] == "SA"
 
 

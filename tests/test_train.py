@@ -141,7 +141,8 @@ def test_report_collects_runs_and_renders_the_figures(tiny_run, tmp_path):
     run_dir, _ = tiny_run
     out = report_main([str(run_dir), "--out", str(tmp_path)])
     for name in ("id_boxplots.png", "id_per_env.png", "ood_LC.png", "baselines.png",
-                 "network_outputs.png", "summary.md", "metrics.parquet"):  # fmt: skip
+                 "network_outputs.png", "summary.md", "metrics.parquet", "worlds_per_env.png",
+                 "baselines_worlds.png"):  # fmt: skip
         assert (out / name).stat().st_size > 500, name
     summary = (out / "summary.md").read_text()
     assert "CVaR model (l1 fit), ood test" in summary and "handcrafted, id test" in summary
