@@ -102,9 +102,9 @@ def read_points(path: str | Path, *, key: str = NPZ_KEY) -> PointCloud:
     """Read a point cloud file, in its own (sensor) frame.
 
     * ``.bin``: KITTI Velodyne, N x 4 little-endian float32 (x, y, z, reflectance).
-    * ``.pcd`` / ``.ply``: through open3d's tensor API, so an ``intensity`` field survives
-      (also read under the names in ``INTENSITY_NAMES``). The header's point count is checked
-      against the data first: open3d fills truncated ASCII files with garbage silently.
+    * ``.pcd`` / ``.ply``: ``riskcvar.io.pcd`` / ``riskcvar.io.ply``, which check the header
+      against the data before numpy parses it; an ``intensity`` field survives (also read
+      under the names in ``INTENSITY_NAMES``).
     * ``.npz``: array ``key`` (default ``points``) of shape (N, 3) or (N, 4) (4th column:
       intensity), optionally ``intensity``, ``age`` and ``ranges`` arrays of N values.
     * ``.npy``: one (N, 3) or (N, 4) array.
@@ -119,7 +119,7 @@ def read_points(path: str | Path, *, key: str = NPZ_KEY) -> PointCloud:
     if suffix == ".bin":
         return _read_kitti(path)
     if suffix in (".pcd", ".ply"):
-        return _read_open3d(path)
+        return _read_columns(path)
     if suffix in (".npz", ".npy"):
         return _read_numpy(path, key)
     raise ValueError(f"{path}: unsupported point cloud format '{suffix}' (use one of {SUFFIXES})")
@@ -191,123 +191,15 @@ def _read_numpy(path: Path, key: str) -> PointCloud:
         raise ValueError(f"{path}: {err}") from err
 
 
-_PLY_SIZES = {
-    **dict.fromkeys(("char", "uchar", "int8", "uint8"), 1),
-    **dict.fromkeys(("short", "ushort", "int16", "uint16"), 2),
-    **dict.fromkeys(("int", "uint", "float", "int32", "uint32", "float32"), 4),
-    **dict.fromkeys(("double", "float64"), 8),
-}
+def _read_columns(path: Path) -> PointCloud:
+    """A PCD or PLY file through the validating readers of ``riskcvar.io`` (never open3d,
+    whose readers trust the header: a bad COUNT can crash the process)."""
+    from riskcvar.io.pcd import read_pcd
+    from riskcvar.io.ply import read_ply
 
-
-def _header(path: Path, end: bytes, limit: int = 1 << 16) -> tuple[list[str], int]:
-    """The header lines up to (including) the one starting with ``end``, and its byte length."""
-    with path.open("rb") as f:
-        head = f.read(limit)
-    lines, offset = [], 0
-    for raw in head.split(b"\n"):
-        offset += len(raw) + 1
-        lines.append(raw.decode("ascii", errors="replace").strip())
-        if raw.strip().startswith(end):
-            return lines, offset
-    raise ValueError(f"{path}: malformed header (no '{end.decode()}' line)")
-
-
-def _payload_lines(path: Path, offset: int) -> int:
-    with path.open("rb") as f:
-        f.seek(offset)
-        return sum(1 for line in f if line.strip())
-
-
-def _check_pcd(path: Path) -> int:
-    """Point count a PCD header promises, after checking the data holds that many."""
-    lines, offset = _header(path, b"DATA")
-    fields = {ln.split()[0].upper(): ln.split()[1:] for ln in lines if ln and ln[0] != "#"}
-    try:
-        n = (
-            int(fields["POINTS"][0])
-            if "POINTS" in fields
-            else (int(fields["WIDTH"][0]) * int(fields["HEIGHT"][0]))
-        )
-        sizes = [int(s) for s in fields["SIZE"]]
-        counts = [int(c) for c in fields.get("COUNT", ["1"] * len(sizes))]
-        kind = fields["DATA"][0].lower()
-    except (KeyError, IndexError, ValueError) as err:
-        raise ValueError(f"{path}: malformed PCD header ({err!r})") from err
-    payload = path.stat().st_size - offset
-    if kind == "ascii":
-        have = _payload_lines(path, offset)
-        if have < n:
-            raise ValueError(f"{path}: truncated PCD: header says {n} points, data has {have}")
-    elif kind == "binary":
-        need = n * sum(s * c for s, c in zip(sizes, counts, strict=False))
-        if payload < need:
-            raise ValueError(f"{path}: truncated PCD: {payload} data bytes, {need} needed")
-    elif kind == "binary_compressed":
-        with path.open("rb") as f:
-            f.seek(offset)
-            sizes_hdr = np.frombuffer(f.read(8), dtype="<u4")
-        if len(sizes_hdr) < 2 or payload < 8 + int(sizes_hdr[0]):
-            raise ValueError(f"{path}: truncated PCD (binary_compressed data cut short)")
-    else:
-        raise ValueError(f"{path}: unknown PCD DATA type '{kind}'")
-    return n
-
-
-def _check_ply(path: Path) -> int:
-    """Vertex count a PLY header promises, after checking the data holds that many."""
-    lines, offset = _header(path, b"end_header")
-    if not lines or lines[0] != "ply":
-        raise ValueError(f"{path}: not a PLY file (first line {lines[0]!r})")
-    fmt, n, vertex_size, elements, current = None, None, 0, [], None
-    for ln in lines:
-        parts = ln.split()
-        if not parts:
-            continue
-        if parts[0] == "format":
-            fmt = parts[1] if len(parts) > 1 else None
-        elif parts[0] == "element" and len(parts) == 3:
-            current = parts[1]
-            elements.append(current)
-            if current == "vertex":
-                n = int(parts[2])
-        elif parts[0] == "property" and current == "vertex":
-            vertex_size = (
-                -1
-                if parts[1] == "list" or vertex_size < 0
-                else (vertex_size + _PLY_SIZES.get(parts[1], 0))
-            )
-    if n is None or fmt is None:
-        raise ValueError(f"{path}: malformed PLY header (no format or no vertex element)")
-    if fmt == "ascii":
-        have = _payload_lines(path, offset)
-        if have < n:
-            raise ValueError(f"{path}: truncated PLY: header says {n} vertices, data has {have}")
-    elif elements and elements[0] == "vertex" and vertex_size > 0:
-        payload = path.stat().st_size - offset
-        if payload < n * vertex_size:
-            raise ValueError(
-                f"{path}: truncated PLY: {payload} data bytes, {n * vertex_size} needed"
-            )
-    return n
-
-
-def _read_open3d(path: Path) -> PointCloud:
-    import open3d as o3d
-
-    n = _check_pcd(path) if path.suffix.lower() == ".pcd" else _check_ply(path)
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        pcd = o3d.t.io.read_point_cloud(str(path))
-    attrs = {name.lower(): name for name in pcd.point}
-    if "positions" not in attrs:
-        if n == 0:
-            return PointCloud(np.zeros((0, 3), np.float32))
-        raise ValueError(f"{path}: open3d read no points (header says {n}): malformed file")
-    xyz = pcd.point["positions"].numpy()
-    if len(xyz) != n:
-        raise ValueError(f"{path}: read {len(xyz)} points, header says {n}: malformed file")
-    intensity = next(
-        (pcd.point[attrs[a]].numpy().reshape(-1) for a in INTENSITY_NAMES if a in attrs), None
-    )
+    columns = read_pcd(path) if path.suffix.lower() == ".pcd" else read_ply(path)
+    xyz = np.column_stack([columns["x"], columns["y"], columns["z"]])
+    intensity = next((columns[a] for a in INTENSITY_NAMES if a in columns), None)
     return PointCloud(xyz, intensity)
 
 

@@ -1,0 +1,9 @@
+"""Readers of point cloud files that validate before they parse.
+
+``pcd`` and ``ply`` check a header completely (fields present once, sizes, types and counts
+consistent, element counts against the payload's size) before numpy reads the payload, so no
+parser reads past its buffer and a file that disagrees with its header is refused, never
+reinterpreted; ``numpy_files`` checks ``.npy`` / ``.npz`` headers against their sizes the
+same way. Every error is a ``ValueError`` that names the file. ``riskcvar.pointcloud`` turns
+what they read into a ``PointCloud``.
+"""

@@ -1,0 +1,108 @@
+"""What the PCD and PLY readers share: the header, its numbers, and the columns they return.
+
+A reader returns ``Columns``: one 1-D float64 array per scalar field, keyed by the field's
+name in lower case (``x``, ``y``, ``z``, ``intensity``, ...), all of the same length.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+Columns = dict[str, np.ndarray]
+#: A header longer than this is not a point cloud header (both formats' are a few hundred bytes).
+HEADER_LIMIT = 1 << 16
+#: Coordinates every reader needs, each exactly once.
+XYZ = ("x", "y", "z")
+
+
+class PointFileError(ValueError):
+    """A point cloud file that cannot be read as it claims to be; the message names it."""
+
+    def __init__(self, path: Path, message: str) -> None:
+        super().__init__(f"{path}: {message}")
+
+
+def read_header(path: Path, end: bytes) -> tuple[list[str], int]:
+    """The header's lines (decoded, stripped) up to and including the first that starts with
+    ``end``, and the header's length in bytes (where the payload starts)."""
+    with path.open("rb") as f:
+        head = f.read(HEADER_LIMIT)
+    pieces = head.split(b"\n")
+    if len(head) == HEADER_LIMIT:  # the last piece may be cut: not a complete line
+        pieces = pieces[:-1]
+    lines, offset = [], 0
+    for raw in pieces:
+        offset = min(offset + len(raw) + 1, len(head))
+        line = raw.decode("ascii", errors="replace").strip()  # comments may hold UTF-8
+        lines.append(line)
+        if line.split()[:1] == [end.decode()]:
+            return lines, offset
+    raise PointFileError(
+        path, f"malformed header (no '{end.decode()}' line in the first {len(head)} bytes)"
+    )
+
+
+def count(path: Path, text: str, what: str) -> int:
+    """A non-negative integer of the header (a point or element count)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise PointFileError(path, f"{what} must be a whole number, got {text!r}") from None
+    if value < 0:
+        raise PointFileError(path, f"{what} must not be negative, got {value}")
+    return value
+
+
+def check_names(path: Path, names: list[str]) -> None:
+    """x, y and z present, and no field named twice (case-insensitive; PCD's padding ``_``
+    may repeat)."""
+    lower = [n.lower() for n in names if n != "_"]
+    twice = sorted({n for n in lower if lower.count(n) > 1})
+    if twice:
+        raise PointFileError(path, f"field(s) {twice} appear more than once")
+    missing = [c for c in XYZ if c not in lower]
+    if missing:
+        raise PointFileError(path, f"no {'/'.join(missing)} field (fields: {names})")
+
+
+def data_lines(payload: bytes) -> list[bytes]:
+    """The non-blank lines of an ASCII payload."""
+    return [ln for ln in payload.split(b"\n") if ln.strip()]
+
+
+def ascii_table(path: Path, lines: list[bytes], rows: int, cols: int, what: str) -> np.ndarray:
+    """The first ``rows`` of ``lines``, exactly ``cols`` numbers each, as a (rows, cols)
+    float64 array; too few lines, or a line of another width, is an error."""
+    if len(lines) < rows:
+        raise PointFileError(
+            path, f"the header says {rows} {what}, the data has {len(lines)} lines"
+        )
+    table = lines[:rows]
+    widths = np.fromiter((len(ln.split()) for ln in table), dtype=np.int64, count=rows)
+    bad = np.flatnonzero(widths != cols)
+    if len(bad):
+        i = int(bad[0])
+        raise PointFileError(
+            path,
+            f"data line {i + 1} has {widths[i]} values, the header's fields need {cols} "
+            f"({table[i][:60].decode('ascii', 'replace')!r})",
+        )
+    try:
+        values = np.array(b" ".join(table).split(), dtype="S").astype(np.float64)
+    except ValueError as err:
+        raise PointFileError(path, f"the data holds a value that is not a number ({err})") from None
+    return values.reshape(rows, cols)
+
+
+def integral(path: Path, values: np.ndarray, dtype: np.dtype, name: str) -> np.ndarray:
+    """ASCII values of an integer field, refused when they are not whole numbers of its type
+    (a float written under an integer type, or out of the type's range)."""
+    info = np.iinfo(dtype)
+    finite = np.isfinite(values)
+    if not finite.all() or (values != np.round(values)).any():
+        raise PointFileError(path, f"field {name!r} is declared {dtype} but holds non-integers")
+    if (values < info.min).any() or (values > info.max).any():
+        raise PointFileError(path, f"field {name!r} holds values outside {dtype}'s range")
+    return values
