@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 import torch
 from torch import Tensor
@@ -184,6 +184,14 @@ class CVaRLoss:
     delta: float = 0.05
 
     needs_shift = True
+
+    def __post_init__(self) -> None:  # a bad option fails at construction, not at step one
+        if self.fit not in get_args(CVaRFit):
+            raise ValueError(f"unknown CVaR fit {self.fit!r}; expected one of {get_args(CVaRFit)}")
+        if not self.h > 0 or not self.delta > 0:
+            raise ValueError(f"loss h and delta must be > 0, got h={self.h}, delta={self.delta}")
+        if min(self.lambda_v, self.lambda_c, self.lambda_m) < 0:
+            raise ValueError("loss weights lambda_v, lambda_c, lambda_m must be >= 0")
 
     def __call__(
         self,

@@ -18,12 +18,14 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import sys
 from pathlib import Path
 
 import matplotlib.pyplot as plt
 import pandas as pd
 
 from riskcvar import plots
+from riskcvar.cli import check_output_dir, run_command
 from riskcvar.evaluate import pooled
 
 LOSS_LABELS = {"cvar": "CVaR model (l1 fit)", "cvar_mean": "CVaR model (mean fit)",
@@ -125,15 +127,22 @@ def summary_markdown(rows: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> Path:
+def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="python -m riskcvar.report",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("dir", type=Path, help="a run or sweep directory (searched recursively)")
     p.add_argument("--out", type=Path, default=None, help="default: DIR/report")
     args = p.parse_args(argv)
-    out = args.out or args.dir / "report"
-    rows = collect(args.dir)
+    return run_command(p.prog, lambda: report(args.dir, args.out), [args.dir])
+
+
+def report(runs: Path, out: Path | None = None) -> Path:
+    """Collect every run under ``runs`` into ``out`` (default ``runs/report``)."""
+    out = check_output_dir(out or runs / "report", what="report")
+    rows = collect(runs)
     written = render(rows, out)
     rows.to_parquet(out / "metrics.parquet", index=False)
     (out / "summary.md").write_text(summary_markdown(rows))
@@ -144,4 +153,4 @@ def main(argv: list[str] | None = None) -> Path:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -24,6 +24,7 @@ from hydra.utils import instantiate
 from lightning.pytorch.callbacks import LearningRateMonitor
 from omegaconf import DictConfig, OmegaConf
 
+from riskcvar.cli import run_command
 from riskcvar.config import CONF_DIR as CONF_PATH
 from riskcvar.config import to_dict
 from riskcvar.data.datamodule import CostmapDataModule, holdout_env
@@ -145,7 +146,7 @@ def print_summary(table: pd.DataFrame, out_dir: Path) -> None:
 
 @hydra.main(config_path=CONF_DIR, config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    run(cfg)
+    run_command("python -m riskcvar.train", lambda: run(cfg))
 
 
 if __name__ == "__main__":

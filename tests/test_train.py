@@ -20,6 +20,7 @@ from riskcvar.data.datamodule import CostmapDataModule, split_rows
 from riskcvar.data.generate import generate
 from riskcvar.evaluate import METRIC_COLUMNS
 from riskcvar.report import main as report_main
+from riskcvar.report import report
 from riskcvar.train import CONF_DIR, run
 from tests.tiny_models import TINY_MODEL
 
@@ -129,13 +130,19 @@ def test_two_job_multirun_through_a_subprocess(tiny_root, tmp_path):
     assert {p.parent.name.split("_")[0] for p in runs} == {"0", "1"}
 
 
-def test_report_collects_runs_and_renders_the_figures(tiny_run, tmp_path):
+def test_report_collects_runs_and_renders_the_figures(tiny_run, tmp_path, capsys):
     run_dir, _ = tiny_run
-    out = report_main([str(run_dir), "--out", str(tmp_path)])
+    assert report_main([str(run_dir), "--out", str(tmp_path)]) == 0
+    out = tmp_path
     for name in ("id_boxplots.png", "id_per_env.png", "ood_LC.png", "baselines.png",
                  "network_outputs.png", "summary.md", "metrics.parquet"):  # fmt: skip
         assert (out / name).stat().st_size > 500, name
     summary = (out / "summary.md").read_text()
     assert "CVaR model (l1 fit), ood test" in summary and "handcrafted, id test" in summary
     with pytest.raises(FileNotFoundError, match=r"no metrics\.parquet"):
+        report(tmp_path / "empty")
+    capsys.readouterr()
+    with pytest.raises(SystemExit, match="2"):  # one line, no traceback
         report_main([str(tmp_path / "empty")])
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "error:" in err and "no metrics.parquet" in err, err

@@ -138,9 +138,22 @@ class CostmapDataModule(L.LightningDataModule):
         self.generate_if_missing = generate_if_missing
         self.reference_values = int(reference_values)
         self.seed, self.name = int(split_seed), name
+        self._check_config()
         self.data: Dataset | None = None
         self.rows: dict[str, np.ndarray] = {}
         self._reference: dict[tuple[float, ...], RiskReference] = {}
+
+    def _check_config(self) -> None:
+        """Loading options checked here, before ``prepare_data`` may spend minutes generating."""
+        if self.batch_size < 1 or self.num_workers < 0:
+            raise ValueError(f"data.batch_size must be >= 1 and data.num_workers >= 0, got "
+                             f"{self.batch_size} and {self.num_workers}")  # fmt: skip
+        split_rows(np.array(["a"] * 20), None, 0, self.fractions)  # checks the fractions
+        envs = self.generation.get("environments")
+        listed = [e for e in envs if not isinstance(envs, dict) or envs[e]] if envs else None
+        if self.holdout is not None and listed is not None and self.holdout not in listed:
+            raise ValueError(f"data.holdout={self.holdout!r} is not among the data's "
+                             f"environments {listed}")  # fmt: skip
 
     @property
     def test_split_names(self) -> list[str]:

@@ -26,6 +26,7 @@ import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from riskcvar.cli import run_command
 from riskcvar.config import to_dataclass, to_dict
 from riskcvar.cost import CostConfig
 from riskcvar.data.sample import LabelConfig, Timer, make_sample, pose_columns
@@ -274,8 +275,11 @@ def generate(cfg: DataConfig | Any, progress: bool = True, limit: int | None = N
 @hydra.main(version_base=None, config_path="../../conf", config_name="generate")
 def main(cfg: DictConfig) -> None:
     """The Hydra entry point: generate ``cfg.data`` and print the per-environment summary."""
-    manifest = generate(cfg.data)
-    print(per_environment(manifest).to_string(float_format=lambda v: f"{v:.3f}"))
+    def work() -> None:
+        manifest = generate(cfg.data)
+        print(per_environment(manifest).to_string(float_format=lambda v: f"{v:.3f}"))
+
+    run_command("python -m riskcvar.data.generate", work)
 
 
 def per_environment(manifest: pd.DataFrame) -> pd.DataFrame:

@@ -45,6 +45,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from riskcvar.cli import check_output_dir, run_command
 from riskcvar.config import to_dict
 from riskcvar.cost import CostConfig, costmap
 from riskcvar.data.generate import summary, to_disk
@@ -303,7 +304,9 @@ def main(argv: list[str] | None = None) -> int:
     p = parser()
     args = p.parse_args(argv)
     configure_logging(args.quiet, p.prog)
-    try:
+
+    def work() -> None:
+        check_output_dir(args.root, [args.bag], what="dataset")
         cfg = config_from_args(args)
         mapping = load_section(MappingConfig, args.mapping, "mapping") if args.mapping else None
         cost = load_section(CostConfig, args.cost, "cost") if args.cost else None
@@ -316,15 +319,14 @@ def main(argv: list[str] | None = None) -> int:
             overwrite=args.overwrite,
             progress=not args.quiet,
         )
-    except (ValueError, FileNotFoundError) as err:
-        p.exit(2, f"{p.prog}: error: {err}\n")
-    if not args.quiet:
-        print(
-            f"{len(manifest)} samples in {args.root}: known {manifest['known'].mean():.0%}, "
-            f"mean cost {manifest['mu_mean'].mean():.3f}, label spread share "
-            f"{manifest['label_spread'].mean():.3f}"
-        )
-    return 0
+        if not args.quiet:
+            print(
+                f"{len(manifest)} samples in {args.root}: known {manifest['known'].mean():.0%}, "
+                f"mean cost {manifest['mu_mean'].mean():.3f}, label spread share "
+                f"{manifest['label_spread'].mean():.3f}"
+            )
+
+    return run_command(p.prog, work, [args.bag, args.config, args.mapping, args.cost])
 
 
 if __name__ == "__main__":

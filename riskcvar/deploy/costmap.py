@@ -29,6 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from riskcvar.alpha import constant_alpha, radial_alpha
+from riskcvar.checks import check_cloud, check_costmap
+from riskcvar.cli import check_output, run_command
 from riskcvar.cost import CostConfig, costmap
 from riskcvar.deploy.predictor import Predictor, load_predictor, load_section
 from riskcvar.deploy.rosbag import BAG_OPTIONS, POSE_METAVAR, BagLog, is_bag
@@ -115,8 +117,10 @@ class RiskCostmap:
         return out
 
     def save(self, npz: str | Path, png: str | Path | None = None) -> None:
-        """Write the npz and (``png``) the figure of ``riskcvar.deploy.figure``."""
+        """Write the npz and (``png``) the figure of ``riskcvar.deploy.figure``, after
+        checking every cost map is finite and in [0, 1] on the known cells (else no file)."""
         npz = Path(npz)
+        check_costmap(self.arrays(), self.known, target=f"{npz} (model {self.model})")
         npz.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(npz, **self.arrays())
         if png is not None:
@@ -167,8 +171,8 @@ def risk_costmap(
         elevation,
         None if base is None else base.mu,
         None if base is None else base.sigma,
-        None if base is None else base.var(img).astype(np.float32),
-        None if base is None else base.cvar(img).astype(np.float32),
+        None if base is None else np.clip(base.var(img), 0, 1).astype(np.float32),
+        None if base is None else np.clip(base.cvar(img), 0, 1).astype(np.float32),
         np.eye(4) if map_frame is None else map_frame,
         time,
         source,
@@ -304,6 +308,8 @@ def _cost_config(args: argparse.Namespace, sensor_height: float) -> CostConfig |
 
 def run(args: argparse.Namespace) -> RiskCostmap:
     """The command's work, from parsed arguments; returns the costmap it wrote."""
+    inputs = (args.input, args.model)
+    out = None if args.out is None else check_output(args.out, ".npz", inputs)
     mapping = load_section(MappingConfig, args.mapping, "mapping") if args.mapping else None
     predictor = load_predictor(args.model, mapping, args.threads)
     if is_bag(args.input):
@@ -323,6 +329,7 @@ def run(args: argparse.Namespace) -> RiskCostmap:
         loaded = cloud_from_file(args.input, sensor)
         cloud, frame, time, height = loaded.cloud, None, float("nan"), sensor.z
         name = Path(args.input).stem
+    cloud = check_cloud(cloud, source=str(args.input))
     result = risk_costmap(
         cloud,
         predictor,
@@ -333,7 +340,7 @@ def run(args: argparse.Namespace) -> RiskCostmap:
         time=time,
         source=str(args.input),
     )
-    npz = args.out or Path("outputs/costmap") / f"{name}.npz"
+    npz = out or check_output(Path("outputs/costmap") / f"{name}.npz", ".npz", inputs)
     png = None if args.no_png else npz.with_suffix(".png")
     result.save(npz, png)
     log.info("wrote %s%s", npz, "" if png is None else f" and {png}")
@@ -354,11 +361,7 @@ def main(argv: list[str] | None = None) -> int:
     p = parser()
     args = p.parse_args(argv)
     configure_logging(args.quiet, p.prog)
-    try:
-        run(args)
-    except (ValueError, FileNotFoundError) as err:  # bad input: say what and where, no trace
-        p.exit(2, f"{p.prog}: error: {err}\n")
-    return 0
+    return run_command(p.prog, lambda: run(args), [args.input, args.model])
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from riskcvar.cli import check_output, run_command
 from riskcvar.deploy.costmap import configure_logging
 from riskcvar.deploy.predictor import (
     ModelFileError,
@@ -56,7 +57,10 @@ def export_checkpoint(
     mapping = ckpt.mapping_for(mapping)
     if grid_size is not None or resolution is not None:
         base = mapping.grid
-        grid = GridSpec(grid_size or base.size, resolution or base.resolution)
+        grid = GridSpec(  # 0 is a bad value, not "the default": GridSpec refuses it
+            base.size if grid_size is None else grid_size,
+            base.resolution if resolution is None else resolution,
+        )
         if abs(grid.resolution - mapping.grid.resolution) > 1e-9:
             log.warning(
                 "exporting at %g m cells; the model was trained at %g m",
@@ -127,9 +131,11 @@ def main(argv: list[str] | None = None) -> int:
     p = parser()
     args = p.parse_args(argv)
     configure_logging(args.quiet, p.prog)
-    try:
+
+    def work() -> None:
+        out = check_output(args.out or args.checkpoint.with_suffix(".onnx"), ".onnx",
+                           [args.checkpoint])  # fmt: skip
         mapping = load_section(MappingConfig, args.mapping, "mapping") if args.mapping else None
-        out = args.out or args.checkpoint.with_suffix(".onnx")
         export_checkpoint(
             args.checkpoint,
             out,
@@ -139,9 +145,8 @@ def main(argv: list[str] | None = None) -> int:
             opset=args.opset,
             check=not args.no_check,
         )
-    except (ValueError, FileNotFoundError) as err:
-        p.exit(2, f"{p.prog}: error: {err}\n")
-    return 0
+
+    return run_command(p.prog, work, [args.checkpoint, args.mapping])
 
 
 if __name__ == "__main__":

@@ -262,14 +262,17 @@ def load_section(cls: type, path: str | Path, section: str) -> Any:
     if not path.is_file():
         raise FileNotFoundError(f"no config file at {path}")
     if path.suffix.lower() == ".ckpt":
-        hp = torch.load(path, map_location="cpu", weights_only=True).get("hyper_parameters", {})
-        if not hp.get(section):
+        try:
+            hp = torch.load(path, map_location="cpu", weights_only=True)["hyper_parameters"]
+        except Exception as err:  # pickle / zip errors, or no hyperparameters
+            raise ModelFileError(f"{path}: not a readable checkpoint ({err!r})") from err
+        if not isinstance(hp, dict) or not hp.get(section):
             raise ValueError(f"{path}: the checkpoint records no {section!r} config")
         return to_dataclass(cls, hp[section])
-    node = OmegaConf.load(path)
-    if section in node and section not in {f.name for f in dataclasses.fields(cls)}:
-        node = node[section]
     try:
+        node = OmegaConf.load(path)
+        if section in node and section not in {f.name for f in dataclasses.fields(cls)}:
+            node = node[section]
         return to_dataclass(cls, node)
     except Exception as err:  # omegaconf's validation errors name the key
         raise ValueError(f"{path}: not a {cls.__name__} config ({err})") from err
