@@ -13,7 +13,6 @@ coordinates), float64. Angles are radians; roll-pitch-yaw is the ROS convention
 from __future__ import annotations
 
 import warnings
-import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -134,6 +133,12 @@ def _read_kitti(path: Path) -> PointCloud:
         )
     data = np.fromfile(path, dtype="<f4").reshape(-1, 4)
     _check_float32(path, data)
+    negative = int((data[:, 3] < 0).sum())
+    if negative:  # reflectance is >= 0: an N x 3 file read as N x 4 puts coordinates there
+        raise ValueError(
+            f"{path}: {negative} points have negative reflectance when read as KITTI x, y, z, "
+            "reflectance: not N x 4 float32 (an N x 3 file?)"
+        )
     return PointCloud(data[:, :3], intensity=data[:, 3])
 
 
@@ -170,17 +175,13 @@ def _from_array(path: Path, points: np.ndarray) -> tuple[np.ndarray, np.ndarray 
 
 
 def _read_numpy(path: Path, key: str) -> PointCloud:
-    try:
-        if path.suffix.lower() == ".npy":
-            xyz, intensity = _from_array(path, np.load(path, allow_pickle=False))
-            return PointCloud(xyz, intensity)
-        with np.load(path, allow_pickle=False) as data:
-            if key not in data:
-                raise ValueError(f"{path}: no array '{key}' (holds {sorted(data.files)})")
-            xyz, intensity = _from_array(path, data[key])
-            extra = {name: data[name] for name in NPZ_OPTIONAL if name in data}
-    except (zipfile.BadZipFile, OSError, EOFError) as err:
-        raise ValueError(f"{path}: cannot read (truncated or not a numpy file): {err}") from err
+    from riskcvar.io.numpy_files import read_npy, read_npz  # headers checked against sizes
+
+    if path.suffix.lower() == ".npy":
+        xyz, intensity = _from_array(path, read_npy(path))
+        return PointCloud(xyz, intensity)
+    extra = read_npz(path, key, NPZ_OPTIONAL)
+    xyz, intensity = _from_array(path, extra.pop(key))
     if intensity is not None and "intensity" in extra:
         raise ValueError(f"{path}: intensity given twice ((N, 4) '{key}' and 'intensity')")
     if intensity is not None:
