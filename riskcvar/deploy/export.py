@@ -33,6 +33,7 @@ from riskcvar.grid import GridSpec
 from riskcvar.mapping import MappingConfig
 from riskcvar.mapping.features import voxel_shape
 from riskcvar.models import GaussianHead
+from riskcvar.models.checksum import ONNX_KEY, onnx_graph_sha256
 from riskcvar.models.export import Outputs, example_inputs, export_onnx, onnx_parity
 
 log = logging.getLogger("riskcvar.deploy")
@@ -97,11 +98,12 @@ def export_checkpoint(
 
 
 def write_metadata(path: Path, props: dict[str, str]) -> None:
-    """Store ``props`` as the ONNX file's metadata (onnxruntime: ``custom_metadata_map``)."""
+    """Store ``props`` as the ONNX file's metadata (onnxruntime: ``custom_metadata_map``),
+    with the checksum of its graph (``riskcvar.models.checksum``)."""
     import onnx
 
     model = onnx.load(str(path))
-    onnx.helper.set_model_props(model, props)
+    onnx.helper.set_model_props(model, {**props, ONNX_KEY: onnx_graph_sha256(model)})
     onnx.save(model, str(path))
 
 

@@ -26,6 +26,7 @@ from riskcvar.channels import VoxelSpec
 from riskcvar.config import to_dataclass, to_dict
 from riskcvar.mapping import MappingConfig
 from riskcvar.models import HEADS, CostmapNet, ModelConfig, build_head, build_model
+from riskcvar.models.checksum import verify_checkpoint, verify_onnx
 from riskcvar.models.export import onnx_session, run_onnx
 from riskcvar.models.heads import project
 
@@ -92,6 +93,7 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
             f"{path}: not a riskcvar CostmapModule checkpoint (no "
             "hyper_parameters.model or state_dict)"
         )
+    verify_checkpoint(path, ckpt)
     model = to_dataclass(ModelConfig, hp["model"])
     model = replace(model, linknet_voxel=replace(model.linknet_voxel, pretrained=None))
     voxels = to_dataclass(VoxelSpec, hp.get("voxels"))
@@ -102,6 +104,10 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         )
     net = build_model(model, voxels)
     state = {k[len("net.") :]: v for k, v in ckpt["state_dict"].items() if k.startswith("net.")}
+    broken = [k for k, v in state.items() if v.is_floating_point() and not v.isfinite().all()]
+    if broken:
+        raise ModelFileError(f"{path}: non-finite weights in {len(broken)} tensor(s), e.g. "
+                             f"{broken[0]}: the training diverged")  # fmt: skip
     try:
         net.load_state_dict(state)
     except RuntimeError as err:
@@ -173,6 +179,7 @@ class OnnxPredictor(Predictor):
         except Exception as err:  # onnxruntime's InvalidProtobuf / Fail
             raise ModelFileError(f"{path}: not a readable ONNX model ({err})") from err
         meta = self.session.get_modelmeta().custom_metadata_map
+        verify_onnx(path, meta)
         names = [o.name for o in self.session.get_outputs()]
         inputs = [i.name for i in self.session.get_inputs()]
         self.needs_voxels = "voxels" in inputs

@@ -28,7 +28,7 @@ def _array(path: Path, f: IO[bytes], size: int, what: str) -> np.ndarray:
     except ValueError as err:
         raise PointFileError(path, f"{what} is not a valid .npy array ({err})") from None
     if dtype.hasobject or dtype.kind not in "biuf" or dtype.fields is not None:
-        raise PointFileError(path, f"{what} has dtype {dtype}: only numeric arrays are read")
+        raise PointFileError(path, f"{what} must be numeric, got dtype {dtype}")
     header = f.tell()
     need = int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
     if need != size - header:
@@ -72,7 +72,7 @@ def read_npz(
                 continue
             try:
                 with zf.open(info) as f:
-                    out[name] = _array(path, f, info.file_size, f"array '{name}'")
+                    out[name] = _array(path, f, info.file_size, name)
             except (zipfile.BadZipFile, EOFError, OSError) as err:
                 raise PointFileError(path, f"array '{name}' is corrupt ({err})") from None
     return out

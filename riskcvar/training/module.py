@@ -34,6 +34,7 @@ from riskcvar.data.augment import AugmentConfig, random_affine, warp
 from riskcvar.evaluate import RiskReference, sample_metrics, sample_terms
 from riskcvar.metrics import r2_from_terms, safe_ratio
 from riskcvar.models import ModelConfig, build_model
+from riskcvar.models.checksum import CHECKPOINT_KEY, verify_checkpoint, weights_sha256
 from riskcvar.risk import gaussian_cvar, gaussian_var
 
 #: Maps warped together by the augmentation (those present in the batch).
@@ -147,6 +148,12 @@ class CostmapModule(L.LightningModule):
             terms = sample_terms(labels, mask, var, cvar, np.asarray(VAL_ALPHAS), self.reference)
             for key, value in terms.items():
                 self._val_terms[key] = self._val_terms[key] + value
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint[CHECKPOINT_KEY] = weights_sha256(checkpoint["state_dict"])
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:  # resuming: verify first
+        verify_checkpoint("the resumed checkpoint", checkpoint)
 
     def on_validation_epoch_start(self) -> None:
         self._val_terms = defaultdict(float)

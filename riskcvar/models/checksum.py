@@ -1,0 +1,76 @@
+"""Checksums of a model's weights, written when a checkpoint or ONNX file is saved and
+verified when it is loaded: one flipped bit in a weight changes a costmap silently otherwise.
+
+* Checkpoints: ``CHECKPOINT_KEY`` holds ``weights_sha256(state_dict)`` (names, dtypes, shapes
+  and bytes of every tensor, in name order); ``CostmapModule.on_save_checkpoint`` writes it.
+* ONNX: metadata ``ONNX_KEY`` holds ``onnx_graph_sha256(model)``, the SHA-256 of the
+  serialized graph (its weights are the graph's initializers; the metadata is outside it).
+A file whose stored checksum disagrees is refused with ``WeightsChecksumError`` naming it; a
+file without one (written before checksums) loads with a warning.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+CHECKPOINT_KEY = "riskcvar_weights_sha256"
+ONNX_KEY = "riskcvar.weights_sha256"
+
+
+class WeightsChecksumError(ValueError):
+    """A model file whose weights do not match the checksum stored in it."""
+
+
+def weights_sha256(state: Mapping[str, Any]) -> str:
+    """SHA-256 of a state dict's tensors (non-tensor entries are skipped)."""
+    h = hashlib.sha256()
+    for name in sorted(state):
+        t = state[name]
+        if not isinstance(t, torch.Tensor):
+            continue
+        t = t.detach().cpu().contiguous().reshape(-1)  # 0-d tensors cannot be viewed as bytes
+        h.update(f"{name}|{t.dtype}|{tuple(state[name].shape)}|".encode())
+        h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
+def verify_checkpoint(path: str | Path, checkpoint: Mapping[str, Any]) -> None:
+    """Refuse a checkpoint whose ``state_dict`` does not match its stored checksum."""
+    stored = checkpoint.get(CHECKPOINT_KEY)
+    if stored is None:
+        warnings.warn(f"{path}: no weights checksum (written before checksums)", stacklevel=2)
+        return
+    actual = weights_sha256(checkpoint.get("state_dict", {}))
+    if actual != stored:
+        raise WeightsChecksumError(
+            f"{path}: the weights do not match the checkpoint's checksum (stored "
+            f"{str(stored)[:12]}..., computed {actual[:12]}...): the file is corrupt"
+        )
+
+
+def onnx_graph_sha256(model: Any) -> str:
+    """SHA-256 of an ``onnx.ModelProto``'s serialized graph (structure and weights)."""
+    return hashlib.sha256(model.graph.SerializeToString(deterministic=True)).hexdigest()
+
+
+def verify_onnx(path: str | Path, metadata: Mapping[str, str]) -> None:
+    """Refuse an ONNX file whose graph does not match the checksum in its metadata."""
+    stored = metadata.get(ONNX_KEY)
+    if stored is None:
+        warnings.warn(f"{path}: no weights checksum in its metadata", stacklevel=2)
+        return
+    import onnx
+
+    actual = onnx_graph_sha256(onnx.load(str(path)))
+    if actual != stored:
+        raise WeightsChecksumError(
+            f"{path}: the graph and weights do not match the checksum in its metadata "
+            f"(stored {stored[:12]}..., computed {actual[:12]}...): corrupt, or metadata "
+            "copied from another model"
+        )
