@@ -233,7 +233,43 @@ def read_manifest(root: str | Path) -> pd.DataFrame:
             f"{path} not found: generate the data first "
             f"(python -m riskcvar.data.generate root={Path(root)})"
         )
-    return pd.read_csv(path, dtype={"environment": str, "file": str, "sha256": str})
+    try:
+        df = pd.read_csv(path, dtype={"environment": str, "file": str, "sha256": str})
+    except pd.errors.EmptyDataError:
+        df = pd.DataFrame(columns=list(COLUMNS))
+    except (pd.errors.ParserError, UnicodeDecodeError) as err:
+        raise DatasetError(f"{path}: damaged manifest ({err}): {REBUILD}") from None
+    missing = [c for c in COLUMNS if c not in df.columns]
+    if missing:
+        raise DatasetError(f"{path}: damaged manifest (no columns {missing}): {REBUILD}")
+    cross_check(root, df)
+    return df
+
+
+#: How to fix a manifest that disagrees with the journal (generation resumes and rewrites it).
+REBUILD = "rebuild it with riskcvar.data.store.rebuild_manifest(root) or by generating again"
+
+
+def cross_check(root: str | Path, manifest: pd.DataFrame) -> None:
+    """Refuse a manifest that lists fewer samples than were completed: the journal's complete
+    rows (their files present) and the sample files on disk must all be in it, so a manifest
+    cut short or emptied is reported, never read as a smaller dataset."""
+    root = Path(root)
+    listed = set(manifest["file"].astype(str))
+    journal = {r["file"] for r in read_journal(root) if (root / r["file"]).is_file()}
+    on_disk = {p.relative_to(root).as_posix() for p in (root / SAMPLES).glob("*/*.npz")}
+    for what, files in (("the journal's complete samples", journal), ("sample files", on_disk)):
+        lost = files - listed
+        if lost:
+            raise DatasetError(
+                f"{root / MANIFEST} lists {len(listed)} samples but misses {len(lost)} of "
+                f"{len(files)} {what} (e.g. {sorted(lost)[0]}): truncated or emptied; {REBUILD}"
+            )
+
+
+def rebuild_manifest(root: str | Path) -> pd.DataFrame:
+    """``manifest.csv`` written again from the journal's rows whose files are present."""
+    return write_manifest(root, completed(root, verify=False).values())
 
 
 class Dataset:
