@@ -67,8 +67,12 @@ def check_names(path: Path, names: list[str]) -> None:
         raise PointFileError(path, f"no {'/'.join(missing)} field (fields: {names})")
 
 
-def data_lines(payload: bytes) -> list[bytes]:
-    """The non-blank lines of an ASCII payload."""
+def data_lines(path: Path, payload: bytes) -> list[bytes]:
+    """The non-blank lines of an ASCII payload, which must end with a newline: writers end
+    every line with one, and a file cut inside its last number would read a wrong value."""
+    body = payload.rstrip(b" \t\r\x00")
+    if body.strip() and not body.endswith(b"\n"):
+        raise PointFileError(path, "the last data line has no newline: the file is truncated")
     return [ln for ln in payload.split(b"\n") if ln.strip()]
 
 
@@ -106,3 +110,15 @@ def integral(path: Path, values: np.ndarray, dtype: np.dtype, name: str) -> np.n
     if (values < info.min).any() or (values > info.max).any():
         raise PointFileError(path, f"field {name!r} holds values outside {dtype}'s range")
     return values
+
+
+#: Bytes of numbers written as text: a "binary" payload made only of these is ASCII data.
+_TEXT_BYTES = np.zeros(256, bool)
+_TEXT_BYTES[np.frombuffer(b"0123456789+-.eEnaifNAIF \t\r\n", np.uint8)] = True
+
+
+def check_not_text(path: Path, payload: bytes) -> None:
+    """Refuse a binary payload that is ASCII numbers (a header saying binary over ascii data:
+    read as floats its bytes give small plausible garbage)."""
+    if len(payload) >= 8 and _TEXT_BYTES[np.frombuffer(payload, np.uint8)].all():
+        raise PointFileError(path, "the header says binary but the data is ASCII text")

@@ -21,6 +21,7 @@ from riskcvar.io.header import (
     PointFileError,
     ascii_table,
     check_names,
+    check_not_text,
     count,
     data_lines,
     integral,
@@ -132,6 +133,7 @@ def read_pcd(path: str | Path) -> Columns:
                 f"binary PCD data is {len(payload)} bytes, the header's {head.points} points of "
                 f"{head.point_size} bytes need {need}",
             )
+        check_not_text(path, payload)
         table = np.frombuffer(payload, head.dtype(), count=head.points)
         return {n: table[f"{n}#{i}"][:, 0].astype(np.float64)
                 for i, (n, _, c) in enumerate(head.fields) if c == 1 and n != "_"}  # fmt: skip
@@ -140,7 +142,7 @@ def read_pcd(path: str | Path) -> Columns:
 
 def _ascii(path: Path, head: PcdHeader, payload: bytes) -> Columns:
     width = sum(c for _, _, c in head.fields)
-    lines = data_lines(payload)
+    lines = data_lines(path, payload)
     if len(lines) > head.points:
         raise PointFileError(
             path, f"the header says {head.points} points, the data has {len(lines)} lines"

@@ -22,6 +22,7 @@ from riskcvar.io.header import (
     PointFileError,
     ascii_table,
     check_names,
+    check_not_text,
     count,
     data_lines,
     integral,
@@ -126,7 +127,7 @@ def read_ply(path: str | Path) -> Columns:
     vertex = head.elements[i]
     names = [n.lower() for n, _ in vertex.properties]
     if head.format == "ascii":
-        lines = data_lines(payload)
+        lines = data_lines(path, payload)
         before = sum(e.count for e in head.elements[:i])
         total = sum(e.count for e in head.elements)
         if len(lines) < total or (i == len(head.elements) - 1 and len(lines) != total):
@@ -166,5 +167,6 @@ def read_ply(path: str | Path) -> Columns:
             f"{dtype.itemsize} bytes{' (after the elements before them)' if start else ''} "
             f"need {need}",
         )
+    check_not_text(path, payload[start:need])
     table = np.frombuffer(payload, dtype, count=vertex.count, offset=start)
     return {n: table[f"{n}#{j}"].astype(np.float64) for j, n in enumerate(names)}
