@@ -1,0 +1,187 @@
+"""Issue 15 beyond the readers: weights checksums, output checks, the commands' one error
+contract, output paths, the manifest against the journal, config checks before generation."""
+
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from riskcvar.checks import check_costmap
+from riskcvar.cli import check_output
+from riskcvar.data.datamodule import CostmapDataModule
+from riskcvar.data.store import MANIFEST, Dataset, DatasetError, rebuild_manifest
+from riskcvar.deploy.costmap import main as costmap_main
+from riskcvar.deploy.export import export_checkpoint
+from riskcvar.deploy.export import main as export_main
+from riskcvar.deploy.predictor import ModelFileError, load_predictor
+from riskcvar.losses import CVaRLoss
+from riskcvar.models.checksum import (
+    CHECKPOINT_KEY,
+    ONNX_KEY,
+    WeightsChecksumError,
+    verify_checkpoint,
+    weights_sha256,
+)
+from tests.conftest import tiny_train_config
+
+SCAN = np.random.default_rng(0).uniform(-6, 6, (4000, 3)).astype(np.float32)
+SCAN[:, 2] = np.abs(SCAN[:, 2]) * 0.05 - 0.6  # a floor 0.6 m below the sensor
+
+
+def _exit(capsys, main, *argv) -> str:
+    """Run a command that must fail: exit status 2 and one line on stderr (no traceback)."""
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        main([str(a) for a in argv])
+    assert exc.value.code == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if "error:" in ln]
+    assert len(lines) == 1, lines
+    return lines[0]
+
+
+@pytest.fixture
+def scan(tmp_path):
+    path = tmp_path / "scan.npz"
+    np.savez(path, points=SCAN)
+    return path
+
+
+def _edit_checkpoint(src, dst, edit, rehash: bool) -> None:
+    ckpt = torch.load(src, map_location="cpu", weights_only=True)
+    edit(ckpt["state_dict"])
+    if rehash:
+        ckpt[CHECKPOINT_KEY] = weights_sha256(ckpt["state_dict"])
+    torch.save(ckpt, dst)
+
+
+def _first_weight(state):
+    return next(k for k, v in state.items() if k.startswith("net.") and v.is_floating_point())
+
+
+def test_checkpoint_checksum_catches_a_flipped_bit(checkpoint, tmp_path):
+    ckpt = torch.load(checkpoint, map_location="cpu", weights_only=True)
+    assert ckpt[CHECKPOINT_KEY] == weights_sha256(ckpt["state_dict"])  # written at save
+    verify_checkpoint(checkpoint, ckpt)
+
+    def flip(state):  # one exponent bit of one weight
+        w = state[_first_weight(state)]
+        w.view(torch.int32).view(-1)[0] ^= 1 << 29
+
+    bad = tmp_path / "flipped.ckpt"
+    _edit_checkpoint(checkpoint, bad, flip, rehash=False)
+    with pytest.raises(WeightsChecksumError, match=r"flipped\.ckpt: the weights do not match"):
+        load_predictor(bad)
+
+    def poison(state):
+        state[_first_weight(state)].view(-1)[0] = float("nan")
+
+    nan = tmp_path / "nan.ckpt"
+    _edit_checkpoint(checkpoint, nan, poison, rehash=True)
+    with pytest.raises(ModelFileError, match=r"nan\.ckpt: non-finite weights"):
+        load_predictor(nan)
+
+
+def test_onnx_checksum_catches_copied_metadata(checkpoint, tmp_path):
+    import onnx
+
+    good, _ = export_checkpoint(checkpoint, tmp_path / "good.onnx", check=False)
+    props = {p.key: p.value for p in onnx.load(str(good)).metadata_props}
+    assert ONNX_KEY in props
+    load_predictor(good)  # verifies
+
+    other = tmp_path / "other.ckpt"
+    _edit_checkpoint(checkpoint, other, lambda s: s[_first_weight(s)].mul_(4), rehash=True)
+    foreign, _ = export_checkpoint(other, tmp_path / "foreign.onnx", check=False)
+    model = onnx.load(str(foreign))
+    onnx.helper.set_model_props(model, props)  # metadata copied from another model
+    onnx.save(model, str(foreign))
+    with pytest.raises(WeightsChecksumError, match=r"foreign\.onnx: the graph and weights"):
+        load_predictor(foreign)
+
+
+def test_outputs_out_of_range_are_never_written(tmp_path):
+    known = np.zeros((4, 4), bool)
+    known[1:3, 1:3] = True
+    ok = np.where(known, 0.5, np.nan)
+    check_costmap({"var": ok, "cvar": ok}, known, target="m.npz")
+    for var, cvar, why in ((np.where(known, 4.0, np.nan), ok, "var: 0 non-finite and 4 outside"),
+                           (ok, np.where(known, np.nan, np.nan), "cvar: 4 non-finite"),
+                           (np.full((4, 4), 0.5), ok, "var: values on unknown cells")):  # fmt: skip
+        with pytest.raises(ValueError, match=f"refusing to write m.npz: {why}"):
+            check_costmap({"var": var, "cvar": cvar}, known, target="m.npz")
+
+
+def test_costmap_output_paths(checkpoint, scan, tmp_path, capsys):
+    err = _exit(capsys, costmap_main, scan, "--model", checkpoint, "-o", scan.with_suffix(""))
+    assert f"{scan} is the input" in err and np.array_equal(np.load(scan)["points"], SCAN)
+    capsys.readouterr()
+    costmap_main([str(scan), "--model", str(checkpoint), "-o", str(tmp_path / "map"), "--no-png"])
+    assert (tmp_path / "map.npz").is_file() and not (tmp_path / "map").exists()
+    assert f"wrote {tmp_path / 'map.npz'}" in capsys.readouterr().err
+    z = np.load(tmp_path / "map.npz")
+    for name in ("var", "cvar", "mu", "sigma", "handcrafted_var", "handcrafted_cvar"):
+        on = z[name][z["known"]]
+        assert np.isfinite(on).all() and on.min() >= 0 and on.max() <= 1, name
+    (tmp_path / "file").write_text("x")
+    err = _exit(capsys, costmap_main, scan, "--model", checkpoint, "-o", tmp_path / "file" / "m")
+    assert "not a directory" in err
+
+
+def test_commands_name_the_input(checkpoint, tmp_path, capsys):
+    junk = tmp_path / "junk.ckpt"
+    junk.write_bytes(b"\x80\x04random")
+    err = _exit(capsys, export_main, checkpoint, "--mapping", junk, "-o", tmp_path / "m.onnx")
+    assert f"{junk}: not a readable checkpoint" in err
+    err = _exit(capsys, export_main, checkpoint, "--grid-size", "0", "-o", tmp_path / "m.onnx")
+    assert "grid needs size > 0" in err
+    npz = tmp_path / "text.npz"
+    np.savez(npz, points=np.array(["a", "b", "c"]))
+    err = _exit(capsys, costmap_main, npz, "--model", checkpoint)
+    assert f"{npz}: points must be numeric" in err
+    assert check_output(tmp_path / "a.NPZ", ".npz") == tmp_path / "a.NPZ"
+
+
+def test_a_command_in_a_subprocess_prints_no_traceback(checkpoint, tmp_path):
+    bad = tmp_path / "bad.pcd"
+    bad.write_text("VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT -1 1 1\nPOINTS 1\n"
+                   "DATA ascii\n1 2 3\n")  # fmt: skip
+    cmd = [sys.executable, "-m", "riskcvar.deploy.costmap", str(bad), "--model", str(checkpoint)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert done.stderr.strip().splitlines()[-1].startswith(f"riskcvar-costmap: error: {bad}:")
+
+
+def test_truncated_or_emptied_manifest_is_reported_and_rebuilt(bag_dataset, tmp_path):
+    root = tmp_path / "bag"
+    shutil.copytree(bag_dataset, root)
+    n = len(Dataset(root))
+    text = (root / MANIFEST).read_text().splitlines()
+    (root / MANIFEST).write_text("\n".join(text[: len(text) // 2 + 1]) + "\n")  # a row boundary
+    with pytest.raises(DatasetError, match=r"lists \d+ samples but misses .*truncated or empt"):
+        Dataset(root)
+    (root / MANIFEST).write_text("")
+    with pytest.raises(DatasetError, match="lists 0 samples but misses"):
+        Dataset(root)
+    rebuild_manifest(root)
+    assert len(Dataset(root)) == n and not Dataset(root).check()
+
+
+def test_config_values_checked_before_generation(tmp_path):
+    with pytest.raises(ValueError, match="unknown CVaR fit 'median'"):
+        CVaRLoss(fit="median")
+    with pytest.raises(ValueError, match="batch_size must be >= 1"):
+        CostmapDataModule(batch_size=0, root=str(tmp_path / "d"))
+    with pytest.raises(ValueError, match=r"holdout='XX' is not among .*\['SA'\]"):
+        CostmapDataModule(holdout="XX", root=str(tmp_path / "d"), environments={"SA": 1, "LC": 0})
+    from riskcvar.train import run
+
+    root = tmp_path / "never"
+    cfg = tiny_train_config(
+        root, tmp_path / "out", "loss.fit=median", "data.generate_if_missing=true"
+    )
+    with pytest.raises(Exception, match="unknown CVaR fit 'median'"):
+        run(cfg)
+    assert not root.exists()  # refused before any data was generated
