@@ -22,8 +22,8 @@ from riskcvar.models.checksum import (
     CHECKPOINT_KEY,
     ONNX_KEY,
     WeightsChecksumError,
+    checkpoint_sha256,
     verify_checkpoint,
-    weights_sha256,
 )
 from tests.conftest import tiny_train_config
 
@@ -53,7 +53,7 @@ def _edit_checkpoint(src, dst, edit, rehash: bool) -> None:
     ckpt = torch.load(src, map_location="cpu", weights_only=True)
     edit(ckpt["state_dict"])
     if rehash:
-        ckpt[CHECKPOINT_KEY] = weights_sha256(ckpt["state_dict"])
+        ckpt[CHECKPOINT_KEY] = checkpoint_sha256(ckpt)
     torch.save(ckpt, dst)
 
 
@@ -63,7 +63,7 @@ def _first_weight(state):
 
 def test_checkpoint_checksum_catches_a_flipped_bit(checkpoint, tmp_path):
     ckpt = torch.load(checkpoint, map_location="cpu", weights_only=True)
-    assert ckpt[CHECKPOINT_KEY] == weights_sha256(ckpt["state_dict"])  # written at save
+    assert ckpt[CHECKPOINT_KEY] == checkpoint_sha256(ckpt)  # written at save
     verify_checkpoint(checkpoint, ckpt)
 
     def flip(state):  # one exponent bit of one weight
@@ -72,7 +72,9 @@ def test_checkpoint_checksum_catches_a_flipped_bit(checkpoint, tmp_path):
 
     bad = tmp_path / "flipped.ckpt"
     _edit_checkpoint(checkpoint, bad, flip, rehash=False)
-    with pytest.raises(WeightsChecksumError, match=r"flipped\.ckpt: the weights do not match"):
+    with pytest.raises(
+        WeightsChecksumError, match=r"flipped\.ckpt: the weights or configs do not match"
+    ):
         load_predictor(bad)
 
     def poison(state):

@@ -1,8 +1,10 @@
 """Checksums of a model's weights, written when a checkpoint or ONNX file is saved and
 verified when it is loaded: one flipped bit in a weight changes a costmap silently otherwise.
 
-* Checkpoints: ``CHECKPOINT_KEY`` holds ``weights_sha256(state_dict)`` (names, dtypes, shapes
-  and bytes of every tensor, in name order); ``CostmapModule.on_save_checkpoint`` writes it.
+* Checkpoints: ``CHECKPOINT_KEY`` holds ``checkpoint_sha256(checkpoint)``: the names, dtypes,
+  shapes and bytes of every tensor of the state dict, in name order, and the hyperparameters
+  (the model and mapping configs that rebuild the network); ``CostmapModule.on_save_checkpoint``
+  writes it.
 * ONNX: metadata ``ONNX_KEY`` holds ``onnx_graph_sha256(model)``, the SHA-256 of the
   serialized graph (its weights are the graph's initializers; the metadata is outside it).
 A file whose stored checksum disagrees is refused with ``WeightsChecksumError`` naming it; a
@@ -12,6 +14,7 @@ file without one (written before checksums) loads with a warning.
 from __future__ import annotations
 
 import hashlib
+import json
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
@@ -40,16 +43,24 @@ def weights_sha256(state: Mapping[str, Any]) -> str:
     return h.hexdigest()
 
 
+def checkpoint_sha256(checkpoint: Mapping[str, Any]) -> str:
+    """SHA-256 of a checkpoint's weights (``weights_sha256``) and hyperparameters."""
+    hp = json.dumps(checkpoint.get("hyper_parameters") or {}, sort_keys=True, default=repr)
+    return hashlib.sha256(
+        (weights_sha256(checkpoint.get("state_dict", {})) + hp).encode()
+    ).hexdigest()
+
+
 def verify_checkpoint(path: str | Path, checkpoint: Mapping[str, Any]) -> None:
     """Refuse a checkpoint whose ``state_dict`` does not match its stored checksum."""
     stored = checkpoint.get(CHECKPOINT_KEY)
     if stored is None:
         warnings.warn(f"{path}: no weights checksum (written before checksums)", stacklevel=2)
         return
-    actual = weights_sha256(checkpoint.get("state_dict", {}))
+    actual = checkpoint_sha256(checkpoint)
     if actual != stored:
         raise WeightsChecksumError(
-            f"{path}: the weights do not match the checkpoint's checksum (stored "
+            f"{path}: the weights or configs do not match the checkpoint's checksum (stored "
             f"{str(stored)[:12]}..., computed {actual[:12]}...): the file is corrupt"
         )
 
