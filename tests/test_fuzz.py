@@ -1,0 +1,177 @@
+"""The fuzz run of issue 15 (slow): >= 1,000 generated inputs, each in its own subprocess with
+a 60 s timeout, counted per outcome; the acceptance bar is 0 crashes, hangs, tracebacks,
+out-of-range outputs and accepted files whose points differ from the file's content.
+
+* Reader inputs (``tests/malformed.py``, every class): ``python -m tests.malformed FILE OUT``
+  reads a file as ``riskcvar-costmap`` does (read, NaN dropped, physical bounds) under the
+  commands' error contract and stores the points, which are compared with the file's.
+* Pipeline inputs: ``riskcvar-costmap`` end to end on generated clouds (valid, partly out of
+  bounds, malformed), with the tiny test model, a copy with random bytes overwritten, one with
+  NaN weights, and an ONNX export with another model's metadata; every file it writes is
+  checked (VaR / CVaR / mu / sigma finite and in [0, 1] on known cells).
+
+``FUZZ_INPUTS`` (default 1000) and ``FUZZ_PIPELINE`` (default 60) set the counts; the counts
+per outcome are printed (``pytest -s``) and written to ``FUZZ_REPORT`` when set.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import os
+import re
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tests.malformed import CLASSES, OUTCOMES, Case, judge_accepted, judge_error, random_case
+
+REPO = Path(__file__).resolve().parents[1]
+TIMEOUT = 60
+BAD = ("wrong-points", "traceback", "crash-signal", "hang", "out-of-range", "bug-exit")
+
+
+def _run(cmd: list[str]) -> tuple[int | None, str]:
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    try:
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT, cwd=REPO,
+                              env=env)  # fmt: skip
+    except subprocess.TimeoutExpired:
+        return None, ""
+    return done.returncode, done.stderr
+
+
+def _failure(rc: int | None, err: str) -> str | None:
+    """The outcome of a run that did not exit 0 or 2 cleanly, None when it did."""
+    if rc is None:
+        return "hang"
+    if rc < 0:
+        return "crash-signal"
+    if "Traceback (most recent call last)" in err:
+        return "traceback"
+    if rc not in (0, 2):
+        return "bug-exit"
+    return None
+
+
+def reader_outcome(case: Case, folder: Path, i: int) -> tuple[str, str]:
+    path = case.write(folder, f"r{i:05d}_{case.name}")
+    out = folder / f"r{i:05d}.out.npz"
+    rc, err = _run([sys.executable, "-m", "tests.malformed", str(path), str(out)])
+    failed = _failure(rc, err)
+    if failed:
+        return failed, err[-300:]
+    if rc == 2:
+        line = err.strip().splitlines()[-1]
+        outcome = judge_error(case)
+        return outcome, line if outcome == "rejected-valid" or str(path) not in line else ""
+    z = np.load(out)
+    xyz = z["xyz"]
+    if not np.isfinite(xyz).all() or (np.abs(xyz) > 1000).any():
+        return "out-of-range", ""
+    outcome = judge_accepted(case, xyz, z.get("intensity"))
+    return outcome, case.name if outcome != "ok-correct" else ""
+
+
+def _models(checkpoint: Path, folder: Path, rng: np.random.Generator) -> list[tuple[str, Path]]:
+    """The tiny model, byte-corrupted copies, NaN weights, and a foreign ONNX file."""
+    import onnx
+
+    from riskcvar.deploy.export import export_checkpoint
+    from riskcvar.models.checksum import CHECKPOINT_KEY, checkpoint_sha256
+
+    models = [("good", checkpoint)]
+    raw = checkpoint.read_bytes()
+    for k in range(6):
+        data = bytearray(raw)
+        for where in rng.integers(0, len(data), int(rng.integers(1, 4))):
+            data[where] ^= 1 << int(rng.integers(8))
+        path = folder / f"flipped{k}.ckpt"
+        path.write_bytes(bytes(data))
+        models.append(("flipped", path))
+    ckpt = torch.load(checkpoint, map_location="cpu", weights_only=True)
+    name = next(k for k, v in ckpt["state_dict"].items() if v.is_floating_point())
+    ckpt["state_dict"][name].view(-1)[0] = float("nan")
+    ckpt[CHECKPOINT_KEY] = checkpoint_sha256(ckpt)
+    torch.save(ckpt, folder / "nan.ckpt")
+    models.append(("nan", folder / "nan.ckpt"))
+    good, _ = export_checkpoint(checkpoint, folder / "good.onnx", check=False)
+    props = {p.key: p.value for p in onnx.load(str(good)).metadata_props}
+    ckpt["state_dict"][name].view(-1)[0] = 40.0
+    ckpt[CHECKPOINT_KEY] = checkpoint_sha256(ckpt)
+    torch.save(ckpt, folder / "other.ckpt")
+    foreign, _ = export_checkpoint(folder / "other.ckpt", folder / "foreign.onnx", check=False)
+    model = onnx.load(str(foreign))
+    onnx.helper.set_model_props(model, props)
+    onnx.save(model, str(foreign))
+    models += [("onnx", good), ("foreign-onnx", foreign)]
+    return models
+
+
+def pipeline_outcome(case: Case, model: tuple[str, Path], folder: Path, i: int) -> tuple[str, str]:
+    kind, path = model
+    cloud = case.write(folder, f"p{i:05d}_{case.name}")
+    out = folder / f"p{i:05d}_map"
+    cmd = [sys.executable, "-m", "riskcvar.deploy.costmap", str(cloud), "--model", str(path),
+           "-o", str(out), "--no-png", "-q"]  # fmt: skip
+    rc, err = _run(cmd)
+    failed = _failure(rc, err)
+    if failed:
+        return failed, err[-300:]
+    written = out.with_suffix(".npz")
+    if rc == 2:
+        if written.exists():
+            return "out-of-range", "a file was written although the command failed"
+        valid_input = case.error is None and kind in ("good", "onnx")
+        return ("rejected-valid" if valid_input and "no known" not in err else "clean-error"), (
+            err.strip()[-200:] if valid_input else ""
+        )
+    z = np.load(written)
+    known = z["known"]
+    for name in ("var", "cvar", "mu", "sigma", "handcrafted_var", "handcrafted_cvar"):
+        on = z[name][known]
+        if not np.isfinite(on).all() or (on < 0).any() or (on > 1).any():
+            return "out-of-range", f"{name} of {case.name} with {kind}"
+    if case.error is not None or kind in ("flipped", "nan", "foreign-onnx"):
+        # accepted: a flipped byte may hit the zip's slack; the weights then still verify
+        return ("ok-correct" if kind == "flipped" else "wrong-points"), f"{case.name} {kind}"
+    return "ok-correct", ""
+
+
+def fuzz(checkpoint: Path, folder: Path, n_inputs: int, n_pipeline: int, seed: int = 0):
+    """Counts per outcome and the details of every non-correct one."""
+    rng = np.random.default_rng(seed)
+    names = sorted(CLASSES)
+    reader_cases = [CLASSES[names[i % len(names)]](rng) for i in range(n_inputs)]
+    models = _models(checkpoint, folder, rng)
+    jobs = [(reader_outcome, (c, folder, i)) for i, c in enumerate(reader_cases)]
+    for i in range(n_pipeline):
+        case = random_case(rng) if i % 3 else CLASSES["npz_out_of_bounds"](rng)
+        jobs.append((pipeline_outcome, (case, models[i % len(models)], folder, i)))
+    with ThreadPoolExecutor(2) as pool:
+        results = list(pool.map(lambda job: job[0](*job[1]), jobs))
+    counts = collections.Counter(outcome for outcome, _ in results)
+    details = [(o, d) for o, d in results if d]
+    return counts, details, len(reader_cases), n_pipeline
+
+
+@pytest.mark.slow
+def test_fuzz_run(checkpoint, tmp_path):
+    n_inputs = int(os.environ.get("FUZZ_INPUTS", 1000))
+    n_pipeline = int(os.environ.get("FUZZ_PIPELINE", 60))
+    counts, details, n_read, n_pipe = fuzz(checkpoint, tmp_path, n_inputs, n_pipeline)
+    report = {"inputs": n_read + n_pipe, "reader_inputs": n_read, "pipeline_inputs": n_pipe,
+              "counts": {o: counts.get(o, 0) for o in (*OUTCOMES, "bug-exit")},
+              "details": details[:50]}  # fmt: skip
+    print(json.dumps(report, indent=1))
+    if os.environ.get("FUZZ_REPORT"):
+        Path(os.environ["FUZZ_REPORT"]).write_text(json.dumps(report, indent=1))
+    assert n_read + n_pipe >= 1000 or n_inputs < 1000
+    bad = {o: counts[o] for o in BAD if counts.get(o)}
+    assert not bad, (bad, [d for d in details if re.match("|".join(BAD), d[0])][:10])
+    assert not counts.get("rejected-valid"), [d for d in details if d[0] == "rejected-valid"]
