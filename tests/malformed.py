@@ -129,52 +129,44 @@ def _plain_pcd(rng, data="ascii"):
     return xyz, intensity, cols, _pcd_payload(cols, len(xyz), data)
 
 
+def _edited_pcd(rng, name: str, data: str, old: str, new: str, error: str) -> Case:
+    """A plain PCD whose header line ``old`` became ``new``."""
+    _, _, cols, body = _plain_pcd(rng, data)
+    head = pcd_header([(c, t, k) for c, t, k, _ in cols], len(cols[0][3]), data)
+    assert old in head
+    return Case(name, ".pcd", head.replace(old, new).encode() + body, error=error)
+
+
 def pcd_count_negative(rng) -> Case:
-    """The segfault: a 3-point ascii PCD with ``COUNT -1 1 1 1``."""
-    _, _, cols, body = _plain_pcd(rng)
-    head = pcd_header([(c, t, k) for c, t, k, _ in cols], len(body.splitlines()), "ascii")
-    head = head.replace("COUNT 1 1 1 1", "COUNT -1 1 1 1")
-    return Case("pcd_count_negative", ".pcd", head.encode() + body,
-                error="COUNT of field 'x' must not be negative")  # fmt: skip
+    """The segfault: an ascii PCD with ``COUNT -1 1 1 1``."""
+    return _edited_pcd(rng, "pcd_count_negative", "ascii", "COUNT 1 1 1 1", "COUNT -1 1 1 1",
+                       "COUNT of field 'x' must not be negative")  # fmt: skip
 
 
 def pcd_count_two(rng) -> Case:
     """COUNT 2 on a coordinate: the row would be reinterpreted."""
-    _, _, cols, body = _plain_pcd(rng, "binary")
-    n = len(cols[0][3])
-    head = pcd_header([(c, t, k) for c, t, k, _ in cols], n, "binary").replace(
-        "COUNT 1 1 1 1", "COUNT 1 1 2 1"
-    )
-    return Case("pcd_count_two", ".pcd", head.encode() + body,
-                error="field 'z' has COUNT 2: a coordinate needs 1")  # fmt: skip
+    return _edited_pcd(rng, "pcd_count_two", "binary", "COUNT 1 1 1 1", "COUNT 1 1 2 1",
+                       "field 'z' has COUNT 2: a coordinate needs 1")  # fmt: skip
 
 
 def pcd_size_three(rng) -> Case:
-    _, _, cols, body = _plain_pcd(rng, "binary")
-    head = pcd_header([(c, t, k) for c, t, k, _ in cols], len(cols[0][3]), "binary")
-    head = head.replace("SIZE 4 4 4 4", "SIZE 4 4 3 4")
-    return Case("pcd_size_three", ".pcd", head.encode() + body,
-                error="field 'z' has TYPE F SIZE 3: not a PCD type")  # fmt: skip
+    return _edited_pcd(rng, "pcd_size_three", "binary", "SIZE 4 4 4 4", "SIZE 4 4 3 4",
+                       "field 'z' has TYPE F SIZE 3: not a PCD type")  # fmt: skip
 
 
 def pcd_type_q(rng) -> Case:
-    _, _, cols, body = _plain_pcd(rng, "binary")
-    head = pcd_header([(c, t, k) for c, t, k, _ in cols], len(cols[0][3]), "binary")
-    head = head.replace("TYPE F F F F", "TYPE F Q F F")
-    return Case("pcd_type_q", ".pcd", head.encode() + body,
-                error="field 'y' has TYPE Q SIZE 4: not a PCD type")  # fmt: skip
+    return _edited_pcd(rng, "pcd_type_q", "binary", "TYPE F F F F", "TYPE F Q F F",
+                       "field 'y' has TYPE Q SIZE 4: not a PCD type")  # fmt: skip
 
 
 def pcd_int_over_float(rng) -> Case:
     """TYPE I / U over float data: binary reads as huge integers, ascii as non-integers."""
     data = str(rng.choice(["ascii", "binary"]))
-    _, _, cols, body = _plain_pcd(rng, data)
     kind = str(rng.choice(["I", "U"]))
-    head = pcd_header([(c, t, k) for c, t, k, _ in cols], len(cols[0][3]), data)
-    head = head.replace("TYPE F F F F", f"TYPE {kind} {kind} {kind} F")
     error = ("outside the physical bounds" if data == "binary" else
              "declared (int32|uint32) but holds non-integers")  # fmt: skip
-    return Case(f"pcd_int_over_float_{data}", ".pcd", head.encode() + body, error=error)
+    return _edited_pcd(rng, f"pcd_int_over_float_{data}", data, "TYPE F F F F",
+                       f"TYPE {kind} {kind} {kind} F", error)  # fmt: skip
 
 
 def pcd_binary_over_ascii(rng) -> Case:
