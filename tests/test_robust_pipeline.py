@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from riskcvar.checks import check_costmap
-from riskcvar.cli import check_output
+from riskcvar.cli import check_output, check_output_dir
 from riskcvar.data.datamodule import CostmapDataModule
 from riskcvar.data.store import MANIFEST, Dataset, DatasetError, rebuild_manifest
 from riskcvar.deploy.costmap import main as costmap_main
@@ -144,6 +144,13 @@ def test_commands_name_the_input(checkpoint, tmp_path, capsys):
     err = _exit(capsys, costmap_main, npz, "--model", checkpoint)
     assert f"{npz}: points must be numeric" in err
     assert check_output(tmp_path / "a.NPZ", ".npz") == tmp_path / "a.NPZ"
+    bag = tmp_path / "run"
+    bag.mkdir()
+    with pytest.raises(ValueError, match=r"dataset directory .*run/data is \(inside\) the input"):
+        check_output_dir(bag / "data", [bag], what="dataset")
+    with pytest.raises(ValueError, match="is a file"):
+        check_output_dir(npz, [bag])
+    assert check_output_dir(tmp_path / "new" / "data", [bag]) == tmp_path / "new" / "data"
 
 
 def test_a_command_in_a_subprocess_prints_no_traceback(checkpoint, tmp_path):
