@@ -30,7 +30,7 @@ import numpy as np
 
 from riskcvar.alpha import constant_alpha, radial_alpha
 from riskcvar.checks import check_cloud, check_costmap
-from riskcvar.cli import check_output, run_command
+from riskcvar.cli import check_output, check_output_dir, run_command
 from riskcvar.cost import CostConfig, costmap
 from riskcvar.deploy.predictor import Predictor, load_predictor, load_section
 from riskcvar.deploy.rosbag import BAG_OPTIONS, POSE_METAVAR, BagLog, is_bag
@@ -44,6 +44,8 @@ from riskcvar.pointcloud import KITTI_BEAM_SPACING_DEG, PointCloud
 log = logging.getLogger("riskcvar.deploy")
 #: The labels' pose uncertainty (``LabelConfig.pose_sigma``): what the training maps carried.
 POSE_SIGMA = 0.05
+#: Where the costmaps go without ``-o``.
+OUT_DIR = Path("outputs/costmap")
 
 
 def parse_alpha(text: str | float) -> float | str:
@@ -310,6 +312,8 @@ def run(args: argparse.Namespace) -> RiskCostmap:
     """The command's work, from parsed arguments; returns the costmap it wrote."""
     inputs = (args.input, args.model)
     out = None if args.out is None else check_output(args.out, ".npz", inputs)
+    if out is None:  # the name of a bag's map is known after reading: check its folder now
+        check_output_dir(OUT_DIR)
     mapping = load_section(MappingConfig, args.mapping, "mapping") if args.mapping else None
     predictor = load_predictor(args.model, mapping, args.threads)
     if is_bag(args.input):
@@ -340,7 +344,7 @@ def run(args: argparse.Namespace) -> RiskCostmap:
         time=time,
         source=str(args.input),
     )
-    npz = out or check_output(Path("outputs/costmap") / f"{name}.npz", ".npz", inputs)
+    npz = out or check_output(OUT_DIR / f"{name}.npz", ".npz", inputs)
     png = None if args.no_png else npz.with_suffix(".png")
     result.save(npz, png)
     log.info("wrote %s%s", npz, "" if png is None else f" and {png}")
