@@ -201,7 +201,8 @@ def _read_columns(path: Path) -> PointCloud:
     columns = read_pcd(path) if path.suffix.lower() == ".pcd" else read_ply(path)
     xyz = np.column_stack([columns["x"], columns["y"], columns["z"]])
     intensity = next((columns[a] for a in INTENSITY_NAMES if a in columns), None)
-    return PointCloud(xyz, intensity)
+    with np.errstate(over="ignore"):  # doubles beyond float32 become inf: dropped, counted
+        return PointCloud(xyz, intensity)
 
 
 def drop_nonfinite(cloud: PointCloud) -> tuple[PointCloud, int]:
