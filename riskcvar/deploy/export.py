@@ -21,6 +21,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from riskcvar.cli import check_output, run_command
 from riskcvar.deploy.costmap import configure_logging
 from riskcvar.deploy.predictor import (
     ModelFileError,
@@ -32,6 +33,7 @@ from riskcvar.grid import GridSpec
 from riskcvar.mapping import MappingConfig
 from riskcvar.mapping.features import voxel_shape
 from riskcvar.models import GaussianHead
+from riskcvar.models.checksum import ONNX_KEY, onnx_graph_sha256
 from riskcvar.models.export import Outputs, example_inputs, export_onnx, onnx_parity
 
 log = logging.getLogger("riskcvar.deploy")
@@ -56,7 +58,10 @@ def export_checkpoint(
     mapping = ckpt.mapping_for(mapping)
     if grid_size is not None or resolution is not None:
         base = mapping.grid
-        grid = GridSpec(grid_size or base.size, resolution or base.resolution)
+        grid = GridSpec(  # 0 is a bad value, not "the default": GridSpec refuses it
+            base.size if grid_size is None else grid_size,
+            base.resolution if resolution is None else resolution,
+        )
         if abs(grid.resolution - mapping.grid.resolution) > 1e-9:
             log.warning(
                 "exporting at %g m cells; the model was trained at %g m",
@@ -93,11 +98,12 @@ def export_checkpoint(
 
 
 def write_metadata(path: Path, props: dict[str, str]) -> None:
-    """Store ``props`` as the ONNX file's metadata (onnxruntime: ``custom_metadata_map``)."""
+    """Store ``props`` as the ONNX file's metadata (onnxruntime: ``custom_metadata_map``),
+    with the checksum of its graph (``riskcvar.models.checksum``)."""
     import onnx
 
     model = onnx.load(str(path))
-    onnx.helper.set_model_props(model, props)
+    onnx.helper.set_model_props(model, {**props, ONNX_KEY: onnx_graph_sha256(model)})
     onnx.save(model, str(path))
 
 
@@ -127,9 +133,11 @@ def main(argv: list[str] | None = None) -> int:
     p = parser()
     args = p.parse_args(argv)
     configure_logging(args.quiet, p.prog)
-    try:
+
+    def work() -> None:
+        out = check_output(args.out or args.checkpoint.with_suffix(".onnx"), ".onnx",
+                           [args.checkpoint])  # fmt: skip
         mapping = load_section(MappingConfig, args.mapping, "mapping") if args.mapping else None
-        out = args.out or args.checkpoint.with_suffix(".onnx")
         export_checkpoint(
             args.checkpoint,
             out,
@@ -139,9 +147,8 @@ def main(argv: list[str] | None = None) -> int:
             opset=args.opset,
             check=not args.no_check,
         )
-    except (ValueError, FileNotFoundError) as err:
-        p.exit(2, f"{p.prog}: error: {err}\n")
-    return 0
+
+    return run_command(p.prog, work, [args.checkpoint, args.mapping])
 
 
 if __name__ == "__main__":
