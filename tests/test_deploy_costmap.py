@@ -286,8 +286,8 @@ def test_every_file_format_gives_the_same_cloud(tmp_path, suffix):
 def test_handcrafted_inputs_model_through_the_cli_and_onnx(tmp_path):
     """A model reading the handcrafted mu and sigma gets them from the CLI's cost config, in
     eager PyTorch and in ONNX alike; without a cost config it stops with a clear error."""
-    ckpt = _saved_checkpoint(tmp_path / "hc.ckpt", {**TINY_UNET, "handcrafted_inputs": True},
-                             SMALL)  # fmt: skip
+    model = {**TINY_UNET, "handcrafted_inputs": True, "support": [0.0, 1.0]}  # an untrained net
+    ckpt = _saved_checkpoint(tmp_path / "hc.ckpt", model, SMALL)
     path, error = export_checkpoint(ckpt, tmp_path / "hc.onnx")
     assert error < 1e-4
     maps = {}
