@@ -10,7 +10,9 @@
   the holdout run's own ID split);
 * ``baselines.png``: pooled metrics per method -- CVaR model(s), handcrafted, L1, NLL;
 * ``network_outputs.png``: the network-output figure of the first run that has one;
-* ``summary.md`` and ``metrics.parquet``: the runs, their times and pooled tables.
+* ``summary.md`` and ``metrics.parquet``: the runs, their times and pooled tables;
+* where runs were planned on (``python -m riskcvar.plan DIR``), the planning section of
+  ``riskcvar.plan.report``: ``planning.md``, ``planning_tradeoff.png``, ``planning_paths.png``.
 """
 
 from __future__ import annotations
@@ -126,6 +128,8 @@ def summary_markdown(rows: pd.DataFrame) -> str:
 
 
 def main(argv: list[str] | None = None) -> Path:
+    from riskcvar.plan.report import planning_section  # which imports this module's labels
+
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -135,6 +139,7 @@ def main(argv: list[str] | None = None) -> Path:
     out = args.out or args.dir / "report"
     rows = collect(args.dir)
     written = render(rows, out)
+    written += planning_section(args.dir, out)[0]  # runs planned on (python -m riskcvar.plan)
     rows.to_parquet(out / "metrics.parquet", index=False)
     (out / "summary.md").write_text(summary_markdown(rows))
     print(f"{rows['run_dir'].nunique()} run(s), {len(rows)} rows -> {out}")

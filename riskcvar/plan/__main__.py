@@ -1,0 +1,3 @@
+from riskcvar.plan.run import main
+
+main()
