@@ -9,7 +9,7 @@ TORCH_SPEC ?= torch==2.13.0
 ARGS ?=
 
 .PHONY: help venv train toy test test-slow lint format tensorboard clean figure-kitti bench-mapping \
-	bench-models data figure-dataset bench-sim sweep compare report timing
+	bench-models data figure-dataset bench-sim sweep compare report plan timing
 
 help:
 	@echo "make train        main job: small data, PartialConv U-Net CVaR model, ID test vs handcrafted"
@@ -17,6 +17,7 @@ help:
 	@echo "make sweep        leave-one-environment-out holdouts (all six), then the report"
 	@echo "make compare      loss=cvar,l1,gaussian_nll on the random split, then the report"
 	@echo "make report       figures + summary of every run under DIR (default logs)"
+	@echo "make plan         plan on every run's costmaps under DIR, judged by the truth"
 	@echo "make figure-dataset  the paper's Figure dataset from data/small"
 	@echo "make bench-sim    one paper-sized and one small sample, stage by stage"
 	@echo "make timing       the paper's Table computation_time at 400 x 400, N = 250"
@@ -59,16 +60,21 @@ data: $(STAMP)
 sweep: $(STAMP)
 	$(PY) -m riskcvar.data.generate
 	$(PY) -m riskcvar.train -m experiment=sweep_ood $(ARGS)
+	$(PY) -m riskcvar.plan logs/sweeps/ood
 	$(PY) -m riskcvar.report logs/sweeps/ood
 
 compare: $(STAMP)
 	$(PY) -m riskcvar.data.generate
 	$(PY) -m riskcvar.train -m experiment=compare $(ARGS)
+	$(PY) -m riskcvar.plan logs/sweeps/compare
 	$(PY) -m riskcvar.report logs/sweeps/compare
 
 DIR ?= logs
 report: $(STAMP)
 	$(PY) -m riskcvar.report $(DIR) $(ARGS)
+
+plan: $(STAMP)
+	$(PY) -m riskcvar.plan $(DIR) $(ARGS)
 
 timing: $(STAMP)
 	$(PY) experiments/timing.py $(ARGS)

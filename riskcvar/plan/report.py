@@ -82,6 +82,7 @@ def planning_table(rows: pd.DataFrame) -> pd.DataFrame:
         truth_max=("truth_max", "mean"),
     )
     table = table.join(stats).reset_index()
+    table["failures"] = table["failures"].astype("Int64")  # a count (missing: none planned)
     rank = {k: i for i, k in enumerate(ORDER)}
     table["_m"] = table["label"].map(lambda s: rank.get(s, len(rank)))
     table["_a"] = table["alpha_label"].map(lambda s: float(s) if s[0].isdigit() else 2.0)
