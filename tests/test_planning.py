@@ -19,6 +19,7 @@ from riskcvar.plan.planner import dilate
 from riskcvar.plan.report import planning_section
 from riskcvar.plan.run import main as plan_main
 from riskcvar.plan.run import plan_run, plan_sample
+from riskcvar.report import main as report_main
 from riskcvar.train import CONF_DIR, run
 from tests.tiny_models import TINY_MODEL
 
@@ -168,6 +169,10 @@ def test_plan_run_end_to_end(tiny_run, tmp_path):
     for path in written:
         assert path.stat().st_size > 500, path
     assert {"oracle", "handcrafted", "CVaR model (l1 fit)"} <= set(table["method"])
+    assert "Planned with one PlanConfig" in (tmp_path / "report" / "planning.md").read_text()
+    # riskcvar.report draws the planning section beside the paper's figures
+    report_main([str(tiny_run), "--out", str(tmp_path / "full")])
+    assert (tmp_path / "full" / "planning_tradeoff.png").stat().st_size > 500
     assert set(table.loc[table["method"] == "handcrafted", "alpha"]) == {"0.1", "0.5", "0.9",
                                                                          "radial"}  # fmt: skip
     # the command line gives the same plans

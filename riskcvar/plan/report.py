@@ -51,6 +51,7 @@ def collect_planning(root: str | Path) -> pd.DataFrame | None:
     frames = [f for f in frames if len(f)]
     if not frames:
         return None
+    configs = sorted({f.attrs.get("config", "unrecorded") for f in frames})
     rows = pd.concat(frames, ignore_index=True)
     free = rows["method"].isin(RUN_FREE)
     first = rows[free].groupby(["split", "holdout"])["run_dir"].transform("first")
@@ -58,7 +59,9 @@ def collect_planning(root: str | Path) -> pd.DataFrame | None:
                      ignore_index=True)  # fmt: skip
     labels = [m if m == "oracle" else _label(m, loss)
               for m, loss in zip(rows["method"], rows["loss_name"], strict=True)]  # fmt: skip
-    return rows.assign(label=labels, alpha_label=_alpha_labels(rows))
+    rows = rows.assign(label=labels, alpha_label=_alpha_labels(rows))
+    rows.attrs = {"configs": configs}  # the PlanConfigs the runs were planned with, as JSON
+    return rows
 
 
 def _alpha_labels(rows: pd.DataFrame) -> list[str]:
@@ -199,9 +202,13 @@ def planning_section(root: str | Path, out: str | Path) -> tuple[list[Path], pd.
         fig.savefig(out / name, dpi=110)
         plt.close(fig)
         written.append(out / name)
+    configs = rows.attrs.get("configs", [])
+    note = "one PlanConfig" if len(configs) == 1 else f"{len(configs)} PlanConfigs (runs differ!)"
     (out / "planning.md").write_text(
         "# Planning on the costmaps, judged by the truth\n\n"
         + table.to_markdown(index=False, floatfmt=".3f")
+        + f"\n\nPlanned with {note}:\n\n"
+        + "\n".join(f"    {c}" for c in configs)
         + "\n"
     )
     rows.to_parquet(out / PLANNING, index=False)

@@ -161,8 +161,8 @@ def plan_run(
     """Plan on every test sample of one run; writes and returns ``<run_dir>/planning.parquet``."""
     cfg = cfg or PlanConfig()
     run_dir = Path(run_dir)
-    info = json.loads((run_dir / "run.json").read_text()) if (run_dir / "run.json").is_file() \
-        else {}  # fmt: skip
+    info_path = run_dir / "run.json"
+    info = json.loads(info_path.read_text()) if info_path.is_file() else {}
     tests = pd.read_parquet(run_dir / "metrics.parquet", columns=["split", "env", "sample"])
     tests = tests.drop_duplicates().sort_values(["split", "sample"]).reset_index(drop=True)
     root = dataset_root(run_dir, data_root)
