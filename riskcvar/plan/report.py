@@ -54,7 +54,7 @@ def collect_planning(root: str | Path) -> pd.DataFrame | None:
     configs = sorted({f.attrs.get("config", "unrecorded") for f in frames})
     rows = pd.concat(frames, ignore_index=True)
     free = rows["method"].isin(RUN_FREE)
-    first = rows[free].groupby(["split", "holdout"])["run_dir"].transform("first")
+    first = rows[free].groupby(["split", "holdout"], dropna=False)["run_dir"].transform("first")
     rows = pd.concat([rows[~free], rows[free][rows.loc[free, "run_dir"] == first]],
                      ignore_index=True)  # fmt: skip
     labels = [m if m == "oracle" else _label(m, loss)

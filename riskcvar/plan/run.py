@@ -47,7 +47,7 @@ from riskcvar.risk import gaussian_cvar
 
 PLANNING = "planning.parquet"
 CHECKPOINT = Path("checkpoints") / "last.ckpt"
-#: run.json keys copied to every row
+#: run columns of metrics.parquet (``riskcvar.train.run_info``) copied to every row
 RUN_KEYS = ("run", "model_name", "loss_name", "holdout", "seed")
 
 
@@ -161,10 +161,10 @@ def plan_run(
     """Plan on every test sample of one run; writes and returns ``<run_dir>/planning.parquet``."""
     cfg = cfg or PlanConfig()
     run_dir = Path(run_dir)
-    info_path = run_dir / "run.json"
-    info = json.loads(info_path.read_text()) if info_path.is_file() else {}
-    tests = pd.read_parquet(run_dir / "metrics.parquet", columns=["split", "env", "sample"])
-    tests = tests.drop_duplicates().sort_values(["split", "sample"]).reset_index(drop=True)
+    metrics = pd.read_parquet(run_dir / "metrics.parquet")
+    info = {k: metrics[k].iloc[0] if k in metrics and len(metrics) else None for k in RUN_KEYS}
+    tests = metrics[["split", "env", "sample"]].drop_duplicates()
+    tests = tests.sort_values(["split", "sample"]).reset_index(drop=True)
     root = dataset_root(run_dir, data_root)
     data = Dataset(root, verify=False)
     grid = GridSpec(**data.config["grid"]) if "grid" in data.config else None
@@ -173,8 +173,7 @@ def plan_run(
     if predictor.mapping.grid != grid:
         raise DatasetError(f"{run_dir}: the model's grid {predictor.mapping.grid} is not the "
                            f"dataset's {grid} ({root})")  # fmt: skip
-    meta = {**{k: info.get(k) for k in RUN_KEYS}, "run_dir": str(run_dir),
-            "data_root": str(root)}  # fmt: skip
+    meta = {**info, "run_dir": str(run_dir), "data_root": str(root)}
     rows: list[dict[str, Any]] = []
     bar = tqdm(tests.itertuples(index=False), total=len(tests), disable=not progress,
                desc=f"planning {run_dir.name}", leave=False)  # fmt: skip
