@@ -12,7 +12,9 @@
 * ``baselines.png`` / ``baselines_worlds.png``: pooled metrics per method -- CVaR model(s),
   handcrafted, L1, NLL -- on the ID test and on the held-out worlds;
 * ``network_outputs.png``: the network-output figure of the first run that has one;
-* ``summary.md`` and ``metrics.parquet``: the runs, their times and pooled tables.
+* ``summary.md`` and ``metrics.parquet``: the runs, their times and pooled tables;
+* where runs were planned on (``python -m riskcvar.plan DIR``), the planning section of
+  ``riskcvar.plan.report``: ``planning.md``, ``planning_tradeoff.png``, ``planning_paths.png``.
 """
 
 from __future__ import annotations
@@ -154,6 +156,9 @@ def report(runs: Path, out: Path | None = None) -> Path:
     out = check_output_dir(out or runs / "report", what="report")
     rows = collect(runs)
     written = render(rows, out)
+    from riskcvar.plan.report import planning_section  # which imports this module's labels
+
+    written += planning_section(runs, out)[0]  # runs planned on (python -m riskcvar.plan)
     rows.to_parquet(out / "metrics.parquet", index=False)
     (out / "summary.md").write_text(summary_markdown(rows))
     print(f"{rows['run_dir'].nunique()} run(s), {len(rows)} rows -> {out}")
