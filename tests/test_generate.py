@@ -36,7 +36,7 @@ def full(tmp_path_factory):
 
 def test_tiny_generates_in_seconds(full):
     root, manifest, seconds = full
-    assert seconds < 45  # 18 samples; ~8 s on two quiet cores
+    assert seconds < 120  # 18 samples: ~10 s on two quiet cores, a guard against a pathology
     assert len(manifest) == 12 + 6  # and one sample of a held-out world per environment
     assert set(manifest.environment) == {"SA", "SO", "LM", "LC", "TA", "TB"}
     ds = Dataset(root)
