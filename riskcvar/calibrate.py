@@ -1,0 +1,246 @@
+"""Recalibration of the risk level: a monotone map alpha -> alpha' fed to the network for alpha.
+
+Because alpha is an input image, a calibrated model is the same network at another alpha image:
+VaR and CVaR at alpha' stay a consistent pair and spatial alpha patterns (radial) keep working.
+
+**Batch (``fit_calibration``): isotonic recalibration of the quantile level** (Kuleshov et al.
+2018). The model is run at a grid of alphas (``CALIBRATION_GRID``) on labelled samples of the
+new environment; the pooled *randomized* implied alpha (``metrics.randomized_below``: costs have
+atoms at 0 and 1, where the paper's ``1[R <= V]`` cannot reach alpha) gives a curve
+``I(a)``, fitted monotone by isotonic regression (scipy's PAVA), anchored at I(0) = 0 and I(1) = 1
+(the randomized PIT's ends), and inverted: ``alpha'(t) = I^-1(t)``. Why isotonic and not a
+split-conformal quantile: the unit that is exchangeable is the sample, not the cell (cells of
+one sample share one map belief and one drift), and a conformal guarantee on a per-sample
+statistic would need many samples; with the 5-20 samples a new place gives, isotonic
+recalibration uses every cell of every draw and is consistent as the samples grow. It has no
+finite-sample guarantee; its error on new samples of the place is measured
+(``experiments/calibration.py``).
+
+**Online (``adaptive_alphas``): adaptive conformal inference** (Gibbs and Candes 2021) along a
+traverse in time order. After sample t's labels arrive, per target alpha,
+``alpha'_{t+1} = alpha'_t + gamma (alpha - I_t(alpha'_t))``, I_t the sample's randomized implied
+alpha at the alpha' it was mapped with. Since I_t(a') is 0 for a' <= 0 and 1 for a' >= 1,
+alpha'_t stays in [-gamma, 1 + gamma] and, for *any* sequence of samples (no exchangeability),
+``|mean_{t <= T} I_t - alpha| <= (max(alpha'_1, 1 - alpha'_1) + gamma) / (gamma T)``
+(their Proposition 4.1): a finite-sample, distribution-free bound on the running implied alpha.
+
+The file (``Calibration.save`` / ``load_calibration``) is a small JSON, checked on load.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.optimize import isotonic_regression
+
+from riskcvar.metrics import randomized_below, safe_ratio
+
+#: The alphas the model is run at to measure its implied-alpha curve.
+CALIBRATION_GRID: tuple[float, ...] = tuple(round(0.01 * i, 2) for i in range(1, 100))
+#: The ``format`` field of a calibration file, and its version.
+FILE_FORMAT, FILE_VERSION = "riskcvar-calibration", 1
+#: Where ``riskcvar-export --calibration`` records the calibration in an ONNX file's metadata.
+ONNX_KEY = "riskcvar.calibration"
+#: ACI's step size: ~1/gamma samples to move alpha' by the miscalibration.
+ACI_STEP = 0.1
+
+
+class CalibrationFileError(ValueError):
+    """A calibration file that cannot be used; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """The map target alpha -> the alpha fed to the model, piecewise linear through the knots
+    ``(alphas[i], model_alphas[i])`` and (0, 0), (1, 1)."""
+
+    alphas: tuple[float, ...]
+    model_alphas: tuple[float, ...]
+    method: str = "isotonic"
+    n_samples: int = 0
+    n_values: int = 0  # labelled cells x draws it was fitted on
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        check_knots(self.alphas, self.model_alphas)
+
+    def __call__(self, alpha: Any) -> Any:
+        """alpha' for ``alpha`` (a number, numpy array or torch tensor, values in [0, 1])."""
+        xs, ys = (0.0, *self.alphas, 1.0), (0.0, *self.model_alphas, 1.0)
+        if hasattr(alpha, "detach"):  # a torch tensor: same dtype and device back
+            out = np.interp(alpha.detach().cpu().numpy(), xs, ys)
+            return alpha.new_tensor(out)
+        out = np.interp(np.asarray(alpha, np.float64), xs, ys)
+        if isinstance(alpha, np.ndarray):
+            return out.astype(alpha.dtype if alpha.dtype.kind == "f" else np.float64)
+        return float(out) if np.ndim(out) == 0 else out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"format": FILE_FORMAT, "version": FILE_VERSION, **asdict(self)}
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict())
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_dict(), indent=1) + "\n")
+        return path
+
+    @classmethod
+    def from_dict(cls, d: Any, where: str = "calibration") -> Calibration:
+        """A checked ``Calibration`` from a file's dict; ``CalibrationFileError`` naming
+        ``where`` and the bad field otherwise."""
+        if not isinstance(d, dict):
+            raise CalibrationFileError(f"{where}: not a JSON object")
+        if d.get("format") != FILE_FORMAT:
+            raise CalibrationFileError(
+                f"{where}: 'format' is {d.get('format')!r}, not {FILE_FORMAT!r}"
+            )
+        if d.get("version") != FILE_VERSION:
+            raise CalibrationFileError(f"{where}: unknown version {d.get('version')!r}")
+        unknown = set(d) - {"format", "version", *cls.__dataclass_fields__}
+        if unknown:
+            raise CalibrationFileError(f"{where}: unknown fields {sorted(unknown)}")
+        for key in ("alphas", "model_alphas"):
+            if not isinstance(d.get(key), list) or not all(
+                isinstance(v, int | float) and not isinstance(v, bool) for v in d[key]
+            ):
+                raise CalibrationFileError(f"{where}: '{key}' must be a list of numbers")
+        try:
+            return cls(
+                tuple(map(float, d["alphas"])), tuple(map(float, d["model_alphas"])),
+                str(d.get("method", "isotonic")), int(d.get("n_samples", 0)),
+                int(d.get("n_values", 0)), str(d.get("source", "")),
+            )  # fmt: skip
+        except (ValueError, TypeError) as err:
+            raise CalibrationFileError(f"{where}: {err}") from None
+
+
+def check_knots(alphas: Sequence[float], model_alphas: Sequence[float]) -> None:
+    """Knots of a monotone map of [0, 1] onto itself: equal lengths, finite values in [0, 1],
+    ``alphas`` strictly increasing, ``model_alphas`` non-decreasing."""
+    a, m = np.asarray(alphas, np.float64), np.asarray(model_alphas, np.float64)
+    if a.ndim != 1 or a.shape != m.shape or a.size < 1:
+        raise ValueError(
+            f"alphas and model_alphas must be two lists of one length, got {a.size} and {m.size}"
+        )
+    for name, v in (("alphas", a), ("model_alphas", m)):
+        if not (np.isfinite(v).all() and (v >= 0).all() and (v <= 1).all()):
+            raise ValueError(f"{name} must be finite and in [0, 1]")
+    if (np.diff(a) <= 0).any():
+        raise ValueError("alphas must be strictly increasing")
+    if (np.diff(m) < 0).any():
+        raise ValueError("model_alphas must be non-decreasing (the map is monotone)")
+
+
+def load_calibration(path: str | Path) -> Calibration:
+    """A calibration file, checked (``CalibrationFileError`` naming the file otherwise)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no calibration file at {path}")
+    try:
+        d = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise CalibrationFileError(f"{path}: not a JSON calibration file ({err})") from None
+    return Calibration.from_dict(d, str(path))
+
+
+# --- measuring and fitting -----------------------------------------------------------------
+
+
+def randomized_terms(
+    labels: np.ndarray, mask: np.ndarray, var: np.ndarray, alphas: Sequence[float], tol: float
+) -> tuple[np.ndarray, float]:
+    """One sample's (known cells x draws at or below V with ties at random, per alpha (A,);
+    known cells x draws): the terms that pool into the randomized implied alpha.
+
+    labels (K, H, W) with NaN where a draw saw nothing, mask (H, W), var (A, H, W) at ``alphas``.
+    """
+    labels = np.asarray(labels, np.float64)
+    finite = np.isfinite(labels)
+    known = (np.asarray(mask) > 0.5)[None] & finite  # (K, H, W)
+    r = np.where(finite, labels, 0.0)[:, None]
+    below = randomized_below(r, np.asarray(var, np.float64)[None], alphas, tol, alpha_axis=1)
+    return np.where(known[:, None], below, 0.0).sum(axis=(0, 2, 3)), float(known.sum())
+
+
+def fit_calibration(
+    alphas: Sequence[float],
+    below: np.ndarray,
+    n_known: np.ndarray,
+    source: str = "",
+) -> Calibration:
+    """The isotonic recalibration from per-sample terms at the grid ``alphas``: below (N, A)
+    and n_known (N,) (``randomized_terms``); see the module docstring."""
+    a = np.asarray(alphas, np.float64)
+    below, n_known = np.atleast_2d(below), np.atleast_1d(n_known)
+    if below.shape != (n_known.size, a.size):
+        raise ValueError(f"below {below.shape} does not match {n_known.size} samples x {a.size}")
+    if n_known.sum() <= 0:
+        raise ValueError("no labelled cells to calibrate on")
+    implied = np.clip(below.sum(0) / n_known.sum(), 0.0, 1.0)
+    curve = isotonic_regression(implied).x
+    # anchored at (0, 0) and (1, 1), strictly increasing so the inverse is a function
+    xs, ys = np.r_[0.0, a, 1.0], np.r_[0.0, curve, 1.0]
+    ys = np.maximum.accumulate(ys) + np.linspace(0.0, 1e-9, ys.size)
+    model_alphas = np.clip(np.interp(a, ys, xs), 0.0, 1.0)
+    return Calibration(tuple(map(float, a)), tuple(map(float, np.maximum.accumulate(model_alphas))),
+                       "isotonic", int(n_known.size), int(n_known.sum()), source)  # fmt: skip
+
+
+def implied_at(
+    model_alpha: np.ndarray, alphas: Sequence[float], below: np.ndarray, n_known: np.ndarray
+) -> np.ndarray:
+    """Each sample's randomized implied alpha at ``model_alpha`` (N, T) from its curve measured
+    at the grid ``alphas`` (below (N, A), n_known (N,)), linear between grid alphas and through
+    (0, 0), (1, 1): the model run at alpha' without running it again."""
+    xs = np.r_[0.0, np.asarray(alphas, np.float64), 1.0]
+    model_alpha = np.asarray(model_alpha, np.float64)
+    out = np.empty(model_alpha.shape)
+    for i, (b, n) in enumerate(zip(below, n_known, strict=True)):
+        curve = np.r_[0.0, safe_ratio(b, np.full(b.shape, n)), 1.0]
+        out[i] = np.interp(model_alpha[i], xs, np.nan_to_num(curve, nan=0.0))
+    return out
+
+
+def adaptive_alphas(
+    targets: Sequence[float],
+    alphas: Sequence[float],
+    below: np.ndarray,
+    n_known: np.ndarray,
+    gamma: float = ACI_STEP,
+    start: Calibration | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Adaptive conformal inference along samples in time order (module docstring).
+
+    Per target alpha (T,), the alpha' each sample was mapped with (N, T) -- chosen before its
+    labels arrived -- and the randomized implied alpha it then had (N, T); its running mean is
+    the traverse's running implied alpha (``running_mean``). ``start``: alpha'_1 from a batch
+    calibration (default alpha'_1 = alpha). Samples without labelled cells leave alpha' as it is.
+    """
+    if gamma <= 0:
+        raise ValueError(f"gamma must be > 0, got {gamma}")
+    t = np.asarray(targets, np.float64)
+    a_now = np.asarray(start(t) if start is not None else t, np.float64).copy()
+    n = np.atleast_1d(n_known).size
+    used, implied = np.empty((n, t.size)), np.empty((n, t.size))
+    for i in range(n):
+        used[i] = a_now
+        implied[i] = implied_at(np.clip(a_now, 0.0, 1.0)[None], alphas, below[i : i + 1],
+                                np.atleast_1d(n_known)[i : i + 1])[0]  # fmt: skip
+        if n_known[i] > 0:
+            a_now = a_now + gamma * (t - implied[i])
+    return used, implied
+
+
+def running_mean(values: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Cumulative mean over the first axis (weights per row, e.g. labelled cells: pooled)."""
+    w = np.ones(len(values)) if weights is None else np.asarray(weights, np.float64)
+    w = w.reshape(-1, *([1] * (np.ndim(values) - 1)))
+    return np.cumsum(values * w, axis=0) / np.maximum(np.cumsum(w, axis=0), 1e-12)
