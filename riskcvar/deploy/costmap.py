@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from riskcvar.alpha import alpha_image, parse_alpha
+from riskcvar.calibrate import load_calibration
 from riskcvar.cost import CostConfig, costmap
 from riskcvar.deploy.bag_options import BAG_OPTIONS, POSE_METAVAR
 from riskcvar.deploy.bag_options import add_arguments as add_bag_arguments
@@ -160,6 +161,11 @@ def parser() -> argparse.ArgumentParser:
         type=Path,
         help="output npz (default outputs/costmap/<input name>.npz); the PNG goes next to it",
     )
+    p.add_argument(
+        "--calibration",
+        type=Path,
+        help="alpha recalibration (riskcvar.calibrate JSON; replaces one an ONNX file records)",
+    )
     p.add_argument("--no-png", action="store_true", help="write the npz only")
     p.add_argument(
         "--mapping",
@@ -238,6 +244,8 @@ def run(args: argparse.Namespace) -> RiskCostmap:
     """The command's work, from parsed arguments; returns the costmap it wrote."""
     mapping = load_section(MappingConfig, args.mapping, "mapping") if args.mapping else None
     predictor = load_predictor(args.model, mapping, args.threads)
+    if args.calibration is not None:
+        predictor.calibration = load_calibration(args.calibration)
     if is_bag(args.input):
         with BagLog(args.input, bag_config(args)) as bag:
             window = bag.window_at(args.time)

@@ -10,7 +10,9 @@ voxel configs go into the file's metadata, so ``riskcvar-costmap --model model.o
 cloud exactly as the checkpoint's data were. The gaussian head's VaR / CVaR need Phi^-1, which
 ONNX has no operator for: its file returns (mu, log_var) and ``riskcvar-costmap`` applies
 ``riskcvar.risk`` outside. After writing, onnxruntime's outputs are compared with eager
-PyTorch on random inputs (``--no-check`` skips it).
+PyTorch on random inputs (``--no-check`` skips it). ``--calibration FILE``
+(``riskcvar.calibrate``) records an alpha recalibration in the metadata, which
+``riskcvar-costmap`` then applies.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from riskcvar.calibrate import ONNX_KEY, Calibration, load_calibration
 from riskcvar.deploy.costmap import configure_logging
 from riskcvar.deploy.predictor import (
     ModelFileError,
@@ -48,10 +51,12 @@ def export_checkpoint(
     mapping: MappingConfig | None = None,
     opset: int = 17,
     check: bool = True,
+    calibration: Calibration | None = None,
 ) -> tuple[Path, float | None]:
     """Write ``checkpoint``'s network to ``out`` as ONNX for a grid of ``grid_size`` cells of
     ``resolution`` m (each defaults to the mapping's); returns the path and the parity error
-    (None without ``check``). ``mapping`` overrides the recorded one."""
+    (None without ``check``). ``mapping`` overrides the recorded one; ``calibration`` goes into
+    the metadata."""
     ckpt = load_checkpoint(checkpoint)
     mapping = ckpt.mapping_for(mapping)
     if grid_size is not None or resolution is not None:
@@ -68,7 +73,10 @@ def export_checkpoint(
     vox = voxel_shape(mapping.grid, ckpt.voxels)[1:] if ckpt.net.needs_voxels else None
     inputs = example_inputs(ckpt.net, mapping.grid.shape, vox, voxels=ckpt.voxels)
     path = export_onnx(ckpt.net, out, inputs, outputs, opset)
-    write_metadata(path, onnx_metadata(ckpt, mapping, outputs))
+    meta = onnx_metadata(ckpt, mapping, outputs)
+    if calibration is not None:
+        meta[ONNX_KEY] = calibration.to_json()
+    write_metadata(path, meta)
     g = mapping.grid
     log.info(
         "wrote %s: %s head, %s outputs, %d x %d grid at %g m",
@@ -117,6 +125,11 @@ def parser() -> argparse.ArgumentParser:
         help="mapping config for a checkpoint that records "
         "none: riskcvar/conf/mapping/*.yaml or a dataset.yaml",
     )
+    p.add_argument(
+        "--calibration",
+        type=Path,
+        help="an alpha recalibration (riskcvar.calibrate JSON) to record in the metadata",
+    )
     p.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
     p.add_argument("--no-check", action="store_true", help="skip the onnxruntime parity check")
     p.add_argument("-q", "--quiet", action="store_true")
@@ -138,6 +151,7 @@ def main(argv: list[str] | None = None) -> int:
             mapping=mapping,
             opset=args.opset,
             check=not args.no_check,
+            calibration=load_calibration(args.calibration) if args.calibration else None,
         )
     except (ValueError, FileNotFoundError) as err:
         p.exit(2, f"{p.prog}: error: {err}\n")

@@ -7,6 +7,10 @@ are mapped the same way. A checkpoint holds it in its hyperparameters (``mapping
 by ``riskcvar-export`` holds them in its metadata (``METADATA_KEYS``). The gaussian head's
 VaR / CVaR need Phi^-1, which ONNX lacks: its file returns the head's maps (mu, log_var) and
 the head's own ``var_cvar`` (``riskcvar.risk``) runs on them here.
+
+A predictor with a ``calibration`` (``riskcvar.calibrate``: from ``--calibration FILE``, or
+recorded in an ONNX file by ``riskcvar-export --calibration``) feeds the network alpha' =
+calibration(alpha) for the alpha image it is asked for.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
+from riskcvar.calibrate import ONNX_KEY, Calibration, CalibrationFileError
 from riskcvar.channels import VoxelSpec
 from riskcvar.config import to_dataclass, to_dict
 from riskcvar.mapping import MappingConfig
@@ -115,6 +120,8 @@ class Predictor:
     mapping: MappingConfig
     needs_voxels: bool
     path: Path
+    #: the monotone map target alpha -> the network's alpha; None runs the network at alpha
+    calibration: Calibration | None = None
 
     def var_cvar(
         self,
@@ -133,6 +140,8 @@ class Predictor:
             )
         if self.needs_voxels and voxels is None:
             raise ValueError(f"{self.path}: this model needs the voxel grid")
+        if self.calibration is not None:
+            alpha = self.calibration(np.asarray(alpha, np.float32))
         inputs = [  # no copies of float32 maps: the networks read their inputs, never write
             features[None].astype(np.float32, copy=False),
             known[None, None].astype(np.float32, copy=False),
@@ -194,6 +203,11 @@ class OnnxPredictor(Predictor):
                 )
             mapping = to_dataclass(MappingConfig, json.loads(meta["riskcvar.mapping"]))
         self.mapping = mapping
+        if ONNX_KEY in meta:
+            try:
+                self.calibration = Calibration.from_dict(json.loads(meta[ONNX_KEY]), str(path))
+            except json.JSONDecodeError as err:
+                raise CalibrationFileError(f"{path}: its {ONNX_KEY} is not JSON ({err})") from None
         h, w = self.session.get_inputs()[0].shape[2:]
         if (h, w) != mapping.grid.shape:
             raise ModelFileError(
