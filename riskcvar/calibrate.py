@@ -162,12 +162,13 @@ def randomized_terms(
 
     labels (K, H, W) with NaN where a draw saw nothing, mask (H, W), var (A, H, W) at ``alphas``.
     """
-    labels = np.asarray(labels, np.float64)
+    cells = np.asarray(mask) > 0.5  # only known cells: a few percent of a grid
+    labels = np.asarray(labels, np.float64)[:, cells]  # (K, P)
     finite = np.isfinite(labels)
-    known = (np.asarray(mask) > 0.5)[None] & finite  # (K, H, W)
-    r = np.where(finite, labels, 0.0)[:, None]
-    below = randomized_below(r, np.asarray(var, np.float64)[None], alphas, tol, alpha_axis=1)
-    return np.where(known[:, None], below, 0.0).sum(axis=(0, 2, 3)), float(known.sum())
+    r = np.where(finite, labels, 0.0)[:, None]  # (K, 1, P)
+    v = np.asarray(var, np.float64)[:, cells][None]  # (1, A, P)
+    below = randomized_below(r, v, alphas, tol, alpha_axis=1)
+    return np.where(finite[:, None], below, 0.0).sum(axis=(0, 2)), float(finite.sum())
 
 
 def fit_calibration(
