@@ -145,13 +145,24 @@ def study_environment(
                 / known[n_cal:].sum(),
             )  # fmt: skip
             out_rows.append(p)
-    used, implied = adaptive_alphas(targets, grid, below, known, gamma)
-    online = pd.DataFrame({
-        "env": env, "step": np.repeat(np.arange(1, len(order) + 1), len(targets)),
-        "alpha": np.tile(targets, len(order)), "model_alpha": used.ravel(),
-        "implied": implied.ravel(), "running_implied": running_mean(implied).ravel(),
-    })  # fmt: skip
-    return pd.concat(out_rows) if out_rows else pd.DataFrame(), online
+    np.savez(out / f"{env}_curves.npz", below=below, known=known, alphas=grid)
+    return pd.concat(out_rows) if out_rows else pd.DataFrame(), online_curves(
+        env, below, known, gamma
+    )
+
+
+def online_curves(env: str, below: np.ndarray, known: np.ndarray, gamma: float) -> pd.DataFrame:
+    """ACI along the traverse (refitted base map, and plain ACI): alpha' and implied per step."""
+    targets, frames = np.asarray(EVAL_ALPHAS), []
+    for method, refit in (("refit + ACI", True), ("ACI", False)):
+        used, implied = adaptive_alphas(targets, CALIBRATION_GRID, below, known, gamma, refit)
+        n = len(known)
+        frames.append(pd.DataFrame({
+            "env": env, "method": method, "step": np.repeat(np.arange(1, n + 1), len(targets)),
+            "alpha": np.tile(targets, n), "model_alpha": used.ravel(),
+            "implied": implied.ravel(), "running_implied": running_mean(implied).ravel(),
+        }))  # fmt: skip
+    return pd.concat(frames, ignore_index=True)
 
 
 def _metrics(s, var, cvar, alphas, ref) -> pd.DataFrame:
@@ -185,10 +196,10 @@ def summary(rows: pd.DataFrame, online: pd.DataFrame) -> str:
     o = online[online["alpha"].round(4).isin(np.round(BAR_ALPHAS, 4))]
     at = o[o["step"].isin([10, 20, 40])].copy()
     at["err"] = (at["running_implied"] - at["alpha"]).abs()
-    ot = at.groupby(["env", "step"])["err"].max().unstack()
+    ot = at.groupby(["env", "method", "step"])["err"].max().unstack()
     last = o[o["step"] == o.groupby("env")["step"].transform("max")].copy()
     last["err"] = (last["running_implied"] - last["alpha"]).abs()
-    ot["whole traverse"] = last.groupby("env")["err"].max()
+    ot["whole traverse"] = last.groupby(["env", "method"])["err"].max()
     lines += ["", "## Online: adaptive conformal inference", "",
               "max over alpha 0.1..0.9 of |running implied alpha - alpha| (0.01 grid) after a "
               "number of samples:", "", ot.to_markdown(floatfmt=".3f")]  # fmt: skip
@@ -214,12 +225,12 @@ def figures(rows: pd.DataFrame, online: pd.DataFrame, out: Path) -> None:
     envs = sorted(online["env"].unique())
     fig, axes = plt.subplots(1, len(envs), figsize=(3.2 * len(envs), 3.2), squeeze=False)
     for ax, env in zip(axes[0], envs, strict=True):
-        o = online[online["env"] == env]
+        o = online[(online["env"] == env) & (online["method"] == "refit + ACI")]
         for a in (0.1, 0.5, 0.9):
             g = o[np.isclose(o["alpha"], a)]
             ax.plot(g["step"], g["running_implied"], label=f"alpha {a}")
             ax.axhline(a, color="0.7", lw=0.8)
-        ax.set(title=f"{env}: ACI online", xlabel="samples along the traverse", ylim=(0, 1))
+        ax.set(title=f"{env}: refit + ACI", xlabel="samples along the traverse", ylim=(0, 1))
     axes[0, 0].set_ylabel("running implied alpha")
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
@@ -247,9 +258,12 @@ def main(argv: list[str] | None = None) -> int:
     rows, online = [], []
     for run, env, root in runs:
         cache = args.out / f"{env}_rows.parquet", args.out / f"{env}_online.parquet"
-        if args.reuse and all(c.is_file() for c in cache):
-            log.info("%s: %s held out, results of an earlier run reused", run.name, env)
-            r, o = (pd.read_parquet(c) for c in cache)
+        curves = args.out / f"{env}_curves.npz"
+        if args.reuse and cache[0].is_file() and curves.is_file():
+            log.info("%s: %s held out, the model's outputs of an earlier run reused", run.name, env)
+            r = pd.read_parquet(cache[0])
+            with np.load(curves) as z:
+                o = online_curves(env, z["below"], z["known"], args.gamma)
         else:
             log.info("%s: %s held out, data %s", run.name, env, root)
             ckpt = load_checkpoint(run / "checkpoints/last.ckpt")

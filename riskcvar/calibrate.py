@@ -23,6 +23,9 @@ alpha at the alpha' it was mapped with. Since I_t(a') is 0 for a' <= 0 and 1 for
 alpha'_t stays in [-gamma, 1 + gamma] and, for *any* sequence of samples (no exchangeability),
 ``|mean_{t <= T} I_t - alpha| <= (max(alpha'_1, 1 - alpha'_1) + gamma) / (gamma T)``
 (their Proposition 4.1): a finite-sample, distribution-free bound on the running implied alpha.
+The bound is slow (1/(gamma T)), so by default ACI corrects a base map refitted on all labelled
+samples so far (the batch recalibration, online); the bound still holds with numerator
+1 + gamma.
 
 The file (``Calibration.save`` / ``load_calibration``) is a small JSON, checked on load.
 """
@@ -216,27 +219,36 @@ def adaptive_alphas(
     below: np.ndarray,
     n_known: np.ndarray,
     gamma: float = ACI_STEP,
-    start: Calibration | None = None,
+    refit: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Adaptive conformal inference along samples in time order (module docstring).
 
     Per target alpha (T,), the alpha' each sample was mapped with (N, T) -- chosen before its
     labels arrived -- and the randomized implied alpha it then had (N, T); its running mean is
-    the traverse's running implied alpha (``running_mean``). ``start``: alpha'_1 from a batch
-    calibration (default alpha'_1 = alpha). Samples without labelled cells leave alpha' as it is.
+    the traverse's running implied alpha (``running_mean``). ``refit``: the base map is the
+    isotonic calibration on all samples so far (identity before the first), and ACI corrects
+    it additively, ``alpha'_t = base_t(alpha) + delta_t``, ``delta_{t+1} = delta_t + gamma
+    (alpha - I_t)``; the bound above holds for delta whatever the base maps are (delta stays in
+    [-1 - gamma, 1 + gamma], so the bound's numerator is 1 + gamma). Without ``refit`` it is
+    Gibbs and Candes' ACI from alpha'_1 = alpha. Samples without labelled cells change nothing.
     """
     if gamma <= 0:
         raise ValueError(f"gamma must be > 0, got {gamma}")
     t = np.asarray(targets, np.float64)
-    a_now = np.asarray(start(t) if start is not None else t, np.float64).copy()
-    n = np.atleast_1d(n_known).size
-    used, implied = np.empty((n, t.size)), np.empty((n, t.size))
-    for i in range(n):
-        used[i] = a_now
-        implied[i] = implied_at(np.clip(a_now, 0.0, 1.0)[None], alphas, below[i : i + 1],
-                                np.atleast_1d(n_known)[i : i + 1])[0]  # fmt: skip
+    n_known = np.atleast_1d(np.asarray(n_known, np.float64))
+    below = np.atleast_2d(below)
+    delta = np.zeros_like(t)
+    used, implied = np.empty((n_known.size, t.size)), np.empty((n_known.size, t.size))
+    for i in range(n_known.size):
+        seen = n_known[:i] > 0
+        base = t
+        if refit and seen.any():
+            base = np.asarray(fit_calibration(alphas, below[:i][seen], n_known[:i][seen])(t))
+        used[i] = base + delta
+        implied[i] = implied_at(np.clip(used[i], 0.0, 1.0)[None], alphas, below[i : i + 1],
+                                n_known[i : i + 1])[0]  # fmt: skip
         if n_known[i] > 0:
-            a_now = a_now + gamma * (t - implied[i])
+            delta = delta + gamma * (t - implied[i])
     return used, implied
 
 

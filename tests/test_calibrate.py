@@ -140,11 +140,15 @@ def test_adaptive_conformal_inference_meets_its_bound():
     known = np.full(n, 50.0)
     targets = np.array([0.1, 0.5, 0.9])
     gamma = 0.05
-    used, implied = adaptive_alphas(targets, a, curves * 50, known, gamma)
-    run = running_mean(implied)
-    t = np.arange(1, n + 1)[:, None]
-    bound = (np.maximum(targets, 1 - targets) + gamma) / (gamma * t)
-    assert (np.abs(run - targets) <= bound + 1e-9).all()
-    assert np.abs(run[-1] - targets).max() < 0.1
-    assert np.abs(implied[:20].mean(0) - targets).max() > 0.1  # it starts off
-    assert (used[1:] != used[:-1]).any()
+    for refit, numerator in ((False, np.maximum(targets, 1 - targets) + gamma), (True, 1 + gamma)):
+        used, implied = adaptive_alphas(targets, a, curves * 50, known, gamma, refit=refit)
+        run = running_mean(implied)
+        t = np.arange(1, n + 1)[:, None]
+        assert (np.abs(run - targets) <= numerator / (gamma * t) + 1e-9).all()
+        assert np.abs(run[-1] - targets).max() < 0.1
+        assert (used[1:] != used[:-1]).any()
+    _, implied_plain = adaptive_alphas(targets, a, curves * 50, known, gamma, refit=False)
+    _, implied_refit = adaptive_alphas(targets, a, curves * 50, known, gamma, refit=True)
+    assert np.abs(implied_plain[:20].mean(0) - targets).max() > 0.1  # plain ACI starts off
+    # refitting on the samples so far is calibrated within a few samples
+    assert np.abs(implied_refit[1:40].mean(0) - targets).max() < 0.05
