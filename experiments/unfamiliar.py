@@ -1,0 +1,86 @@
+"""The unfamiliar-terrain score's AUROC per held-out environment (``riskcvar.unfamiliar``).
+
+    python experiments/unfamiliar.py logs/sweeps/ood [--out outputs/unfamiliar]
+
+For every finished holdout run (as ``experiments/calibration.py`` finds them): the bottleneck
+features of every sample at alpha 0.5, a Gaussian fitted on the run's training split, and the
+AUROC of the score for telling the held-out environment's samples from the ID test samples
+(the split of ``riskcvar.data.datamodule.split_rows`` with the run's seed). Writes
+``summary.md`` and ``scores.parquet``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from calibration import finished_runs
+from omegaconf import OmegaConf
+from tqdm import tqdm
+
+from riskcvar.data.datamodule import split_rows
+from riskcvar.data.store import Dataset
+from riskcvar.deploy.predictor import load_checkpoint
+from riskcvar.unfamiliar import FeatureDensity, auroc, bottleneck_features
+
+log = logging.getLogger("unfamiliar")
+
+
+def run_scores(run: Path, env: str, root: Path) -> pd.DataFrame:
+    """One row per sample: split, environment and score."""
+    cfg = OmegaConf.load(run / ".hydra" / "config.yaml")
+    seed = int(OmegaConf.select(cfg, "data.seed", default=0))
+    ckpt = load_checkpoint(run / "checkpoints" / "last.ckpt")
+    data = Dataset(root, verify=False)
+    envs = data.manifest["environment"].to_numpy()
+    splits = split_rows(envs, env, seed)
+    split_of = np.full(len(envs), "", dtype=object)
+    for name, rows in splits.items():
+        split_of[rows] = name
+    vectors = []
+    for i in tqdm(range(len(data)), desc=f"{env} held out: bottleneck", leave=False):
+        s = data[i]
+        f = torch.from_numpy(s["features"].astype(np.float32))[None]
+        m = torch.from_numpy(s["known"].astype(np.float32))[None, None]
+        vox = torch.from_numpy(s["voxels"].astype(np.float32))[None] if ckpt.net.needs_voxels \
+            else None  # fmt: skip
+        vectors.append(bottleneck_features(ckpt.net, f, m, torch.full_like(m, 0.5), vox)[0])
+    x = np.stack(vectors)
+    density = FeatureDensity.fit(x[splits["train"]])
+    return pd.DataFrame({"holdout": env, "environment": envs, "split": split_of,
+                         "score": density.score(x)})  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("sweep", type=Path)
+    p.add_argument("--out", type=Path, default=Path("outputs/unfamiliar"))
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    torch.set_num_threads(args.threads)
+    runs = finished_runs(args.sweep)
+    if not runs:
+        p.exit(2, f"{p.prog}: error: no finished holdout run under {args.sweep}\n")
+    args.out.mkdir(parents=True, exist_ok=True)
+    scores = pd.concat([run_scores(*r) for r in runs], ignore_index=True)
+    scores.to_parquet(args.out / "scores.parquet")
+    table = []
+    for env, g in scores.groupby("holdout"):
+        ood, idt = g[g["split"] == "test_ood"]["score"], g[g["split"] == "test_id"]["score"]
+        medians = f"{ood.median():.1f} / {idt.median():.1f}"
+        table.append({"held out": env, "n OOD": len(ood), "n ID test": len(idt),
+                      "AUROC": auroc(ood, idt), "median score OOD / ID test": medians})  # fmt: skip
+    text = ("## Unfamiliar terrain: Mahalanobis score of the bottleneck features\n\n"
+            + pd.DataFrame(table).to_markdown(index=False, floatfmt=".3f") + "\n")  # fmt: skip
+    (args.out / "summary.md").write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

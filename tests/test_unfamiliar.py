@@ -1,0 +1,37 @@
+"""The unfamiliar-terrain score: bottleneck vectors of a U-Net, a Mahalanobis density that
+ranks shifted vectors above familiar ones, and the AUROC."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from riskcvar.unfamiliar import FeatureDensity, auroc, bottleneck_features
+from tests.tiny_models import inputs, tiny
+
+
+def test_bottleneck_features_shape_and_mask():
+    net = tiny().eval()
+    f, m, a, _ = inputs(2, 32, 32)
+    x = bottleneck_features(net, f, m, a)
+    c = net.backbone.encoder[-1].pconv.out_channels
+    assert x.shape == (2, 2 * c) and np.isfinite(x).all() and (x[:, c:] >= 0).all()
+    with pytest.raises(ValueError, match="no encoder"):
+        bottleneck_features(tiny("linknet_voxel"), f, m, a, torch.zeros(2, 8, 16, 16))
+
+
+def test_density_ranks_shifted_vectors_higher():
+    rng = np.random.default_rng(0)
+    cov = np.diag(np.linspace(0.1, 3.0, 8))
+    train = rng.multivariate_normal(np.zeros(8), cov, 300)
+    familiar = rng.multivariate_normal(np.zeros(8), cov, 50)
+    shifted = rng.multivariate_normal(np.r_[0, 0, 0, 0, 0, 0, 0, 1.5], cov * 0.5 + 0.5, 50)
+    d = FeatureDensity.fit(train)
+    assert auroc(d.score(shifted), d.score(familiar)) > 0.8
+    again = rng.multivariate_normal(np.zeros(8), cov, 50)
+    assert 0.3 < auroc(d.score(familiar), d.score(again)) < 0.7  # nothing to tell apart
+    assert auroc(np.array([2.0, 3.0]), np.array([1.0])) == 1.0
+    assert np.isnan(auroc(np.array([]), np.array([1.0])))
+    with pytest.raises(ValueError, match="training vectors"):
+        FeatureDensity.fit(train[:1])
