@@ -26,7 +26,7 @@ def test_density_ranks_shifted_vectors_higher():
     cov = np.diag(np.linspace(0.1, 3.0, 8))
     train = rng.multivariate_normal(np.zeros(8), cov, 300)
     familiar = rng.multivariate_normal(np.zeros(8), cov, 50)
-    shifted = rng.multivariate_normal(np.r_[0, 0, 0, 0, 0, 0, 0, 1.5], cov * 0.5 + 0.5, 50)
+    shifted = rng.multivariate_normal(np.r_[1.0, np.zeros(7)], cov, 50)  # 3 sd in a narrow one
     d = FeatureDensity.fit(train)
     assert auroc(d.score(shifted), d.score(familiar)) > 0.8
     again = rng.multivariate_normal(np.zeros(8), cov, 50)
