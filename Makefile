@@ -59,6 +59,8 @@ data: $(STAMP)
 sweep: $(STAMP)
 	$(PY) -m riskcvar.data.generate
 	$(PY) -m riskcvar.train -m experiment=sweep_ood $(ARGS)
+	$(PY) experiments/calibration.py logs/sweeps/ood --out logs/sweeps/ood/report/calibration
+	$(PY) experiments/unfamiliar.py logs/sweeps/ood --out logs/sweeps/ood/report/unfamiliar
 	$(PY) -m riskcvar.report logs/sweeps/ood
 
 compare: $(STAMP)

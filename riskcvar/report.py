@@ -10,7 +10,9 @@
   the holdout run's own ID split);
 * ``baselines.png``: pooled metrics per method -- CVaR model(s), handcrafted, L1, NLL;
 * ``network_outputs.png``: the network-output figure of the first run that has one;
-* ``summary.md`` and ``metrics.parquet``: the runs, their times and pooled tables.
+* ``summary.md`` and ``metrics.parquet``: the runs, their times and pooled tables (and the
+  sections of ``experiments/calibration.py`` / ``unfamiliar.py`` written to ``OUT/calibration``
+  / ``OUT/unfamiliar``, as ``make sweep`` does).
 """
 
 from __future__ import annotations
@@ -136,7 +138,11 @@ def main(argv: list[str] | None = None) -> Path:
     rows = collect(args.dir)
     written = render(rows, out)
     rows.to_parquet(out / "metrics.parquet", index=False)
-    (out / "summary.md").write_text(summary_markdown(rows))
+    text = summary_markdown(rows)
+    for part in ("calibration", "unfamiliar"):  # experiments/<part>.py's, when written to OUT
+        extra = out / part / "summary.md"
+        text += "\n" + extra.read_text() if extra.is_file() else ""
+    (out / "summary.md").write_text(text)
     print(f"{rows['run_dir'].nunique()} run(s), {len(rows)} rows -> {out}")
     for path in written:
         print(f"  {path}")

@@ -5,18 +5,24 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from riskcvar.calibrate import load_calibration
 from tests.experiment_scripts import load_experiment
 
 
-def test_study_writes_tables_figures_and_files(checkpoint, bag_dataset, tmp_path):
+def _sweep(tmp_path, checkpoint, bag_dataset) -> None:
+    """A finished one-run sweep under tmp_path/sweep holding the bag dataset out."""
     run = tmp_path / "sweep" / "0_holdout-bag"
     (run / ".hydra").mkdir(parents=True)
     (run / ".hydra" / "config.yaml").write_text(f"data:\n  holdout: bag\n  root: {bag_dataset}\n")
     (run / "checkpoints").mkdir()
     (run / "checkpoints" / "last.ckpt").write_bytes(checkpoint.read_bytes())
     (run / "metrics.parquet").write_bytes(b"")
+
+
+def test_study_writes_tables_figures_and_files(checkpoint, bag_dataset, tmp_path):
+    _sweep(tmp_path, checkpoint, bag_dataset)
     out = tmp_path / "out"
     study = load_experiment("calibration")
     assert study.main([str(tmp_path / "sweep"), "--out", str(out), "--n", "1", "2"]) == 0
@@ -30,3 +36,12 @@ def test_study_writes_tables_figures_and_files(checkpoint, bag_dataset, tmp_path
     online = pd.read_parquet(out / "online.parquet")
     assert online["step"].max() == 3 and online["running_implied"].between(0, 1).all()
     assert "Online: adaptive conformal inference" in (out / "summary.md").read_text()
+
+
+def test_unfamiliar_study(checkpoint, bag_dataset, tmp_path):
+    """The bag is held out with no other environment: no training split to fit a density
+    on, which the script says instead of scoring."""
+    _sweep(tmp_path, checkpoint, bag_dataset)
+    study = load_experiment("unfamiliar")
+    with pytest.raises(ValueError, match="training vectors"):
+        study.main([str(tmp_path / "sweep"), "--out", str(tmp_path / "out")])
