@@ -212,12 +212,12 @@ def figures(rows: pd.DataFrame, online: pd.DataFrame, out: Path) -> None:
     for ax, env in zip(axes[0], envs, strict=True):
         r = rows[rows["env"] == env]
         unc = r[(r["method"] == "uncalibrated") & (r["n_calibration"] == r["n_calibration"].min())]
-        ax.plot(unc["alpha"], unc["implied_alpha_rand"], "k--", label="uncalibrated")
+        ax.plot(unc["alpha"], unc["implied_alpha_fine"], "k--", label="uncalibrated")
         for n_cal, g in r[r["method"] != "uncalibrated"].groupby("n_calibration"):
-            ax.plot(g["alpha"], g["implied_alpha_rand"], marker=".", label=f"n = {n_cal}")
+            ax.plot(g["alpha"], g["implied_alpha_fine"], marker=".", label=f"n = {n_cal}")
         ax.plot([0, 1], [0, 1], color="0.7", lw=0.8)
         ax.set(title=f"{env} held out", xlabel="alpha", xlim=(0, 1), ylim=(0, 1))
-    axes[0, 0].set_ylabel("implied alpha (ties at random)")
+    axes[0, 0].set_ylabel("implied alpha (ties at random, 0.01 grid)")
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "calibration.png", dpi=110)
