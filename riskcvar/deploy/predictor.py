@@ -249,6 +249,8 @@ def load_predictor(
     log.info(
         "model %s (%s head): %d x %d grid at %g m", path, pred.head, g.size, g.size, g.resolution
     )
+    if pred.calibration is not None:
+        log.info("alpha calibrated by its metadata (%s)", pred.calibration.source or "no source")
     return pred
 
 
