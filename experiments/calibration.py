@@ -35,6 +35,7 @@ from riskcvar.calibrate import (
     ACI_STEP,
     CALIBRATION_GRID,
     adaptive_alphas,
+    compose,
     fit_calibration,
     implied_at,
     randomized_terms,
@@ -49,6 +50,7 @@ N_CALIBRATION = (5, 10, 20)
 #: The alphas the acceptance bar is read at (0.1 .. 0.9).
 BAR_ALPHAS = tuple(a for a in EVAL_ALPHAS if 0.1 - 1e-9 <= a <= 0.9 + 1e-9)
 CHUNK = 33  # alphas per forward pass
+REFINEMENTS = 2  # rounds of calibrate.compose
 
 
 def finished_runs(sweep: Path) -> list[tuple[Path, str, Path]]:
@@ -95,6 +97,7 @@ def study_environment(
     out: Path,
     gamma: float = ACI_STEP,
     n_calibration: tuple[int, ...] = N_CALIBRATION,
+    refinements: int = REFINEMENTS,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Rows (env, n, method, alpha, pooled metrics) and the online curve of one environment."""
     rows = data.manifest.reset_index(drop=True)
@@ -124,6 +127,13 @@ def study_environment(
             continue
         cal = fit_calibration(grid, below[:n_cal], known[:n_cal],
                               source=f"{env}: first {n_cal} samples")  # fmt: skip
+        for _ in range(refinements):  # the calibrated model's own curve, fitted again
+            terms = [randomized_terms(samples[j]["labels"], samples[j]["known"],
+                                      model_var_cvar(ckpt, samples[j], np.asarray(cal(grid)))[0],
+                                      grid, TIE_TOLERANCE) for j in range(n_cal)]  # fmt: skip
+            inner = fit_calibration(grid, np.stack([b for b, _ in terms]),
+                                    np.array([n for _, n in terms]), cal.source)  # fmt: skip
+            cal = compose(cal, inner)
         cal.save(out / f"{env}_n{n_cal}.json")
         test = range(n_cal, len(order))
         model_alphas = np.asarray(cal(targets))
@@ -131,8 +141,8 @@ def study_environment(
         for j in tqdm(test, desc=f"{env}: calibrated on {n_cal}", leave=False):
             var, cvar = model_var_cvar(ckpt, samples[j], model_alphas)
             after.append(_metrics(samples[j], var, cvar, targets, ref))
-        # the same on the fine grid: the composed model's PIT is cal^-1(the model's), so its
-        # implied alpha at t is the model's curve at alpha'(t) (no grid-spacing effect at atoms)
+        # the model's curve at alpha'(t): the implied alpha if ties were spread over the model's
+        # own alphas (what the online methods use); implied_alpha_rand is the metric of record
         fine = {"uncalibrated": implied_at(np.tile(targets, (len(test), 1)), grid, below[n_cal:],
                                            known[n_cal:]),
                 f"n={n_cal}": implied_at(np.tile(model_alphas, (len(test), 1)), grid,
@@ -182,13 +192,14 @@ def summary(rows: pd.DataFrame, online: pd.DataFrame) -> str:
         cvar_oracle_mae=("cvar_oracle_mae", "mean"),
     ).reset_index()  # fmt: skip
     lines = ["## Batch recalibration on the first n samples, tested on the rest", "",
-             "|implied alpha - alpha| (randomized) over alpha 0.1..0.9 -- `err`: scored on the "
-             "evaluation alphas as the runs' metrics.parquet; `err_fine`: the PIT on the 0.01 "
-             "calibration grid -- and the CVaR error against the K draws (mean over those "
-             "alphas), on the same test samples:", ""]  # fmt: skip
+             "|implied alpha - alpha| (randomized) over alpha 0.1..0.9 -- `err`: the calibrated "
+             "model scored as the runs' metrics.parquet; `err_fine`: the model's curve at "
+             "alpha'(alpha), ties spread over the model's own alphas -- and the CVaR error "
+             "against the K draws (mean over those alphas), on the same test samples:",
+             ""]  # fmt: skip
     lines.append(t.to_markdown(index=False, floatfmt=".3f"))
-    for col, what in (("implied_alpha_rand", "evaluation alphas"),
-                      ("implied_alpha_fine", "0.01 grid")):  # fmt: skip
+    for col, what in (("implied_alpha_rand", "the metric of record"),
+                      ("implied_alpha_fine", "the model's curve at alpha'")):  # fmt: skip
         per_alpha = bar.pivot_table(index=["env", "n_calibration", "method"], columns="alpha",
                                     values=col)  # fmt: skip
         lines += ["", f"Randomized implied alpha per alpha ({what}):", "",
@@ -201,7 +212,8 @@ def summary(rows: pd.DataFrame, online: pd.DataFrame) -> str:
     last["err"] = (last["running_implied"] - last["alpha"]).abs()
     ot["whole traverse"] = last.groupby(["env", "method"])["err"].max()
     lines += ["", "## Online: adaptive conformal inference", "",
-              "max over alpha 0.1..0.9 of |running implied alpha - alpha| (0.01 grid) after a "
+              "max over alpha 0.1..0.9 of |running implied alpha - alpha| (the model's curve at "
+              "alpha') after a "
               "number of samples:", "", ot.to_markdown(floatfmt=".3f")]  # fmt: skip
     return "\n".join(lines) + "\n"
 
@@ -212,12 +224,12 @@ def figures(rows: pd.DataFrame, online: pd.DataFrame, out: Path) -> None:
     for ax, env in zip(axes[0], envs, strict=True):
         r = rows[rows["env"] == env]
         unc = r[(r["method"] == "uncalibrated") & (r["n_calibration"] == r["n_calibration"].min())]
-        ax.plot(unc["alpha"], unc["implied_alpha_fine"], "k--", label="uncalibrated")
+        ax.plot(unc["alpha"], unc["implied_alpha_rand"], "k--", label="uncalibrated")
         for n_cal, g in r[r["method"] != "uncalibrated"].groupby("n_calibration"):
-            ax.plot(g["alpha"], g["implied_alpha_fine"], marker=".", label=f"n = {n_cal}")
+            ax.plot(g["alpha"], g["implied_alpha_rand"], marker=".", label=f"n = {n_cal}")
         ax.plot([0, 1], [0, 1], color="0.7", lw=0.8)
         ax.set(title=f"{env} held out", xlabel="alpha", xlim=(0, 1), ylim=(0, 1))
-    axes[0, 0].set_ylabel("implied alpha (ties at random, 0.01 grid)")
+    axes[0, 0].set_ylabel("implied alpha (ties at random)")
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "calibration.png", dpi=110)
@@ -244,6 +256,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("outputs/calibration"))
     p.add_argument("--n", type=int, nargs="+", default=list(N_CALIBRATION),
                    help="calibration set sizes (default 5 10 20)")  # fmt: skip
+    p.add_argument("--refinements", type=int, default=REFINEMENTS,
+                   help="rounds of refitting the calibrated model (calibrate.compose)")  # fmt: skip
     p.add_argument("--gamma", type=float, default=ACI_STEP, help="ACI step size")
     p.add_argument("--reuse", action="store_true",
                    help="reuse an environment's results already under --out")  # fmt: skip
@@ -268,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
             log.info("%s: %s held out, data %s", run.name, env, root)
             ckpt = load_checkpoint(run / "checkpoints/last.ckpt")
             r, o = study_environment(ckpt, Dataset(root, verify=False), env, args.out, args.gamma,
-                                     tuple(args.n))  # fmt: skip
+                                     tuple(args.n), args.refinements)  # fmt: skip
             r = r.assign(run_dir=str(run))
             r.to_parquet(cache[0])
             o.to_parquet(cache[1])

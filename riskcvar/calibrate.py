@@ -16,6 +16,12 @@ recalibration uses every cell of every draw and is consistent as the samples gro
 finite-sample guarantee; its error on new samples of the place is measured
 (``experiments/calibration.py``).
 
+Where ties span a range of alphas (a VaR on an atom), the randomized PIT spreads R uniformly
+over the *asked* alphas of the range, so the calibrated model's implied alpha is not the model's
+curve at alpha' when the map bends inside the range. ``compose`` refines: measure the calibrated
+model's curve on the same samples, fit again, and compose (a fixed-point iteration; two rounds
+suffice on our data).
+
 **Online (``adaptive_alphas``): adaptive conformal inference** (Gibbs and Candes 2021) along a
 traverse in time order. After sample t's labels arrive, per target alpha,
 ``alpha'_{t+1} = alpha'_t + gamma (alpha - I_t(alpha'_t))``, I_t the sample's randomized implied
@@ -196,6 +202,16 @@ def fit_calibration(
     model_alphas = np.clip(np.interp(a, ys, xs), 0.0, 1.0)
     return Calibration(tuple(map(float, a)), tuple(map(float, np.maximum.accumulate(model_alphas))),
                        "isotonic", int(n_known.size), int(n_known.sum()), source)  # fmt: skip
+
+
+def compose(outer: Calibration, inner: Calibration) -> Calibration:
+    """alpha -> outer(inner(alpha)): ``inner`` fitted on the model already calibrated by
+    ``outer`` (``refine``), at ``inner``'s knots."""
+    model_alphas = np.maximum.accumulate(
+        np.asarray(outer(np.asarray(inner.model_alphas)), np.float64)
+    )
+    return Calibration(inner.alphas, tuple(map(float, model_alphas)), f"{outer.method}, refined",
+                       inner.n_samples, inner.n_values, inner.source or outer.source)  # fmt: skip
 
 
 def implied_at(

@@ -12,6 +12,7 @@ from riskcvar.calibrate import (
     Calibration,
     CalibrationFileError,
     adaptive_alphas,
+    compose,
     fit_calibration,
     load_calibration,
     randomized_terms,
@@ -152,3 +153,12 @@ def test_adaptive_conformal_inference_meets_its_bound():
     assert np.abs(implied_plain[:20].mean(0) - targets).max() > 0.1  # plain ACI starts off
     # refitting on the samples so far is calibrated within a few samples
     assert np.abs(implied_refit[1:40].mean(0) - targets).max() < 0.05
+
+
+def test_compose_is_the_composition():
+    outer = Calibration((0.5,), (0.25,))
+    inner = Calibration((0.2, 0.5, 0.8), (0.3, 0.6, 0.9))
+    both = compose(outer, inner)
+    x = np.array([0.2, 0.5, 0.8])
+    np.testing.assert_allclose(both(x), outer(inner(x)))
+    assert both.alphas == inner.alphas and (np.diff(both.model_alphas) >= 0).all()
