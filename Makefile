@@ -65,6 +65,8 @@ sweep: $(STAMP)
 	$(PY) -m riskcvar.data.generate
 	$(PY) -m riskcvar.train -m experiment=sweep_ood $(ARGS)
 	$(PY) -m riskcvar.plan logs/sweeps/ood
+	$(PY) experiments/calibration.py logs/sweeps/ood --out logs/sweeps/ood/report/calibration
+	$(PY) experiments/unfamiliar.py logs/sweeps/ood --out logs/sweeps/ood/report/unfamiliar
 	$(PY) -m riskcvar.report logs/sweeps/ood
 
 compare: $(STAMP)

@@ -12,7 +12,9 @@
 * ``baselines.png`` / ``baselines_worlds.png``: pooled metrics per method -- CVaR model(s),
   handcrafted, L1, NLL -- on the ID test and on the held-out worlds;
 * ``network_outputs.png``: the network-output figure of the first run that has one;
-* ``summary.md`` and ``metrics.parquet``: the runs, their times and pooled tables;
+* ``summary.md`` and ``metrics.parquet``: the runs, their times and pooled tables (and the
+  sections of ``experiments/calibration.py`` / ``unfamiliar.py`` written to ``OUT/calibration``
+  / ``OUT/unfamiliar``, as ``make sweep`` does);
 * where runs were planned on (``python -m riskcvar.plan DIR``), the planning section of
   ``riskcvar.plan.report``: ``planning.md``, ``planning_tradeoff.png``, ``planning_paths.png``.
 """
@@ -160,7 +162,11 @@ def report(runs: Path, out: Path | None = None) -> Path:
 
     written += planning_section(runs, out)[0]  # runs planned on (python -m riskcvar.plan)
     rows.to_parquet(out / "metrics.parquet", index=False)
-    (out / "summary.md").write_text(summary_markdown(rows))
+    text = summary_markdown(rows)
+    for part in ("calibration", "unfamiliar"):  # experiments/<part>.py's, when written to OUT
+        extra = out / part / "summary.md"
+        text += "\n" + extra.read_text() if extra.is_file() else ""
+    (out / "summary.md").write_text(text)
     print(f"{rows['run_dir'].nunique()} run(s), {len(rows)} rows -> {out}")
     for path in written:
         print(f"  {path}")
