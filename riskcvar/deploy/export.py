@@ -23,7 +23,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from riskcvar.calibrate import ONNX_KEY, Calibration, load_calibration
+from riskcvar.calibrate import ONNX_KEY as CALIBRATION_KEY
+from riskcvar.calibrate import Calibration, load_calibration
 from riskcvar.cli import check_output, run_command
 from riskcvar.deploy.costmap import configure_logging
 from riskcvar.deploy.predictor import (
@@ -80,7 +81,7 @@ def export_checkpoint(
     path = export_onnx(ckpt.net, out, inputs, outputs, opset)
     meta = onnx_metadata(ckpt, mapping, outputs)
     if calibration is not None:
-        meta[ONNX_KEY] = calibration.to_json()
+        meta[CALIBRATION_KEY] = calibration.to_json()
     write_metadata(path, meta)
     g = mapping.grid
     log.info(
