@@ -163,6 +163,7 @@ def frontier(run_dirs: list[Path], repeats: int) -> pd.DataFrame:
                  **hand})  # fmt: skip
     out = pd.DataFrame(rows)
     out["speed_bar"] = out["onnx_ms"] <= SPEED_SHARE * out["handcrafted_ms"]
+    out.loc[out["method"] == "handcrafted", "speed_bar"] = None  # the bar is relative to it
     return out
 
 

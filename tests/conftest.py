@@ -7,14 +7,22 @@ data's mapping config, as every training checkpoint does): ~10 s."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
+from hypothesis import settings
 
 from riskcvar.data.generate import data_config
 from riskcvar.train import CONF_DIR
 from tests.tiny_models import TINY_MODEL
+
+# CI (CI=true) replays the same examples every run, so a landing never fails on a fresh random
+# draw; locally the property tests draw anew each time and keep finding new cases.
+settings.register_profile("ci", derandomize=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 #: label draws of the imported bag dataset
 BAG_DRAWS = 3

@@ -379,8 +379,11 @@ def bin_valid(rng) -> Case:
 
 
 def bin_n_by_3(rng) -> Case:
-    """An N x 3 float32 file with N % 4 == 0: 16-byte rows, read as N x 4 before."""
+    """An N x 3 float32 file with N % 4 == 0: 16-byte rows, read as N x 4 before. The reader
+    tells it by a negative "reflectance" (every 4th float); one is made sure here, since a file
+    whose every 4th float is >= 0 reads as a valid N x 4 file (that ambiguity is the format's)."""
     xyz, _ = _cloud(rng, 4 * int(rng.integers(1, 10)))
+    xyz[1, 0] = -abs(xyz[1, 0]) - 1.0  # the 4th float of the file
     return Case("bin_n_by_3", ".bin", xyz.astype("<f4").tobytes(),
                 error="negative reflectance.*N x 3 file")  # fmt: skip
 

@@ -180,7 +180,10 @@ def _compressed(path: Path, head: PcdHeader, payload: bytes) -> Columns:
         raise PointFileError(path, f"{packed} LZF bytes cannot hold {unpacked}: corrupt block")
     import lzf
 
-    raw = lzf.decompress(payload[8 : 8 + packed], unpacked)
+    try:  # liblzf refuses a corrupt stream (it never writes past the stated size)
+        raw = lzf.decompress(payload[8 : 8 + packed], unpacked)
+    except ValueError as err:
+        raise PointFileError(path, f"binary_compressed data is not valid LZF ({err})") from None
     if raw is None or len(raw) != unpacked:
         raise PointFileError(path, "binary_compressed data is not valid LZF of the stated size")
     out, start = {}, 0  # fields one after another (structure of arrays)
