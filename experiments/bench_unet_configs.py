@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -32,7 +31,7 @@ from hydra import compose, initialize_config_dir
 from tabulate import tabulate
 
 from riskcvar.config import CONF_DIR, to_dataclass
-from riskcvar.deploy.runtime import keep_freed_memory
+from riskcvar.deploy.runtime import keep_freed_memory, sleeping_openmp_threads
 from riskcvar.models import ModelConfig, build_model, n_parameters
 from riskcvar.models.export import example_inputs, export_onnx, onnx_session, run_onnx
 
@@ -123,7 +122,5 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    if "OMP_WAIT_POLICY" not in os.environ:  # as experiments/timing.py: idle threads sleep
-        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
-        os.execv(sys.executable, [sys.executable, *sys.argv])
+    sleeping_openmp_threads()
     main()

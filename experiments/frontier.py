@@ -37,7 +37,7 @@ from riskcvar.channels import with_handcrafted
 from riskcvar.cost import CostConfig, costmap
 from riskcvar.cost.robot import with_kitti_sensor
 from riskcvar.deploy.predictor import load_checkpoint
-from riskcvar.deploy.runtime import keep_freed_memory
+from riskcvar.deploy.runtime import keep_freed_memory, sleeping_openmp_threads
 from riskcvar.evaluate import pooled
 from riskcvar.grid import GridSpec
 from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, read_points, to_robot_frame
@@ -162,29 +162,31 @@ def frontier(run_dirs: list[Path], repeats: int) -> pd.DataFrame:
     rows.append({"method": "handcrafted", "eager_ms": ms, "onnx_ms": ms, "handcrafted_ms": ms,
                  **hand})  # fmt: skip
     out = pd.DataFrame(rows)
-    out["speed_bar"] = out["onnx_ms"] <= SPEED_SHARE * out["handcrafted_ms"]
-    out.loc[out["method"] == "handcrafted", "speed_bar"] = None  # the bar is relative to it
+    bar = (out["onnx_ms"] <= SPEED_SHARE * out["handcrafted_ms"]).astype(object)
+    out["speed_bar"] = bar.where(out["method"] != "handcrafted", None)  # the bar is its share
     return out
 
 
 def figure(table: pd.DataFrame, path: Path) -> None:
-    """Oracle VaR and CVaR error (held-out worlds) against onnxruntime ms per method."""
+    """Oracle VaR and CVaR error (held-out worlds, else the random split's test) against
+    onnxruntime ms per method."""
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     ms = float(table["handcrafted_ms"].iloc[0])
+    split = next(s for s in SPLITS if f"{s}/var_oracle_mae" in table)
     for ax, metric in zip(axes, ("var_oracle_mae", "cvar_oracle_mae"), strict=True):
         for _, r in table.iterrows():
             hand = r["method"] == "handcrafted"
-            ax.plot(r["onnx_ms"], r[f"worlds/{metric}"], "s" if hand else "o",
+            ax.plot(r["onnx_ms"], r[f"{split}/{metric}"], "s" if hand else "o",
                     c="k" if hand else None, ms=8)  # fmt: skip
-            ax.annotate(r["method"], (r["onnx_ms"], r[f"worlds/{metric}"]), fontsize=8,
+            ax.annotate(r["method"], (r["onnx_ms"], r[f"{split}/{metric}"]), fontsize=8,
                         xytext=(4, 4), textcoords="offset points")  # fmt: skip
         ax.axvline(SPEED_SHARE * ms, c="0.5", ls=":", lw=1)
         ax.text(SPEED_SHARE * ms, ax.get_ylim()[1], " speed bar (1/4 handcrafted)", fontsize=7,
                 va="top", color="0.4")  # fmt: skip
         ax.set_xscale("log")
         ax.set_xlabel("ms per 400 x 400 costmap (onnxruntime; + handcrafted where it is input)")
-        ax.set_ylabel(f"{metric.split('_')[0].upper()} error vs the K = 32 draws, mean 0.1..0.9")
-        ax.set_title(f"held-out worlds: {metric}")
+        ax.set_ylabel(f"{metric.split('_')[0].upper()} error vs the K draws, mean 0.1..0.9")
+        ax.set_title(f"{split} test: {metric}")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -220,7 +222,5 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    if "OMP_WAIT_POLICY" not in os.environ:  # must be set before torch's OpenMP starts
-        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
-        os.execv(sys.executable, [sys.executable, *sys.argv])
+    sleeping_openmp_threads()
     sys.exit(main())

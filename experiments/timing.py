@@ -55,7 +55,7 @@ from riskcvar.cost import CostConfig, costmap, with_kitti_sensor
 from riskcvar.data.generate import Task, WorldContext, data_config, sample_rng, sample_time
 from riskcvar.data.sample import cloud_of
 from riskcvar.deploy.predictor import load_checkpoint
-from riskcvar.deploy.runtime import keep_freed_memory
+from riskcvar.deploy.runtime import keep_freed_memory, sleeping_openmp_threads
 from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, PointCloud, read_points, to_robot_frame
 from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.models import CostmapNet, ModelConfig, build_model, n_parameters
@@ -239,7 +239,5 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    if "OMP_WAIT_POLICY" not in os.environ:  # must be set before torch's OpenMP starts
-        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
-        os.execv(sys.executable, [sys.executable, *sys.argv])
+    sleeping_openmp_threads()
     sys.exit(main())

@@ -119,11 +119,11 @@ def cvar_r2_terms(
     axis: Axis = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(|C - score(V)| summed, the same of the constants): R2 = 1 - num / den."""
-    r, var, cvar, a = np.broadcast_arrays(_np(r), _np(var), _np(cvar), _np(alpha))
-    known = _known(mask, r.shape)
-    num = _sum(np.abs(cvar - ru_cvar_score(r, var, a)), known, axis)
-    den = _sum(np.abs(_np(cvar_bar) - ru_cvar_score(r, _np(var_bar), a)), known, axis)
-    return num, den
+
+    def error(r: np.ndarray, v: np.ndarray, c: np.ndarray, a: np.ndarray) -> np.ndarray:
+        return np.abs(c - ru_cvar_score(r, v, a))
+
+    return _pair_terms(error, r, var, cvar, alpha, var_bar, cvar_bar, mask, axis)
 
 
 def fz_terms(
@@ -141,11 +141,26 @@ def fz_terms(
     ``riskcvar.risk.fz_score`` is strictly consistent for the pair, so its skill ranks models
     where the paper's CVaR R2 has no reference error (the constant alpha-VaR is 1 at high alpha
     on costs piled at 1) and cannot be won by predicting V = C = 1."""
+    return _pair_terms(fz_score, r, var, cvar, alpha, var_bar, cvar_bar, mask, axis)
+
+
+def _pair_terms(
+    score: Any,
+    r: Any,
+    var: Any,
+    cvar: Any,
+    alpha: Any,
+    var_bar: Any,
+    cvar_bar: Any,
+    mask: Any,
+    axis: Axis,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``score(R, V, C, a)`` of the (VaR, CVaR) prediction and of the constants, summed over
+    the known pixels."""
     r, var, cvar, a = np.broadcast_arrays(_np(r), _np(var), _np(cvar), _np(alpha))
     known = _known(mask, r.shape)
-    num = _sum(fz_score(r, var, cvar, a), known, axis)
-    vbar, cbar = np.broadcast_arrays(_np(var_bar), _np(cvar_bar))
-    den = _sum(fz_score(r, vbar, cbar, a), known, axis)
+    num = _sum(score(r, var, cvar, a), known, axis)
+    den = _sum(score(r, _np(var_bar), _np(cvar_bar), a), known, axis)
     return num, den
 
 

@@ -1,0 +1,30 @@
+"""The accuracy-latency frontier on a real (tiny) run: accuracy from its test, latency timed
+beside the handcrafted costmap at 400 x 400; and the mu-reproduction diagnostic's reading."""
+
+import numpy as np
+import pandas as pd
+
+from tests.experiment_scripts import load_experiment
+
+
+def test_frontier_table_and_figure(bag_run, tmp_path):
+    frontier = load_experiment("frontier")
+    _, run_dir = bag_run
+    frontier.main([str(run_dir), "--repeats", "2", "--out", str(tmp_path)])
+    table = pd.read_csv(tmp_path / "frontier.csv")
+    assert list(table["method"]) == [run_dir.name, "handcrafted"]
+    model = table.iloc[0]
+    assert model["onnx_ms"] > 0 and model["handcrafted_ms"] > 0 and model["parameters"] > 0
+    assert model["speed_bar"] == (model["onnx_ms"] <= 0.25 * model["handcrafted_ms"])
+    assert np.isfinite(model["id/var_oracle_mae"]) and np.isfinite(table.iloc[1]["id/fz_skill"])
+    assert (tmp_path / "frontier.png").stat().st_size > 5_000
+    assert "handcrafted" in (tmp_path / "frontier.md").read_text()
+
+
+def test_mu_floor_is_twice_the_pinball_at_one_half(tmp_path):
+    floor = load_experiment("mu_floor")
+    rows = pd.DataFrame({"method": ["model", "model", "handcrafted"], "split": ["id"] * 3,
+                         "alpha": [0.5, 0.9, 0.5], "var_r2_num": [3.0, 9.0, 0.0],
+                         "n_known": [100.0, 100.0, 100.0]})  # fmt: skip
+    rows.to_parquet(tmp_path / "metrics.parquet")
+    assert floor.mu_error(tmp_path) == {"id": 0.06}
