@@ -37,8 +37,12 @@ class AugmentConfig:
     flip: bool = True
 
 
-def random_affine(cfg: AugmentConfig, batch: int, generator: torch.Generator | None = None,
-                  device: torch.device | str | None = None) -> torch.Tensor:
+def random_affine(
+    cfg: AugmentConfig,
+    batch: int,
+    generator: torch.Generator | None = None,
+    device: torch.device | str | None = None,
+) -> torch.Tensor:
     """(B, 2, 3) affine matrices mapping output to input normalised coordinates."""
 
     def uniform(lo: float, hi: float) -> torch.Tensor:
@@ -54,8 +58,14 @@ def random_affine(cfg: AugmentConfig, batch: int, generator: torch.Generator | N
     return affine_matrix(rot, shear, scale, flip, tx, ty).to(device)
 
 
-def affine_matrix(rotation_deg: torch.Tensor, shear_deg: torch.Tensor, scale: torch.Tensor,
-                  flip: torch.Tensor, tx: torch.Tensor, ty: torch.Tensor) -> torch.Tensor:
+def affine_matrix(
+    rotation_deg: torch.Tensor,
+    shear_deg: torch.Tensor,
+    scale: torch.Tensor,
+    flip: torch.Tensor,
+    tx: torch.Tensor,
+    ty: torch.Tensor,
+) -> torch.Tensor:
     """(B, 2, 3) ``grid_sample`` matrices from per-sample parameters (output -> input coords):
     ``rotation @ shear @ mirror / scale`` plus a translation in normalised units."""
     rot, shear = rotation_deg.double() * math.pi / 180.0, shear_deg.double() * math.pi / 180.0

@@ -6,11 +6,12 @@
 One sample per scan window (``BagConfig``: ``history_s`` of scans, every ``scan_stride``-th,
 aggregated with the odometry), one window every ``period_s`` seconds from the first full one,
 written with ``riskcvar.data.store`` exactly as ``riskcvar.data.generate`` writes simulated
-samples (the arrays, dtypes and shapes of ``riskcvar.data.writer.SAMPLE_ARRAYS``, a checksummed manifest, a
-``dataset.yaml`` with the mapping, cost and label settings), so ``Dataset`` and the training
-DataModule read it: ``riskcvar-train data=bag data.root=data/myrobot`` (riskcvar/conf/data/bag.yaml:
-the default mapping's 160 x 160 grid, nothing generated; its grid must be the import's). An
-interrupted import run again does only what is missing.
+samples (the arrays, dtypes and shapes of ``riskcvar.data.writer.SAMPLE_ARRAYS``, a
+checksummed manifest, a ``dataset.yaml`` with the mapping, cost and label settings), so
+``Dataset`` and the training DataModule read it: ``riskcvar-train data=bag
+data.root=data/myrobot`` (riskcvar/conf/data/bag.yaml: the default mapping's 160 x 160 grid,
+nothing generated; its grid must be the import's). An interrupted import run again does only
+what is missing.
 
 Labels follow the paper: the handcrafted mean cost ``mu`` of the sample's own map is draw 0.
 With ``label_draws`` K > 1, draws 1 .. K-1 repeat the mapping and cost with what the
@@ -71,8 +72,8 @@ log = logging.getLogger("riskcvar.data")
 
 @dataclass
 class BagImportConfig:
-    """How a bag becomes samples (module docstring); ``riskcvar/conf/deploy/import_bag.yaml`` mirrors
-    it. ``environment``: the samples' environment name (the DataModule's holdout id);
+    """How a bag becomes samples (module docstring); ``riskcvar/conf/deploy/import_bag.yaml``
+    mirrors it. ``environment``: the samples' environment name (the DataModule's holdout id);
     ``start_s``: the first window's end, seconds after the first scan (None: ``history_s``,
     the first full window)."""
 
@@ -228,7 +229,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--config",
         type=Path,
-        help="a BagImportConfig YAML (riskcvar/conf/deploy/import_bag.yaml); the options below override it",
+        help="a BagImportConfig YAML (riskcvar/conf/deploy/import_bag.yaml); the options below "
+        "override it",
     )
     p.add_argument(
         "--mapping",
@@ -240,7 +242,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--cost",
         type=Path,
-        help="cost config: riskcvar/conf/cost/*.yaml or a dataset.yaml (default riskcvar/conf/cost/spot.yaml)",
+        help="cost config: riskcvar/conf/cost/*.yaml or a dataset.yaml (default "
+        "riskcvar/conf/cost/spot.yaml)",
     )
     add_bag_arguments(p)
     p.add_argument("--period", type=float, help="seconds between samples (default 2)")

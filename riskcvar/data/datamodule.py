@@ -23,7 +23,7 @@ training step picks one of the K draws (``riskcvar.training.module``).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import lightning as L
 import numpy as np
@@ -80,9 +80,13 @@ class EpochSampler(Sampler[int]):
         return iter(torch.randperm(self.n, generator=g).tolist())
 
 
-def split_rows(environments: np.ndarray, holdout: str | None, seed: int,
-               fractions: tuple[float, float, float] = (0.9, 0.05, 0.05),
-               heldout_world: np.ndarray | None = None) -> dict[str, np.ndarray]:
+def split_rows(
+    environments: np.ndarray,
+    holdout: str | None,
+    seed: int,
+    fractions: tuple[float, float, float] = (0.9, 0.05, 0.05),
+    heldout_world: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
     """Manifest row numbers of train / val / test_id (/ test_worlds with held-out worlds,
     / test_ood with a holdout)."""
     if not np.isclose(sum(fractions), 1.0) or min(fractions) < 0:
@@ -133,10 +137,18 @@ class CostmapDataModule(L.LightningDataModule):
     (``riskcvar.data.generate.DataConfig``), so one ``riskcvar/conf/data/*.yaml`` builds both.
     """
 
-    def __init__(self, holdout: str | None = None, batch_size: int = 4, num_workers: int = 0,
-                 fractions: tuple[float, float, float] = (0.9, 0.05, 0.05),
-                 generate_if_missing: bool = True, reference_values: int = 2_000_000,
-                 split_seed: int = 0, name: str | None = None, **generation: Any) -> None:
+    def __init__(
+        self,
+        holdout: str | None = None,
+        batch_size: int = 4,
+        num_workers: int = 0,
+        fractions: tuple[float, float, float] = (0.9, 0.05, 0.05),
+        generate_if_missing: bool = True,
+        reference_values: int = 2_000_000,
+        split_seed: int = 0,
+        name: str | None = None,
+        **generation: Any,
+    ) -> None:
         super().__init__()
         self.generation = dict(generation)
         self.root = Path(self.generation.get("root", "data/small"))
@@ -152,7 +164,11 @@ class CostmapDataModule(L.LightningDataModule):
         self._reference: dict[tuple[float, ...], RiskReference] = {}
 
     #: test split name -> ``split_rows`` key, in the order the test loaders come
-    TEST_SPLITS = {"id": "test_id", "worlds": "test_worlds", "ood": "test_ood"}
+    TEST_SPLITS: ClassVar[dict[str, str]] = {
+        "id": "test_id",
+        "worlds": "test_worlds",
+        "ood": "test_ood",
+    }
 
     def _check_config(self) -> None:
         """Loading options checked here, before ``prepare_data`` may spend minutes generating."""

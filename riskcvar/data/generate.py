@@ -80,8 +80,8 @@ class HeldoutWorlds:
 @dataclass
 class DataConfig:
     """A dataset: where (``root``), on which grid, how many samples per environment, how many
-    label draws, and the sim / mapping / cost / label settings. ``riskcvar/conf/data/*.yaml`` mirror it
-    (``mapping.grid`` interpolates ``grid``: one grid for everything)."""
+    label draws, and the sim / mapping / cost / label settings. ``riskcvar/conf/data/*.yaml``
+    mirror it (``mapping.grid`` interpolates ``grid``: one grid for everything)."""
 
     root: str = "data/small"
     grid: GridSpec = field(default_factory=GridSpec)
@@ -123,8 +123,9 @@ RUNTIME_KEYS = ("root", "workers", "overwrite")
 
 def data_config(node: Any) -> DataConfig:
     """A DataConfig from a ``data`` config node. The training DataModule's keys
-    (``riskcvar.data.loading.LOADING_KEYS``) are left out; any other key that is not DataConfig's -- a misspelt
-    one -- is an error naming it, at start-up (nested keys are checked by ``to_dataclass``)."""
+    (``riskcvar.data.loading.LOADING_KEYS``) are left out; any other key that is not
+    DataConfig's -- a misspelt one -- is an error naming it, at start-up (nested keys are
+    checked by ``to_dataclass``)."""
     if isinstance(node, DataConfig):
         return node
     if isinstance(node, DictConfig):
@@ -237,7 +238,9 @@ def run_task(task: Task, cfg: DataConfig | None = None) -> dict[str, Any]:
     return write_entry(cfg.root, sample_path(task.env, task.world, task.local), arrays, ids, t)
 
 
-def generate(cfg: DataConfig | Any, progress: bool = True, limit: int | None = None) -> pd.DataFrame:
+def generate(
+    cfg: DataConfig | Any, progress: bool = True, limit: int | None = None
+) -> pd.DataFrame:
     """Generate (or finish) the dataset ``cfg`` describes; returns its manifest. ``limit``
     stops after that many new samples (to test resuming)."""
     cfg = data_config(cfg)
@@ -271,6 +274,7 @@ def generate(cfg: DataConfig | Any, progress: bool = True, limit: int | None = N
 @hydra.main(version_base=None, config_path=str(CONF_DIR), config_name="generate")
 def main(cfg: DictConfig) -> None:
     """The Hydra entry point: generate ``cfg.data`` and print the per-environment summary."""
+
     def work() -> None:
         manifest = generate(cfg.data)
         print(per_environment(manifest).to_string(float_format=lambda v: f"{v:.3f}"))

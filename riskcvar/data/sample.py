@@ -19,10 +19,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from riskcvar.cost import CostConfig, CostMap, costmap
+from riskcvar.io.pointcloud import PointCloud, aggregate
 from riskcvar.mapping import ElevationMap, MappingConfig, build_map
 from riskcvar.mapping.pipeline import MapProducts
-from riskcvar.io.pointcloud import aggregate
-from riskcvar.io.pointcloud import PointCloud
 from riskcvar.sim.recording import Realisation, Record, SimConfig, realisation, record
 from riskcvar.sim.sensors import RayGroup, Scene
 from riskcvar.sim.trajectory import Trajectory
