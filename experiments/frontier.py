@@ -92,9 +92,9 @@ def latencies(run_dirs: list[Path], repeats: int) -> pd.DataFrame:
     times: dict[str, list[float]] = {"handcrafted": []}
     with tempfile.TemporaryDirectory() as tmp:
         sessions = {}
+        prod, cost = maps[0]
+        base = costmap(prod.elevation, prod.obstacles, cost)  # the export examples' inputs
         for name, net in nets.items():
-            prod = maps[0][0]
-            base = costmap(prod.elevation, prod.obstacles, maps[0][1])
             example = _inputs(net, prod, base, alpha)
             sessions[name] = onnx_session(export_onnx(net, Path(tmp) / f"{name}.onnx", example))
             times[f"{name} eager"], times[f"{name} onnxruntime"] = [], []

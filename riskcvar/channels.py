@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 #: The paper's Figure input_features, in order: elevation (m, relative to the ground under the
 #: robot), number of points, obstacle points (older points weigh less), five 0.1 m height bins
 #: relative to the elevation (point counts), distance from the robot (m), known mask (0/1).
@@ -48,8 +50,6 @@ def with_handcrafted(features: Any, mu: Any, sigma: Any) -> Any:
         import torch
 
         return torch.cat([features, torch.nan_to_num(mu), torch.nan_to_num(sigma)], dim=-3)
-    import numpy as np
-
     parts = [np.nan_to_num(np.asarray(a, np.float32)) for a in (mu, sigma)]
     return np.concatenate([np.asarray(features, np.float32), *parts], axis=-3)
 
