@@ -34,9 +34,9 @@ from riskcvar.alpha import EVAL_ALPHAS
 from riskcvar.calibrate import (
     ACI_STEP,
     CALIBRATION_GRID,
+    REFINEMENTS,
     adaptive_alphas,
-    compose,
-    fit_calibration,
+    calibrate_samples,
     implied_at,
     randomized_terms,
     running_mean,
@@ -50,7 +50,6 @@ N_CALIBRATION = (5, 10, 20)
 #: The alphas the acceptance bar is read at (0.1 .. 0.9).
 BAR_ALPHAS = tuple(a for a in EVAL_ALPHAS if 0.1 - 1e-9 <= a <= 0.9 + 1e-9)
 CHUNK = 33  # alphas per forward pass
-REFINEMENTS = 2  # rounds of calibrate.compose
 
 
 def finished_runs(sweep: Path) -> list[tuple[Path, str, Path]]:
@@ -139,15 +138,12 @@ def study_environment(
             log.warning("%s: %d samples, too few to calibrate on %d and test", env, len(order),
                         n_cal)  # fmt: skip
             continue
-        cal = fit_calibration(grid, below[:n_cal], known[:n_cal],
-                              source=f"{env}: first {n_cal} samples")  # fmt: skip
-        for _ in range(refinements):  # the calibrated model's own curve, fitted again
-            terms = [randomized_terms(samples[j]["labels"], samples[j]["known"],
-                                      model_var_cvar(ckpt, samples[j], np.asarray(cal(grid)))[0],
-                                      grid, TIE_TOLERANCE) for j in range(n_cal)]  # fmt: skip
-            inner = fit_calibration(grid, np.stack([b for b, _ in terms]),
-                                    np.array([n for _, n in terms]), cal.source)  # fmt: skip
-            cal = compose(cal, inner)
+        cal = calibrate_samples(
+            lambda j, a: model_var_cvar(ckpt, samples[j], a)[0],
+            [(s["labels"], s["known"]) for s in samples[:n_cal]], TIE_TOLERANCE,
+            source=f"{env}: first {n_cal} samples", grid=grid, refinements=refinements,
+            first=(below[:n_cal], known[:n_cal]),
+        )  # fmt: skip
         cal.save(out / f"{env}_n{n_cal}.json")
         test = range(n_cal, len(order))
         model_alphas = np.asarray(cal(targets))

@@ -39,7 +39,7 @@ The file (``Calibration.save`` / ``load_calibration``) is a small JSON, checked 
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -58,6 +58,10 @@ FILE_FORMAT, FILE_VERSION = "riskcvar-calibration", 1
 ONNX_KEY = "riskcvar.calibration"
 #: ACI's step size: ~1/gamma samples to move alpha' by the miscalibration.
 ACI_STEP = 0.1
+#: Rounds of ``compose`` after the first isotonic fit (see the module docstring).
+REFINEMENTS = 2
+#: A stored sample's VaR maps (A, H, W) at alphas (A,): ``var_at(sample index, alphas)``.
+VarAt = Callable[[int, np.ndarray], np.ndarray]
 
 
 class CalibrationFileError(ValueError):
@@ -91,7 +95,9 @@ class Calibration:
         return float(out) if np.ndim(out) == 0 else out
 
     def to_dict(self) -> dict[str, Any]:
-        return {"format": FILE_FORMAT, "version": FILE_VERSION, **asdict(self)}
+        """The file's JSON object (lists, not tuples: also stored as is in checkpoints)."""
+        fields = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        return {"format": FILE_FORMAT, "version": FILE_VERSION, **fields}
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict())
@@ -204,6 +210,31 @@ def compose(outer: Calibration, inner: Calibration) -> Calibration:
     )
     return Calibration(inner.alphas, tuple(map(float, model_alphas)), f"{outer.method}, refined",
                        inner.n_samples, inner.n_values, inner.source or outer.source)  # fmt: skip
+
+
+def calibrate_samples(
+    var_at: VarAt,
+    samples: Sequence[tuple[np.ndarray, np.ndarray]],
+    tol: float,
+    source: str = "",
+    grid: Sequence[float] = CALIBRATION_GRID,
+    refinements: int = REFINEMENTS,
+    first: tuple[np.ndarray, np.ndarray] | None = None,
+) -> Calibration:
+    """The isotonic recalibration of a model on labelled ``samples`` ((labels (K, H, W), known
+    (H, W)) each), refined ``refinements`` times on the calibrated model's own curve;
+    ``first``: the uncalibrated terms (below (N, A), n_known (N,)) when already measured."""
+    grid = np.asarray(grid, np.float64)
+
+    def terms(alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = [randomized_terms(labels, known, var_at(j, alphas), grid, tol)
+             for j, (labels, known) in enumerate(samples)]  # fmt: skip
+        return np.stack([b for b, _ in t]), np.array([n for _, n in t])
+
+    cal = fit_calibration(grid, *(first if first is not None else terms(grid)), source=source)
+    for _ in range(refinements):
+        cal = compose(cal, fit_calibration(grid, *terms(np.asarray(cal(grid))), cal.source))
+    return cal
 
 
 def implied_at(

@@ -80,6 +80,8 @@ class ModuleConfig:
     eval_alphas: list[float] = field(default_factory=lambda: list(_module_default("eval_alphas")))
     #: ``draws`` (the K label draws) or ``mu`` (the input's own handcrafted mean: a diagnostic)
     label_source: str = field(default_factory=lambda: _module_default("label_source"))
+    #: label draws per sample per step, the loss averaged over them (1: the paper's)
+    draws_per_step: int = field(default_factory=lambda: _module_default("draws_per_step"))
 
 
 @dataclass
@@ -98,8 +100,13 @@ class TrainConfig:
     own keys. ``ckpt_path: last`` resumes from ``<run dir>/checkpoints/last.ckpt``;
     ``deterministic`` turns on torch's deterministic algorithms (slower; runs are seeded either
     way); ``threads`` sets torch's CPU threads (None: torch's default; sweeps set 1 per job);
-    ``test`` runs the ID / OOD / baseline tests at the end; ``calibration`` (a
-    ``riskcvar.calibrate`` JSON file) tests the model at alpha' = calibration(alpha)."""
+    ``test`` runs the ID / OOD / baseline tests at the end; ``fit: false`` skips training and
+    tests the weights of ``ckpt_path`` (a finished run's checkpoint) under this config;
+    ``val_calibration`` fits an alpha
+    recalibration on the validation split after the fit, stores it in the checkpoints and
+    tests with it (``riskcvar.training.calibration``); ``calibration`` (a
+    ``riskcvar.calibrate`` JSON file) replaces it: the model is tested at alpha' =
+    calibration(alpha)."""
 
     data: DataNode = field(default_factory=DataNode)
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -116,8 +123,10 @@ class TrainConfig:
     seed: int = 0
     deterministic: bool = False
     ckpt_path: str | None = None
+    fit: bool = True
     test: bool = True
     threads: int | None = None
+    val_calibration: bool = False
     calibration: str | None = None
 
 

@@ -126,6 +126,15 @@ def cvar_residual_loss(
     return masked_mean(per_pixel, known)
 
 
+def _known_in_any_draw(mask: Tensor | None, out: Tensor) -> Tensor | None:
+    """The mask of the outputs (B, 1, H, W) from a per-draw mask (B, n, H, W): the
+    monotonicity term is about the network's maps, not about any one label draw."""
+    if mask is None or mask.dim() != out.dim() or mask.shape[1] == out.shape[1]:
+        return mask
+    known = mask if mask.dtype == torch.bool else mask > 0.5
+    return known.any(dim=1, keepdim=True)
+
+
 def monotonicity_penalty(
     out: Tensor, out_shift: Tensor, delta: float, mask: Tensor | None = None
 ) -> Tensor:
@@ -208,8 +217,9 @@ class CVaRLoss:
         loss = self.lambda_v * l_v + self.lambda_c * l_c
         if self.lambda_m > 0 and shifted is not None:
             out2 = shifted(self.delta)
-            l_m = monotonicity_penalty(var, out2["var"], self.delta, mask) + monotonicity_penalty(
-                var + cvar_excess, out2["var"] + out2["cvar_excess"], self.delta, mask
+            known = _known_in_any_draw(mask, var)
+            l_m = monotonicity_penalty(var, out2["var"], self.delta, known) + monotonicity_penalty(
+                var + cvar_excess, out2["var"] + out2["cvar_excess"], self.delta, known
             )
             terms["monotonic"] = l_m
             loss = loss + self.lambda_m * l_m

@@ -166,16 +166,42 @@ def gaussian_cvar(mu: Array, sigma: Array, alpha: Array | float) -> Array:
 
 
 def handcrafted_var_cvar(
-    mu: Array, sigma: Array, alpha: Array | float, support: tuple[float, float] | None = None
+    mu: Array,
+    sigma: Array,
+    alpha: Array | float,
+    support: tuple[float, float] | None = None,
+    atom_snap: float = 0.0,
 ) -> tuple[Array, Array]:
     """The handcrafted baseline: Gaussian VaR and CVaR of the mapping pipeline's (mu, sigma),
     projected onto the cost ``support`` (low, high) when given, as the models' outputs are --
-    training, evaluation and deployment all score it through this one function."""
-    var, cvar = gaussian_var(mu, sigma, alpha), gaussian_cvar(mu, sigma, alpha)
-    if support is not None:
-        lo, hi = support
-        var, cvar = (x.clamp(lo, hi) if is_torch(x) else np.clip(x, lo, hi) for x in (var, cvar))
-    return var, cvar
+    training, evaluation and deployment all score it through this one function (the test
+    with the model's ``atom_snap`` too: ``project_onto_support``)."""
+    return project_onto_support(gaussian_var(mu, sigma, alpha), gaussian_cvar(mu, sigma, alpha),
+                                support, atom_snap)  # fmt: skip
+
+
+def project_onto_support(
+    var: Array, cvar: Array, support: tuple[float, float] | None, atom_snap: float = 0.0
+) -> tuple[Array, Array]:
+    """VaR and CVaR clamped onto the cost ``support`` (low, high; None: unchanged), and a VaR
+    within ``atom_snap`` of either end put on it, CVaR kept >= VaR.
+
+    Costs lie in the support, so the clamp can only bring a prediction closer to any of them.
+    The snap is for the atoms: most cells' costs sit exactly at 0 (free) or 1 (lethal) in many
+    draws, and a quantile there *is* the atom, but a network's smooth output lands a few
+    hundredths off it -- where every draw on the atom counts as strictly below the VaR (the
+    randomized implied alpha rises, 0.139 for 0.1 on held-out worlds) and the error grows."""
+    if support is None:
+        return var, cvar
+    lo, hi = support
+    torch_in = is_torch(var)
+    var, cvar = (x.clamp(lo, hi) if torch_in else np.clip(x, lo, hi) for x in (var, cvar))
+    if atom_snap <= 0:
+        return var, cvar
+    where, maximum = (torch.where, torch.maximum) if torch_in else (np.where, np.maximum)
+    low, high = (var.new_full((), lo), var.new_full((), hi)) if torch_in else (lo, hi)
+    var = where(var <= lo + atom_snap, low, where(var >= hi - atom_snap, high, var))
+    return var, maximum(cvar, var)
 
 
 def _clamp_alpha(a: Array) -> Array:

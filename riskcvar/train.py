@@ -6,8 +6,9 @@ split (and the OOD environment with ``data.holdout=ENV``) for the model and the 
 baseline; print a short table. After the fit, the training split's feature density
 (``riskcvar.unfamiliar``) goes into the checkpoints, so deployment can say when a scan is
 unfamiliar. ``calibration=FILE`` (``riskcvar.calibrate``) tests the model at alpha' =
-calibration(alpha): with ``ckpt_path`` of a finished run (and its ``max_epochs``) it evaluates
-that checkpoint calibrated, without training further. Multirun works for any key:
+calibration(alpha). ``fit=false ckpt_path=<run>/checkpoints/last.ckpt`` tests a finished
+run's weights under this config (the run's model overrides, plus e.g. another calibration,
+``model.atom_snap``), without training. Multirun works for any key:
 ``python -m riskcvar.train -m model=pconv_unet,linknet_voxel data.holdout=LC,TA``.
 """
 
@@ -29,7 +30,7 @@ from hydra.utils import instantiate
 from lightning.pytorch.callbacks import LearningRateMonitor
 from omegaconf import DictConfig, OmegaConf
 
-from riskcvar.calibrate import load_calibration
+from riskcvar.calibrate import Calibration, load_calibration
 from riskcvar.cli import run_command
 from riskcvar.config import CONF_DIR as CONF_PATH
 from riskcvar.config import differences, to_dataclass, to_dict
@@ -37,6 +38,8 @@ from riskcvar.cost import CostConfig
 from riskcvar.data.datamodule import CostmapDataModule, SampleSet, holdout_env
 from riskcvar.data.store import read_config
 from riskcvar.mapping import MappingConfig
+from riskcvar.models.checksum import CALIBRATION_KEY, attach_to_checkpoint, verify_checkpoint
+from riskcvar.training.calibration import validation_calibration
 from riskcvar.training.callbacks import TestReport
 from riskcvar.training.module import CostmapModule
 from riskcvar.unfamiliar import attach_density, training_density
@@ -84,6 +87,8 @@ def run_info(cfg: DictConfig) -> dict[str, Any]:
     }
     if cfg.get("calibration"):
         info["calibration"] = str(cfg.calibration)
+    elif cfg.get("val_calibration"):
+        info["calibration"] = "validation split"
     return info
 
 
@@ -185,10 +190,15 @@ def run(cfg: DictConfig) -> pd.DataFrame | None:
     out_dir.mkdir(parents=True, exist_ok=True)
     calibration = load_calibration(cfg.calibration) if cfg.get("calibration") else None
     datamodule, module, trainer, report = build(cfg)
-    start = time.perf_counter()
-    trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
-    timing = {"fit_seconds": time.perf_counter() - start, "global_step": trainer.global_step}
-    store_density(module, datamodule, trainer)
+    if cfg.get("fit", True):
+        start = time.perf_counter()
+        trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+        timing = {"fit_seconds": time.perf_counter() - start, "global_step": trainer.global_step}
+        store_density(module, datamodule, trainer)
+    else:
+        timing = {"tested_checkpoint": load_weights(module, cfg.get("ckpt_path"))}
+    if calibration is None and cfg.get("val_calibration"):
+        calibration = store_calibration(module, datamodule, trainer, out_dir)
     if cfg.get("test", True):
         module.calibration = calibration
         start = time.perf_counter()
@@ -200,16 +210,61 @@ def run(cfg: DictConfig) -> pd.DataFrame | None:
     return report.rows
 
 
+def load_weights(module: CostmapModule, path: str | None) -> str:
+    """``fit=false``: the weights of a run's checkpoint (checksum verified) into the module
+    built from this config, which must describe the same network."""
+    if not path:
+        raise ValueError("fit=false tests a checkpoint: give ckpt_path=<run>/checkpoints/X.ckpt")
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    verify_checkpoint(path, ckpt)
+    try:
+        module.load_state_dict(ckpt["state_dict"])
+    except RuntimeError as err:
+        raise ValueError(f"{path}: its weights do not fit this run's model config (give the "
+                         f"run's own model=... overrides): {err}") from None  # fmt: skip
+    return str(path)
+
+
+def own_checkpoints(trainer: L.Trainer) -> set[str]:
+    """The run's last and best checkpoints written by this run (never a resumed run's files);
+    none on processes other than the first, so that one process writes the files."""
+    ckpt = trainer.checkpoint_callback
+    if not trainer.is_global_zero:
+        return set()
+    here = Path(getattr(ckpt, "dirpath", None) or "").resolve()
+    return {p for p in (getattr(ckpt, "last_model_path", ""), getattr(ckpt, "best_model_path", ""))
+            if p and Path(p).is_file() and Path(p).resolve().parent == here}  # fmt: skip
+
+
+def store_calibration(
+    module: CostmapModule, datamodule: CostmapDataModule, trainer: L.Trainer, out_dir: Path
+) -> Calibration | None:
+    """The validation split's alpha recalibration (``riskcvar.training.calibration``), into
+    ``<run dir>/calibration.json`` and the run's checkpoints; None, with a warning, where
+    the split has no labelled cell."""
+    data, rows = datamodule.data, datamodule.rows
+    try:
+        calibration = validation_calibration(module.net.cpu(), SampleSet(data, rows["val"]))
+    except ValueError as err:
+        log.warning("no validation calibration: %s", err)
+        return None
+    finally:
+        module.to(trainer.strategy.root_device)
+    if trainer.is_global_zero:
+        calibration.save(out_dir / "calibration.json")
+    for path in sorted(own_checkpoints(trainer)):
+        attach_to_checkpoint(path, {CALIBRATION_KEY: calibration.to_dict()})
+    bar = [(a, float(calibration(a))) for a in (0.1, 0.5, 0.9)]
+    log.info("alpha recalibrated on %d validation samples: %s", calibration.n_samples,
+             ", ".join(f"{a:g} -> {m:.3f}" for a, m in bar))  # fmt: skip
+    return calibration
+
+
 def store_density(module: CostmapModule, datamodule: CostmapDataModule, trainer: L.Trainer) -> None:
     """The training split's feature density, its threshold from the validation split, into
     the run's last and best checkpoints (skipped, with a warning, where it cannot be fitted:
     a model without a U-Net bottleneck, fewer than two training samples)."""
-    ckpt = trainer.checkpoint_callback
-    if not trainer.is_global_zero:  # one process writes the files
-        return
-    here = Path(getattr(ckpt, "dirpath", None) or "").resolve()  # never a resumed run's files
-    paths = {p for p in (getattr(ckpt, "last_model_path", ""), getattr(ckpt, "best_model_path", ""))
-             if p and Path(p).is_file() and Path(p).resolve().parent == here}  # fmt: skip
+    paths = own_checkpoints(trainer)
     if not paths:
         return
     data, rows = datamodule.data, datamodule.rows

@@ -36,9 +36,8 @@ from tqdm import tqdm
 from riskcvar.channels import with_handcrafted
 from riskcvar.models import CostmapNet
 from riskcvar.models.bottleneck import bottleneck_stats, capture_bottleneck
-from riskcvar.models.checksum import CHECKPOINT_KEY as CHECKSUM_KEY
 from riskcvar.models.checksum import DENSITY_KEY as CHECKPOINT_KEY
-from riskcvar.models.checksum import checkpoint_sha256
+from riskcvar.models.checksum import attach_to_checkpoint
 
 log = logging.getLogger("riskcvar.unfamiliar")
 
@@ -224,14 +223,7 @@ def attach_density(
 ) -> Path:
     """Store ``density`` in the checkpoint at ``path`` (or a copy at ``out``), the weights
     checksum recomputed over it (``riskcvar.models.checksum``)."""
-    path = Path(path)
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    ckpt[CHECKPOINT_KEY] = density.to_dict()
-    ckpt[CHECKSUM_KEY] = checkpoint_sha256(ckpt)
-    out = Path(out) if out is not None else path
-    out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(ckpt, out)
-    return out
+    return attach_to_checkpoint(path, {CHECKPOINT_KEY: density.to_dict()}, out)
 
 
 def checkpoint_density(ckpt: dict[str, Any], where: str) -> FeatureDensity | None:

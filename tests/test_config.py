@@ -113,12 +113,14 @@ def test_the_train_config_defaults_come_from_the_dataclasses():
     cfg = compose_config("train")
     lite = PConvUNetConfig(depth=4, widths=[8, 16, 16, 32], kernels=[3], decoder_kernels=[1, 3],
                            final_kernel=1)  # fmt: skip
-    assert to_dataclass(ModelConfig, cfg.model) == ModelConfig(support=[0.0, 1.0], pconv_unet=lite)
+    assert to_dataclass(ModelConfig, cfg.model) == ModelConfig(support=[0.0, 1.0], atom_snap=0.06,
+                                                               pconv_unet=lite)  # fmt: skip
     assert instantiate(cfg.loss) == CVaRLoss()
     assert to_dataclass(AugmentConfig, cfg.module.augment) == AugmentConfig()
     assert tuple(cfg.module.eval_alphas) == EVAL_ALPHAS and cfg.module.label_source == "draws"
     assert cfg.module.optimizer.lr == 2e-3 and cfg.module.scheduler.max_lr == 2e-3
-    assert cfg.seed == 0 and cfg.ckpt_path is None and cfg.test is True
+    assert cfg.seed == 0 and cfg.ckpt_path is None and cfg.test is True and cfg.fit is True
+    assert cfg.module.draws_per_step == 1 and cfg.val_calibration is False
     assert cfg.trainer.max_epochs == 30 and "model_checkpoint" in cfg.callbacks
 
 
@@ -137,7 +139,7 @@ def test_loss_files_start_from_their_class(loss, built, head):
 def test_every_model_file_builds_the_same_alone_and_in_train(path: Path):
     alone = to_dataclass(ModelConfig, compose_yaml(path))
     assert alone == to_dataclass(ModelConfig, compose_config("train", [f"model={path.stem}"]).model)
-    assert alone.support == [0.0, 1.0]
+    assert alone.support == [0.0, 1.0] and alone.atom_snap == 0.06
 
 
 def test_files_read_without_hydra_are_the_dataclass_defaults():

@@ -55,6 +55,17 @@ def test_onnx_parity_handcrafted_inputs(tmp_path):
         model(inputs[0][:, :10], *inputs[1:])
 
 
+def test_onnx_parity_with_the_atom_snap(tmp_path):
+    model = tiny(support=(0.0, 1.0), atom_snap=0.06)
+    inputs = example_inputs(model, (37, 48), batch=2)
+    path = export_onnx(model, tmp_path / "snap.onnx", inputs)
+    assert onnx_parity(model, path, inputs) < 1e-4
+    var, cvar = run_onnx(onnx_session(path), [x.numpy() for x in inputs])
+    free = var[inputs[1].numpy() > 0.5]
+    assert not ((free > 0) & (free <= 0.06)).any() and not ((free < 1) & (free >= 0.94)).any()
+    assert (cvar >= var).all()
+
+
 def test_gaussian_head_exports_its_maps(tmp_path):
     model = tiny(head="gaussian")
     inputs = example_inputs(model, (32, 32))

@@ -166,3 +166,33 @@ def test_bad_input_messages():
     with pytest.raises(ValueError, match="1 NaN"):
         huber_quantile_loss(bad, r, 0.5, torch.ones(2, 3))
     assert torch.isfinite(huber_quantile_loss(bad, r, 0.5, (~torch.isnan(bad)).float()))
+
+
+def test_several_label_draws_per_step_average_the_per_draw_losses():
+    """The module's ``draws_per_step``: labels (B, n, H, W) against maps (B, 1, H, W); the loss
+    is the mean of the n one-draw losses, and the monotonicity term reads the maps' mask."""
+    from types import SimpleNamespace
+
+    from riskcvar.training.module import CostmapModule
+
+    g = torch.Generator().manual_seed(0)
+    labels = torch.rand(2, 5, 6, 6, generator=g)
+    labels[0, 3, 0, 0] = float("nan")  # one draw saw nothing in one cell
+    picker = SimpleNamespace(draws_per_step=3)
+    picked = CostmapModule._pick_draw(picker, {"labels": labels}, g)["label"]
+    assert picked.shape == (2, 3, 6, 6)
+    for b in range(2):  # distinct draws of that sample
+        rows = {tuple(labels[b, k].nan_to_num(-1).flatten().tolist()) for k in range(5)}
+        got = {tuple(picked[b, j].nan_to_num(-1).flatten().tolist()) for j in range(3)}
+        assert len(got) == 3 and got <= rows
+    every = CostmapModule._pick_draw(SimpleNamespace(draws_per_step=9), {"labels": labels}, g)
+    assert every["label"].shape == (2, 5, 6, 6)
+    out = {"var": torch.rand(2, 1, 6, 6, generator=g), "cvar_excess": torch.rand(2, 1, 6, 6)}
+    alpha = torch.rand(2, 1, 6, 6, generator=g)
+    r = torch.rand(2, 3, 6, 6, generator=g)
+    mask = torch.ones(2, 3, 6, 6)
+    loss = CVaRLoss(fit="mean")
+    joint = loss(out, r, alpha, mask, lambda d: out)
+    single = [loss(out, r[:, j : j + 1], alpha, mask[:, :1], lambda d: out) for j in range(3)]
+    for key in ("var", "cvar", "loss"):
+        torch.testing.assert_close(joint[key], sum(s[key] for s in single) / 3)

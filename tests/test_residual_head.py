@@ -101,5 +101,31 @@ def test_the_config_composes():
     with torch.no_grad():
         var, _ = model.var_cvar(f, m, a)
     want, _ = handcrafted_var_cvar(f[:, N_FEATURES : N_FEATURES + 1], f[:, N_FEATURES + 1 :], a,
-                                   SUPPORT)  # fmt: skip
+                                   SUPPORT, cfg.atom_snap)  # fmt: skip
+    assert cfg.atom_snap == 0.06
     assert np.allclose(var.numpy()[m.numpy() > 0.5], want.numpy()[m.numpy() > 0.5], atol=1e-6)
+
+
+def test_the_certain_head_keeps_the_pair_where_sigma_is_zero():
+    """``cvar_residual_certain``: with a trained-like (non-zero) correction, cells whose
+    handcrafted sigma is 0 get the handcrafted (mu, mu) exactly; the others are corrected, and
+    the plain residual head corrects both."""
+    certain = tiny(head="cvar_residual_certain", support=SUPPORT, handcrafted_inputs=True)
+    plain = _residual()
+    with torch.no_grad():
+        for p in certain.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    plain.load_state_dict(certain.state_dict())  # the same weights: the heads have none
+    f, m, a = _hc_inputs(seed=5)
+    mu, sigma = f[:, N_FEATURES : N_FEATURES + 1], f[:, N_FEATURES + 1 :]
+    with torch.no_grad():
+        var, cvar = certain.eval().var_cvar(f, m, a)
+        pvar, _ = plain.eval().var_cvar(f, m, a)
+    sure, unsure = (m > 0.5) & (sigma == 0), (m > 0.5) & (sigma > 0)
+    assert sure.sum() > 20 and unsure.sum() > 20
+    torch.testing.assert_close(var[sure], mu[sure], atol=1e-6, rtol=0)
+    torch.testing.assert_close(cvar[sure], mu[sure], atol=2e-6, rtol=0)
+    assert (pvar[sure] - mu[sure]).abs().max() > 1e-3  # the plain head moves them
+    torch.testing.assert_close(var[unsure], pvar[unsure])
+    want, _ = handcrafted_var_cvar(mu, sigma, a, SUPPORT)
+    assert (var[unsure] - want[unsure]).abs().max() > 1e-3

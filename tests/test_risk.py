@@ -10,6 +10,7 @@ from riskcvar.risk import (
     gaussian_cvar,
     gaussian_var,
     pinball,
+    project_onto_support,
     ru_cvar_score,
 )
 
@@ -119,3 +120,25 @@ def test_composable_inverse_normal_cdf_is_within_1e_6_of_the_exact_one():
     assert ndtri_composable(np.float64(0.5)) == 0.0
     # both branches matter: w = -log(4a(1 - a)) passes 5 near a = 0.0034 and 0.9966
     assert np.abs(ndtri_composable(np.array([0.003, 0.004])) - ndtri([0.003, 0.004])).max() < 1e-6
+
+
+@pytest.mark.parametrize("as_torch", [False, True])
+def test_the_atom_snap_puts_a_var_near_0_or_1_on_the_atom(as_torch):
+    from riskcvar.risk import handcrafted_var_cvar
+
+    var = np.array([-0.1, 0.0, 0.03, 0.06, 0.0601, 0.5, 0.9399, 0.94, 0.99, 1.2])
+    cvar = np.array([0.0, 0.02, 0.05, 0.07, 0.07, 0.6, 0.95, 0.95, 0.995, 1.3])
+    v, c = (torch.tensor(var), torch.tensor(cvar)) if as_torch else (var, cvar)
+    sv, sc = project_onto_support(v, c, (0.0, 1.0), atom_snap=0.06)
+    sv, sc = np.asarray(sv), np.asarray(sc)
+    np.testing.assert_allclose(sv, [0, 0, 0, 0, 0.0601, 0.5, 0.9399, 1, 1, 1])
+    np.testing.assert_allclose(sc, [0, 0.02, 0.05, 0.07, 0.07, 0.6, 0.95, 1, 1, 1])
+    assert (sc >= sv).all()
+    plain_v, plain_c = project_onto_support(v, c, (0.0, 1.0))  # no snap: the clamp only
+    np.testing.assert_allclose(np.asarray(plain_v), np.clip(var, 0, 1))
+    np.testing.assert_allclose(np.asarray(plain_c), np.clip(cvar, 0, 1))
+    same = project_onto_support(v, c, None, atom_snap=0.06)
+    np.testing.assert_allclose(np.asarray(same[0]), var)
+    hv, hc = handcrafted_var_cvar(np.full(3, 0.05), np.full(3, 0.0), 0.5, (0.0, 1.0), 0.06)
+    np.testing.assert_allclose(hv, 0.0)
+    np.testing.assert_allclose(hc, 0.05)

@@ -268,3 +268,19 @@ def test_a_dataset_without_heldout_worlds_is_warned_about(tmp_path, caplog):
             tmp_path / "missing", read_config(tmp_path / "missing"), {"worlds": 2}
         )  # about to be generated
     assert not caplog.records
+
+
+def test_fit_false_tests_a_finished_runs_weights(tiny_run, tiny_root, tmp_path):
+    """``fit=false ckpt_path=...``: no training, the checkpoint's weights tested under the
+    config; with the run's own config the test rows are the run's."""
+    run_dir, rows = tiny_run
+    out = tmp_path / "again"
+    again = run(_cfg(tiny_root, out, "data.holdout=LC", "fit=false",
+                     f"ckpt_path={run_dir / 'checkpoints' / 'last.ckpt'}"))  # fmt: skip
+    key = ["method", "split", "sample", "alpha"]
+    cols = [*key, "var_oracle_mae", "implied_alpha_rand"]
+    a = rows.sort_values(key).reset_index(drop=True)[cols]
+    pd.testing.assert_frame_equal(a, again.sort_values(key).reset_index(drop=True)[cols])
+    assert not (out / "checkpoints").exists()
+    with pytest.raises(ValueError, match="ckpt_path"):
+        run(_cfg(tiny_root, tmp_path / "none", "fit=false"))

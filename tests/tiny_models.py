@@ -24,13 +24,17 @@ TINY_MODEL = [
 ]
 
 
-def tiny(backbone="pconv_unet", head="cvar", support=None, handcrafted_inputs=False, **unet):
+def tiny(
+    backbone="pconv_unet", head="cvar", support=None, handcrafted_inputs=False, atom_snap=0.0,
+    **unet,
+):  # fmt: skip
     """A tiny model; unbounded outputs unless ``support`` is given (the heads' raw forms);
     ``unet`` overrides fields of ``TINY_UNET``."""
     cfg = ModelConfig(
         backbone,
         head,
         support=support,
+        atom_snap=atom_snap,
         handcrafted_inputs=handcrafted_inputs,
         pconv_unet=dataclasses.replace(TINY_UNET, **unet),
         linknet_voxel=TINY_LINKNET,

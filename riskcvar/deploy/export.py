@@ -62,8 +62,8 @@ def export_checkpoint(
 ) -> tuple[Path, float | None]:
     """Write ``checkpoint``'s network to ``out`` as ONNX for a grid of ``grid_size`` cells of
     ``resolution`` m (each defaults to the mapping's); returns the path and the parity error
-    (None without ``check``). ``mapping`` overrides the recorded one; ``calibration`` goes into
-    the metadata."""
+    (None without ``check``). ``mapping`` overrides the recorded one; ``calibration`` (default:
+    the checkpoint's own, from its validation split) goes into the metadata."""
     ckpt = load_checkpoint(checkpoint)
     mapping = ckpt.mapping_for(mapping)
     if grid_size is not None or resolution is not None:
@@ -85,6 +85,7 @@ def export_checkpoint(
     scored = ckpt.density is not None and has_bottleneck(ckpt.net)
     path = export_onnx(ckpt.net, out, inputs, outputs, opset, bottleneck=scored)
     meta = onnx_metadata(ckpt, mapping, outputs)
+    calibration = calibration if calibration is not None else ckpt.calibration
     if calibration is not None:
         meta[CALIBRATION_KEY] = calibration.to_json()
     if scored:

@@ -10,9 +10,10 @@ written by ``riskcvar-export`` holds them in its metadata (``METADATA_KEYS``). T
 VaR / CVaR need Phi^-1, which ONNX lacks: its file returns the head's maps (mu, log_var) and
 the head's own ``var_cvar`` (``riskcvar.risk``) runs on them here.
 
-A predictor with a ``calibration`` (``riskcvar.calibrate``: from ``--calibration FILE``, or
-recorded in an ONNX file by ``riskcvar-export --calibration``) feeds the network alpha' =
-calibration(alpha) for the alpha image it is asked for.
+A predictor with a ``calibration`` (``riskcvar.calibrate``: the one training fitted on its
+validation split and stored in the checkpoint, recorded in an ONNX file by ``riskcvar-export``,
+or ``--calibration FILE``, which replaces it) feeds the network alpha' = calibration(alpha)
+for the alpha image it is asked for.
 
 A predictor whose file carries the training feature density (``riskcvar.unfamiliar``: a
 checkpoint of ``riskcvar.train``) has ``density`` and gives ``unfamiliar_score``, the squared
@@ -38,9 +39,9 @@ from riskcvar.config import to_dataclass, to_dict
 from riskcvar.cost import CostConfig
 from riskcvar.mapping import MappingConfig
 from riskcvar.models import HEADS, CostmapNet, ModelConfig, build_head, build_model
-from riskcvar.models.checksum import verify_checkpoint, verify_onnx
+from riskcvar.models.checksum import CALIBRATION_KEY, verify_checkpoint, verify_onnx
 from riskcvar.models.export import onnx_session, run_onnx
-from riskcvar.models.heads import project
+from riskcvar.risk import project_onto_support
 from riskcvar.unfamiliar import ONNX_KEY as DENSITY_KEY
 from riskcvar.unfamiliar import FeatureDensity, bottleneck_features, checkpoint_density
 
@@ -76,6 +77,8 @@ class Checkpoint:
     path: Path
     density: FeatureDensity | None = None
     cost: CostConfig | None = None
+    #: the validation split's alpha recalibration (``train.store_calibration``); None: none
+    calibration: Calibration | None = None
 
     def mapping_for(self, override: MappingConfig | None = None) -> MappingConfig:
         """``override``, else the recorded mapping config; an error when there is neither, or
@@ -133,9 +136,11 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         raise ModelFileError(f"{path}: weights do not fit its model config: {err}") from err
     try:
         density = checkpoint_density(ckpt, str(path))
+        stored = ckpt.get(CALIBRATION_KEY)
+        calibration = None if stored is None else Calibration.from_dict(stored, str(path))
     except ValueError as err:
         raise ModelFileError(str(err)) from None
-    return Checkpoint(net.eval(), model, voxels, mapping, path, density, cost)
+    return Checkpoint(net.eval(), model, voxels, mapping, path, density, cost, calibration)
 
 
 class Predictor:
@@ -232,6 +237,7 @@ class TorchPredictor(Predictor):
         self.head = ckpt.model.head
         self.density = ckpt.density
         self.cost = ckpt.cost
+        self.calibration = ckpt.calibration
 
     @torch.no_grad()
     def _run(self, inputs: list[np.ndarray]) -> tuple[Any, Any]:
@@ -272,6 +278,7 @@ class OnnxPredictor(Predictor):
         support = model.get("support")
         self.handcrafted_inputs = bool(model.get("handcrafted_inputs", False))
         self.support = None if support is None else tuple(support)
+        self.atom_snap = float(model.get("atom_snap", 0.0))
         if mapping is None:
             if "riskcvar.mapping" not in meta:
                 raise ModelFileError(
@@ -307,8 +314,10 @@ class OnnxPredictor(Predictor):
         if self.outputs == "var_cvar":
             return out[0], out[1]
         maps = {k: torch.from_numpy(v) for k, v in zip(self.head_module.keys, out, strict=True)}
-        var, cvar = project(*self.head_module.var_cvar(maps, torch.from_numpy(inputs[2])),
-                            self.support)  # fmt: skip
+        var, cvar = project_onto_support(
+            *self.head_module.var_cvar(maps, torch.from_numpy(inputs[2])), self.support,
+            self.atom_snap,
+        )  # fmt: skip
         return var.numpy(), cvar.numpy()
 
     def _bottleneck(self, inputs: list[np.ndarray]) -> np.ndarray:
@@ -339,7 +348,10 @@ def load_predictor(
         "model %s (%s head): %d x %d grid at %g m", path, pred.head, g.size, g.size, g.resolution
     )
     if pred.calibration is not None:
-        log.info("alpha calibrated by its metadata (%s)", pred.calibration.source or "no source")
+        log.info(
+            "alpha calibrated by the file's own calibration (%s)",
+            pred.calibration.source or "no source",
+        )
     if pred.density is None:
         log.info("no training feature density in %s: no unfamiliar-terrain score", path)
     return pred

@@ -4,7 +4,8 @@ verified when it is loaded: one flipped bit in a weight changes a costmap silent
 * Checkpoints: ``CHECKPOINT_KEY`` holds ``checkpoint_sha256(checkpoint)``: the names, dtypes,
   shapes and bytes of every tensor of the state dict, in name order, and the hyperparameters
   (the model and mapping configs that rebuild the network), and the training feature density
-  (``DENSITY_KEY``, ``riskcvar.unfamiliar``) when the checkpoint has one;
+  (``DENSITY_KEY``, ``riskcvar.unfamiliar``) and the validation split's alpha recalibration
+  (``CALIBRATION_KEY``, ``riskcvar.calibrate``) when the checkpoint has them;
   ``CostmapModule.on_save_checkpoint`` writes it.
 * ONNX: metadata ``ONNX_KEY`` holds ``onnx_graph_sha256(model)``, the SHA-256 of the
   serialized graph (its weights are the graph's initializers; the metadata is outside it).
@@ -27,6 +28,11 @@ CHECKPOINT_KEY = "riskcvar_weights_sha256"
 ONNX_KEY = "riskcvar.weights_sha256"
 #: The checkpoint's training feature density (``riskcvar.unfamiliar.attach_density``).
 DENSITY_KEY = "riskcvar_feature_density"
+#: The checkpoint's alpha recalibration from its validation split (``riskcvar.calibrate``).
+CALIBRATION_KEY = "riskcvar_calibration"
+#: Entries besides the weights and hyperparameters that the checksum covers when present, in
+#: this order (a checkpoint without them hashes as before they were stored).
+COVERED_KEYS = (DENSITY_KEY, CALIBRATION_KEY)
 
 
 class WeightsChecksumError(ValueError):
@@ -47,14 +53,33 @@ def weights_sha256(state: Mapping[str, Any]) -> str:
 
 
 def checkpoint_sha256(checkpoint: Mapping[str, Any]) -> str:
-    """SHA-256 of a checkpoint's weights (``weights_sha256``), hyperparameters and feature
-    density (a checkpoint without one hashes as before densities were stored)."""
+    """SHA-256 of a checkpoint's weights (``weights_sha256``), hyperparameters and the
+    ``COVERED_KEYS`` it has."""
     hp = json.dumps(checkpoint.get("hyper_parameters") or {}, sort_keys=True, default=repr)
-    if checkpoint.get(DENSITY_KEY) is not None:
-        hp += json.dumps(checkpoint[DENSITY_KEY], sort_keys=True)
+    for key in COVERED_KEYS:
+        if checkpoint.get(key) is not None:
+            hp += json.dumps(checkpoint[key], sort_keys=True)
     return hashlib.sha256(
         (weights_sha256(checkpoint.get("state_dict", {})) + hp).encode()
     ).hexdigest()
+
+
+def attach_to_checkpoint(
+    path: str | Path, entries: Mapping[str, Any], out: str | Path | None = None
+) -> Path:
+    """Store ``entries`` (``COVERED_KEYS``) in the checkpoint at ``path`` (or a copy at
+    ``out``), its checksum recomputed over them."""
+    unknown = set(entries) - set(COVERED_KEYS)
+    if unknown:
+        raise ValueError(f"not a checkpoint entry the checksum covers: {sorted(unknown)}")
+    path = Path(path)
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    ckpt.update(entries)
+    ckpt[CHECKPOINT_KEY] = checkpoint_sha256(ckpt)
+    out = Path(out) if out is not None else path
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(ckpt, out)
+    return out
 
 
 def verify_checkpoint(path: str | Path, checkpoint: Mapping[str, Any]) -> None:

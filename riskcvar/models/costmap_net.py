@@ -16,10 +16,11 @@ import torch
 from torch import Tensor, nn
 
 from riskcvar.channels import HANDCRAFTED_CHANNELS, N_FEATURES, VoxelSpec
-from riskcvar.models.heads import Head, build_head, project
+from riskcvar.models.heads import Head, build_head
 from riskcvar.models.inputs import InputNormConfig
 from riskcvar.models.linknet import LinkNetConfig, LinkNetVoxel
 from riskcvar.models.unet import PConvUNet, PConvUNetConfig
+from riskcvar.risk import project_onto_support
 
 BACKBONES = ("pconv_unet", "linknet_voxel")
 
@@ -27,8 +28,8 @@ BACKBONES = ("pconv_unet", "linknet_voxel")
 @dataclass
 class ModelConfig:
     """``backbone``: ``pconv_unet`` | ``linknet_voxel``, configured by the section of the same
-    name (the other is ignored); ``head``: ``cvar`` | ``cvar_residual`` (needs
-    ``handcrafted_inputs``) | ``point`` | ``gaussian``."""
+    name (the other is ignored); ``head``: ``cvar`` | ``cvar_residual`` |
+    ``cvar_residual_certain`` (the two need ``handcrafted_inputs``) | ``point`` | ``gaussian``."""
 
     backbone: str = "pconv_unet"
     head: str = "cvar"
@@ -38,6 +39,10 @@ class ModelConfig:
     #: tie as "below"; ``implied_alpha_rand`` breaks those ties at random and scores them
     #: fairly. The configs under riskcvar/conf/model set [0, 1]; ``None`` leaves outputs unbounded.
     support: list[float] | None = None
+    #: ``var_cvar`` puts a VaR within this of the support's ends (the costs' atoms at 0 and 1)
+    #: on them, CVaR kept >= VaR (``riskcvar.risk.project_onto_support``); 0: off. The test
+    #: scores the handcrafted baseline with the same snap.
+    atom_snap: float = 0.0
     #: read the handcrafted costmap's mu and sigma beside the ten BEV features
     #: (``riskcvar.channels.HANDCRAFTED_CHANNELS``; pconv_unet only)
     handcrafted_inputs: bool = False
@@ -55,6 +60,7 @@ class CostmapNet(nn.Module):
         head: Head,
         support: tuple[float, float] | None = None,
         handcrafted_inputs: bool = False,
+        atom_snap: float = 0.0,
     ) -> None:
         super().__init__()
         if getattr(backbone, "out_channels", None) != head.n_outputs:
@@ -69,6 +75,9 @@ class CostmapNet(nn.Module):
         if support is not None and not support[0] < support[1]:
             raise ValueError(f"support must be [low, high] with low < high, got {support}")
         self.support = None if support is None else (float(support[0]), float(support[1]))
+        if not 0 <= atom_snap < 0.5:
+            raise ValueError(f"atom_snap must be in [0, 0.5), got {atom_snap}")
+        self.atom_snap = float(atom_snap)
         #: callers append the handcrafted mu and sigma to the features
         #: (``riskcvar.channels.with_handcrafted``)
         self.handcrafted_inputs = bool(handcrafted_inputs)
@@ -101,9 +110,9 @@ class CostmapNet(nn.Module):
         self, features: Tensor, mask: Tensor, alpha: Tensor, voxels: Tensor | None = None
     ) -> tuple[Tensor, Tensor]:
         """(VaR, CVaR), each (B, 1, H, W), at the alpha image (one forward pass), projected
-        onto the cost support when the model has one."""
-        return project(*self.head.var_cvar(self(features, mask, alpha, voxels), alpha),
-                       self.support)  # fmt: skip
+        onto the cost support when the model has one (and its atoms, ``atom_snap``)."""
+        var, cvar = self.head.var_cvar(self(features, mask, alpha, voxels), alpha)
+        return project_onto_support(var, cvar, self.support, self.atom_snap)
 
 
 def build_model(cfg: ModelConfig | None = None, voxels: VoxelSpec | None = None) -> CostmapNet:
@@ -128,7 +137,7 @@ def build_model(cfg: ModelConfig | None = None, voxels: VoxelSpec | None = None)
         backbone.load_vgg19(cfg.linknet_voxel.pretrained)
     if head.residual:  # the correction starts at 0: the model starts as the prior
         backbone.zero_output()
-    return CostmapNet(backbone, head, cfg.support, cfg.handcrafted_inputs)
+    return CostmapNet(backbone, head, cfg.support, cfg.handcrafted_inputs, cfg.atom_snap)
 
 
 def n_parameters(model: nn.Module) -> int:

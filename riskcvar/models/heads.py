@@ -18,6 +18,8 @@ Heads:
   the asked alpha (``riskcvar.risk.handcrafted_var_cvar`` of the handcrafted mu and sigma the
   model reads, projected onto the support) plus a learned correction; the backbone's last
   layer starts at zero, so training starts from the baseline's errors (``ResidualCVaRHead``).
+* ``cvar_residual_certain`` -- ``cvar_residual`` that keeps the handcrafted pair exactly where
+  the handcrafted sigma is 0 (``CertainResidualCVaRHead``).
 * ``point`` -- the L1 baseline: one prediction, VaR = CVaR = ``pred`` for every alpha
   (``L1Loss``).
 * ``gaussian`` -- the Gaussian NLL baseline: ``mu`` and ``log_var``; VaR and CVaR by the
@@ -127,6 +129,28 @@ class ResidualCVaRHead(Head):
         return out["var"], out["var"] + out["cvar_excess"]
 
 
+class CertainResidualCVaRHead(ResidualCVaRHead):
+    """``ResidualCVaRHead`` with no correction where the handcrafted cost is certain
+    (sigma <= ``CERTAIN_SIGMA``): there the pair is the handcrafted (mu, mu).
+
+    Why: those cells are the handcrafted costmap's lethal ones (a third of the known cells of
+    the held-out worlds, and all 32 label draws are 1 in 99.997 % of them). The baseline is
+    exact there, but a convolutional correction bleeds across the boundary from the uncertain
+    cells next to them, and at low alpha the quantile loss barely pushes back (a VaR below a
+    sure label costs alpha per unit): the plain residual head's VaR error at 0.1 was 0.012 per
+    such cell against the baseline's 0."""
+
+    #: the handcrafted sigma at or below which a cell counts as certain
+    CERTAIN_SIGMA = 1e-6
+
+    def forward(  # type: ignore[override]
+        self, raw: Tensor, prior: tuple[Tensor, Tensor, Tensor]
+    ) -> dict[str, Tensor]:
+        sigma = prior[1]
+        raw = torch.where(sigma <= self.CERTAIN_SIGMA, torch.zeros_like(raw), raw)
+        return super().forward(raw, prior)
+
+
 class PointHead(Head):
     """The L1 baseline's single prediction; it knows nothing of alpha."""
 
@@ -172,19 +196,10 @@ class GaussianHead(Head):
         return gaussian_var(mu, sigma, alpha), gaussian_cvar(mu, sigma, alpha)
 
 
-def project(
-    var: Tensor, cvar: Tensor, support: tuple[float, float] | None
-) -> tuple[Tensor, Tensor]:
-    """VaR and CVaR clamped onto the cost support ``(low, high)`` (``None``: unchanged).
-    Costs lie in it, so the projection can only bring a prediction closer to any of them."""
-    if support is None:
-        return var, cvar
-    return var.clamp(*support), cvar.clamp(*support)
-
-
 HEADS: dict[str, type[Head]] = {
     "cvar": CVaRHead,
     "cvar_residual": ResidualCVaRHead,
+    "cvar_residual_certain": CertainResidualCVaRHead,
     "point": PointHead,
     "gaussian": GaussianHead,
 }

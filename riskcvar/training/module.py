@@ -3,8 +3,9 @@
 Batches are dicts from ``riskcvar.data.datamodule`` (features, mask, voxels, all K label
 draws ``labels``, ``truth``, ``mu``, ``sigma``, ``env``, ``sample``). The module:
 
-* trains on a random smooth alpha image per sample (uniform on [0, 1]) and one label draw,
-  with joint augmentation applied on the device; all three drawn from (seed, global step);
+* trains on a random smooth alpha image per sample (uniform on [0, 1]) and
+  ``draws_per_step`` of its K label draws (the loss averaged over them), with joint
+  augmentation applied on the device; all three drawn from (seed, global step);
 * validates with the loss at a fixed-seed alpha and pooled implied alpha / VaR R2 at a few
   constant alphas;
 * tests every sample at the constant evaluation alphas, for the trained model *and* the
@@ -75,6 +76,7 @@ class CostmapModule(L.LightningModule):
         cost: dict[str, Any] | None = None,
         monotonic_every: int = 1,
         label_source: str = "draws",
+        draws_per_step: int = 1,
     ) -> None:
         super().__init__()
         self.save_hyperparameters(logger=False)
@@ -91,6 +93,9 @@ class CostmapModule(L.LightningModule):
         if label_source not in LABEL_SOURCES:
             raise ValueError(f"label_source must be one of {LABEL_SOURCES}, got {label_source!r}")
         self.label_source = label_source
+        if draws_per_step < 1:
+            raise ValueError(f"draws_per_step must be >= 1, got {draws_per_step}")
+        self.draws_per_step = int(draws_per_step)
         self.reference: RiskReference | None = None  # from the training labels, at fit/test
         #: alpha -> the network's alpha, set for the test (``riskcvar.calibrate``; not a
         #: hyperparameter: a calibration belongs to a place, not to the checkpoint)
@@ -119,12 +124,20 @@ class CostmapModule(L.LightningModule):
         theta = random_affine(self.augment, batch["features"].shape[0], gen, self.device)
         return {**batch, **warp(theta, maps)}
 
-    @staticmethod
-    def _pick_draw(batch: dict[str, Any], gen: torch.Generator) -> dict[str, Any]:
-        """One of the K label draws per sample per step: i.i.d. samples of p(R | m)."""
+    def _pick_draw(self, batch: dict[str, Any], gen: torch.Generator) -> dict[str, Any]:
+        """``draws_per_step`` of the K label draws per sample (without replacement; all K when
+        it is K or more): i.i.d. samples of p(R | m). The loss's minimiser per cell is the same
+        for any number; more draws give each step a less noisy estimate of the quantile and
+        tail-mean gradients, at the price of the loss's per-pixel terms only."""
         labels = batch["labels"]
-        idx = torch.randint(labels.shape[1], (labels.shape[0],), generator=gen)
-        label = labels[torch.arange(labels.shape[0]), idx.to(labels.device)][:, None]
+        b, k = labels.shape[:2]
+        n = min(self.draws_per_step, k)
+        if n == 1:  # the paper's one draw (the random stream of runs before this option)
+            idx = torch.randint(k, (b,), generator=gen)[:, None]
+        else:
+            idx = torch.rand(b, k, generator=gen).argsort(dim=1)[:, :n]
+        idx = idx.to(labels.device)
+        label = torch.gather(labels, 1, idx[:, :, None, None].expand(-1, -1, *labels.shape[2:]))
         return {**batch, "label": label}
 
     def _loss(
@@ -253,12 +266,13 @@ class CostmapModule(L.LightningModule):
     def _handcrafted_var_cvar(
         self, batch: dict[str, Any], i: int, alphas: tuple[float, ...]
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The Gaussian baseline, projected onto the model's cost support like the model's
-        own outputs (a fair comparison: the projection only brings predictions closer)."""
+        """The Gaussian baseline, projected onto the model's cost support (and its atoms) like
+        the model's own outputs (a fair comparison: the projection only brings predictions
+        closer)."""
         mu = batch["mu"][i, 0].float().cpu().numpy()
         sigma = batch["sigma"][i, 0].float().cpu().numpy()
         a = np.asarray(alphas)[:, None, None]
-        return handcrafted_var_cvar(mu[None], sigma[None], a, self.net.support)
+        return handcrafted_var_cvar(mu[None], sigma[None], a, self.net.support, self.net.atom_snap)
 
     @staticmethod
     def _targets(batch: dict[str, Any], i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:

@@ -4,3 +4,4 @@
 # riskcvar.models.build_model, which takes the data's VoxelSpec for the input channels).
 backbone: linknet_voxel
 support: [0.0, 1.0]   # var_cvar projects VaR/CVaR onto the costs' range (null: unbounded; see ModelConfig)
+atom_snap: 0.06       # and a VaR within 0.06 of 0 or 1 onto the atom (chosen on the validation split)

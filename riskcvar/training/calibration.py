@@ -1,0 +1,62 @@
+"""The alpha recalibration a run fits on its own validation split after training.
+
+The network is fitted to the label draws at every alpha, but on new worlds its randomized
+implied alpha still drifts from the asked one (0.135 at 0.1, 0.547 at 0.5 for the residual
+head). The validation split is labelled, unseen by the optimiser and drawn from the training
+distribution, so an isotonic recalibration fitted there (``riskcvar.calibrate``) is the
+in-distribution correction; the checkpoint carries it and deployment applies it by default.
+A place's own calibration (``calibration=FILE``, ``--calibration FILE``) replaces it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from riskcvar.calibrate import Calibration, calibrate_samples
+from riskcvar.channels import with_handcrafted
+from riskcvar.evaluate import TIE_TOLERANCE
+from riskcvar.models import CostmapNet
+
+#: Alphas per forward pass (memory: a batch of this many copies of one sample).
+CHUNK = 33
+
+
+@torch.no_grad()
+def sample_var(net: CostmapNet, sample: dict[str, Any], alphas: np.ndarray) -> np.ndarray:
+    """The network's VaR maps (A, H, W) of one ``riskcvar.data.datamodule.SampleSet`` item
+    at constant ``alphas`` (the handcrafted mu and sigma appended for models that read them)."""
+    features, mask = sample["features"][None], sample["mask"][None]
+    if net.handcrafted_inputs:
+        features = with_handcrafted(features, sample["mu"][None], sample["sigma"][None])
+    vox = sample["voxels"][None] if net.needs_voxels else None
+    out = []
+    for i in range(0, len(alphas), CHUNK):
+        a = torch.as_tensor(np.asarray(alphas[i : i + CHUNK]), dtype=torch.float32)
+        n = len(a)
+        alpha = a.view(n, 1, 1, 1).expand(n, 1, *features.shape[2:])
+        var, _ = net.var_cvar(features.expand(n, -1, -1, -1), mask.expand(n, -1, -1, -1), alpha,
+                              None if vox is None else vox.expand(n, -1, -1, -1))  # fmt: skip
+        out.append(var[:, 0].numpy())
+    return np.concatenate(out)
+
+
+def validation_calibration(
+    net: CostmapNet, samples: Sequence[dict[str, Any]], source: str = "validation split"
+) -> Calibration:
+    """The isotonic recalibration of ``net`` on labelled ``SampleSet`` items (refined, as
+    ``riskcvar.calibrate.calibrate_samples``); a ValueError when they have no labelled cell."""
+    if not len(samples):
+        raise ValueError("no validation samples to calibrate on")
+    was = net.training
+    net.eval()
+    try:
+        items = [samples[i] for i in range(len(samples))]
+        labelled = [(s["labels"].numpy(), s["mask"][0].numpy()) for s in items]
+        return calibrate_samples(lambda j, a: sample_var(net, items[j], a), labelled,
+                                 TIE_TOLERANCE, source=source)  # fmt: skip
+    finally:
+        net.train(was)
