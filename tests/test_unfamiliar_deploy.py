@@ -4,12 +4,14 @@
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from riskcvar.cost import CostConfig, with_kitti_sensor
 from riskcvar.data.datamodule import SampleSet
 from riskcvar.data.store import Dataset
 from riskcvar.deploy.costmap import main as costmap_main
@@ -174,3 +176,28 @@ def test_stream_blends_like_the_costmap(with_density, tmp_path):
     assert got.fallback_cvar is not None
     np.testing.assert_array_equal(got.fallback_cvar, want.fallback_cvar)
     np.testing.assert_array_equal(got.fallback_weight, want.fallback_weight)
+
+
+def test_several_alphas_blend_as_one_alpha_calls(with_density, caplog):
+    """``risk_costmaps`` with a fallback rule: every array of each alpha's result (the blend,
+    its weight, the score) equals the one-alpha call's; the unfamiliar warning comes once."""
+    from riskcvar.deploy.risk_maps import risk_costmaps
+    from tests.test_risk_maps import assert_same_arrays
+
+    path, _ = with_density
+    pred = load_predictor(path, load_section(MappingConfig, MAPPING, "mapping"))
+    rule = FallbackRule((0.1, 0.9), (0.0, -1.0), (1.0, 2.0), source="test")
+    cloud = cloud_from_file(KITTI, SensorPose.kitti()).cloud
+    cost = CostConfig(robot=with_kitti_sensor())
+    score = risk_costmap(cloud, pred, 0.5, cost).unfamiliar_score
+    pred.density = replace(pred.density, threshold=score / 2)  # unfamiliar, weights inside (0, 1)
+    alphas = (0.1, "radial", 0.9)
+    want = [risk_costmap(cloud, pred, a, cost, fallback=rule) for a in alphas]
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="riskcvar.deploy"):
+        got = risk_costmaps(cloud, pred, alphas, cost, fallback=rule)
+    assert sum("unfamiliar terrain" in r.getMessage() for r in caplog.records) == 1
+    for g, w in zip(got, want, strict=True):
+        assert g.fallback_cvar is not None and g.unfamiliar
+        assert_same_arrays(g.arrays(), w.arrays())
+    assert not np.array_equal(got[0].fallback_weight, got[2].fallback_weight, equal_nan=True)

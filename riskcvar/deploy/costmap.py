@@ -1,9 +1,10 @@
-"""``riskcvar-costmap``: a risk-aware costmap of a robot's point cloud at a risk level alpha.
+"""``riskcvar-costmap``: risk-aware costmaps of a robot's point cloud at one or more risk levels.
 
     riskcvar-costmap scan.bin --model model.ckpt --kitti --alpha 0.9
     riskcvar-costmap scan.pcd --model model.onnx --sensor-pose 0.1 0 0.6 0 0.05 0 --alpha radial
     riskcvar-costmap run.bag  --model model.ckpt --cloud-topic /points --odom-topic /odom \
         --time 42.0 --alpha 0.5
+    riskcvar-costmap scan.bin --model model.onnx --kitti --alpha 0.1 0.5 0.9   # one npz each
 
 Input: a point cloud file (KITTI .bin, PCD, PLY, npz, npy) with the sensor's pose on the
 robot (``riskcvar.deploy.sources``), or a ROS1 / ROS2 bag whose scans of ``--history`` seconds
@@ -29,7 +30,8 @@ next to it. A scan whose unfamiliar-terrain score (``riskcvar.unfamiliar``) is a
 model's threshold gets a warning: the learned costmap is then extrapolating. ``--fallback RULE``
 (a rule file of ``experiments/fallback.py``, ``riskcvar.fallback``) adds the blend that leans on
 the handcrafted pair as the score rises (``fallback_var``, ``fallback_cvar``,
-``fallback_weight``).
+``fallback_weight``). Several ``--alpha`` give one npz each (``NAME_a<alpha>.npz``) of the
+cloud mapped once (``riskcvar.deploy.risk_maps``): each further alpha costs one network pass.
 """
 
 from __future__ import annotations
@@ -37,16 +39,15 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from time import perf_counter
 
 import numpy as np
 
-from riskcvar.alpha import alpha_image, parse_alpha
+from riskcvar.alpha import parse_alpha
 from riskcvar.calibrate import load_calibration
 from riskcvar.checks import check_costmap
 from riskcvar.cli import check_output, check_output_dir, run_command
-from riskcvar.cost import CostConfig, costmap
 from riskcvar.deploy.bag_options import POSE_METAVAR
 from riskcvar.deploy.bag_options import add_arguments as add_bag_arguments
 from riskcvar.deploy.command_inputs import (
@@ -56,20 +57,18 @@ from riskcvar.deploy.command_inputs import (
     cost_from_args,
     file_input,
 )
-from riskcvar.deploy.predictor import Predictor, load_predictor, load_section
+from riskcvar.deploy.predictor import load_predictor, load_section
 from riskcvar.deploy.result import RiskCostmap
-from riskcvar.deploy.robot import baseline_cost
-from riskcvar.deploy.sources import (
-    SensorPose,
-    drop_record,
-    drop_summary,
-    parse_self_box,
+from riskcvar.deploy.risk_maps import (
+    risk_costmap,  # noqa: F401  (its old home, still imported)
+    risk_costmaps,
 )
-from riskcvar.fallback import FallbackRule, blend, load_rule
-from riskcvar.io.pointcloud import PointCloud
+from riskcvar.deploy.robot import baseline_cost
+from riskcvar.deploy.sources import SensorPose, drop_record, drop_summary, parse_self_box
+from riskcvar.fallback import load_rule
 from riskcvar.io.rosbag import is_bag
 from riskcvar.lidar import LIDARS, lidar, parse_elevations
-from riskcvar.mapping import MappingConfig, build_map
+from riskcvar.mapping import MappingConfig
 
 log = logging.getLogger("riskcvar.deploy")
 #: The loggers a command shows: its own, the readers' and the dataset writers'.
@@ -96,94 +95,16 @@ def save(result: RiskCostmap, npz: str | Path, png: str | Path | None = None) ->
         plt.close(fig)
 
 
-def risk_costmap(
-    cloud: PointCloud,
-    predictor: Predictor,
-    alpha: float | str,
-    cost: CostConfig | None = None,
-    *,
-    pose_sigma: float | None = None,
-    map_frame: np.ndarray | None = None,
-    time: float = float("nan"),
-    source: str = "",
-    timings: dict[str, float] | None = None,
-    fallback: FallbackRule | None = None,
-) -> RiskCostmap:
-    """Map a robot-frame cloud with the predictor's mapping config (``pose_sigma``: its own
-    unless given), run the model at alpha, and (``cost`` given) the handcrafted baseline at the
-    same alpha image. A model that reads the handcrafted mu and sigma needs ``cost``: the
-    training data's nominal robot. ``timings``, when given, receives ``build_map``'s stage
-    times and those of the handcrafted costmap and the network (its unfamiliar score
-    included; s). ``fallback`` (needs ``cost`` and the model's feature density) adds the blend
-    of the two."""
-    alpha = parse_alpha(alpha)
-    if fallback is not None and (cost is None or predictor.density is None):
-        raise ValueError(f"{predictor.path}: the fallback blend needs the handcrafted baseline "
-                         "and a model that carries its training feature density")  # fmt: skip
-    mapping: MappingConfig = predictor.mapping
-    products = build_map(cloud, mapping, pose_sigma, voxels=predictor.needs_voxels,
-                         timings=timings)  # fmt: skip
-    known = products.elevation.known
-    if not known.any():
-        log.warning(
-            "no known cells: the cloud has no ground points inside the %g m grid",
-            mapping.grid.extent,
-        )
-    img = alpha_image(alpha, mapping.grid)
-    if predictor.handcrafted_inputs and cost is None:
-        raise ValueError(f"{predictor.path}: the model reads the handcrafted costmap: give its "
-                         "cost config")  # fmt: skip
-    t0 = perf_counter()
-    base = costmap(products.elevation, products.obstacles, cost) if cost is not None else None
-    handcrafted = (base.mu, base.sigma) if predictor.handcrafted_inputs else None
-    t1 = perf_counter()
-    var, cvar = predictor.var_cvar(products.features, known, img, products.voxels, handcrafted)
-    score = predictor.unfamiliar_score(products.features, known, products.voxels, handcrafted)
-    threshold = float("nan") if predictor.density is None else predictor.density.threshold
-    if timings is not None:
-        timings.update(handcrafted=t1 - t0, network=perf_counter() - t1)
-    nan = np.float32(np.nan)
-    var, cvar = np.where(known, var, nan), np.where(known, cvar, nan)
-    elevation = np.where(known, products.elevation.mean, nan).astype(np.float32)
-    result = RiskCostmap(
-        mapping.grid,
-        str(alpha),
-        img,
-        var,
-        cvar,
-        known,
-        elevation,
-        None if base is None else base.mu,
-        None if base is None else base.sigma,
-        None if base is None else np.clip(base.var(img), 0, 1).astype(np.float32),
-        None if base is None else np.clip(base.cvar(img), 0, 1).astype(np.float32),
-        np.eye(4) if map_frame is None else map_frame,
-        time,
-        source,
-        str(predictor.path),
-        unfamiliar_score=score,
-        unfamiliar_threshold=threshold,
-    )
-    if fallback is not None and known.any():
-        w = fallback.weight(score / threshold, img).astype(np.float32)
-        pair = blend(
-            (var, cvar), (result.handcrafted_var, result.handcrafted_cvar), np.where(known, w, 0)
-        )
-        result.fallback_var, result.fallback_cvar = (np.where(known, x, nan) for x in pair)
-        result.fallback_weight = np.where(known, w, nan)
-    if result.unfamiliar:
-        log.warning("unfamiliar terrain: score %.1f above the model's threshold %.1f (the %g "
-                    "quantile of its validation scans): the learned costmap extrapolates here",
-                    score, threshold, predictor.density.quantile)  # fmt: skip
-    summary = f"costmap: {mapping.grid.size} x {mapping.grid.size} cells, {known.mean():.0%} known"
-    if known.any():
-        summary += f"; mean CVaR {np.nanmean(cvar):.3f}"
-        if base is not None:
-            summary += f", handcrafted {np.nanmean(result.handcrafted_cvar):.3f} (known cells)"
-        if np.isfinite(score):
-            summary += f"; unfamiliar-terrain score {score:.1f} (threshold {threshold:.1f})"
-    log.info(summary)
-    return result
+def check_alphas(alphas: Sequence[float | str]) -> None:
+    """Refuse an alpha given twice: its files (and output topics) would collide."""
+    if len(set(map(str, alphas))) < len(alphas):
+        raise ValueError(f"--alpha {' '.join(map(str, alphas))}: an alpha is given twice")
+
+
+def npz_names(name: str, alphas: Sequence[float | str]) -> list[str]:
+    """The npz file of each alpha: ``NAME.npz`` for one, ``NAME_a<alpha>.npz`` for several."""
+    check_alphas(alphas)
+    return [f"{name}.npz"] if len(alphas) == 1 else [f"{name}_a{a}.npz" for a in alphas]
 
 
 # --- the command --------------------------------------------------------------------------
@@ -220,14 +141,17 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--alpha",
         type=_alpha_arg,
-        default=0.9,
-        help="risk level in [0, 1], or 'radial' (default 0.9)",
+        nargs="+",
+        default=[0.9],
+        help="risk levels in [0, 1] or 'radial' (default 0.9); several: one npz each "
+        "(NAME_a<alpha>.npz), the cloud mapped once and each further alpha one network pass",
     )
     p.add_argument(
         "-o",
         "--out",
         type=Path,
-        help="output npz (default outputs/costmap/<input name>.npz); the PNG goes next to it",
+        help="output npz (default outputs/costmap/<input name>.npz; several alphas: "
+        "<name>_a<alpha>.npz); the PNG goes next to it",
     )
     p.add_argument(
         "--calibration",
@@ -337,11 +261,17 @@ def _elevations_arg(text: str) -> tuple[float, ...]:
         raise argparse.ArgumentTypeError(str(err)) from None
 
 
-def run(args: argparse.Namespace) -> RiskCostmap:
-    """The command's work, from parsed arguments; returns the costmap it wrote."""
+def run(args: argparse.Namespace) -> list[RiskCostmap]:
+    """The command's work, from parsed arguments; returns the costmaps it wrote, one per
+    alpha (the cloud mapped once: ``risk_maps.risk_costmaps``)."""
     inputs = (args.input, args.model)
-    out = None if args.out is None else check_output(args.out, ".npz", inputs)
-    if out is None:  # the name of a bag's map is known after reading: check its folder now
+    check_alphas(args.alpha)
+    outs = None
+    if args.out is not None:
+        out = check_output(args.out, ".npz", inputs)
+        outs = [check_output(out.with_name(n), ".npz", inputs)
+                for n in npz_names(out.stem, args.alpha)]  # fmt: skip
+    else:  # the name of a bag's map is known after reading: check its folder now
         check_output_dir(OUT_DIR)
     mapping = load_section(MappingConfig, args.mapping, "mapping") if args.mapping else None
     predictor = load_predictor(args.model, mapping, args.threads)
@@ -354,7 +284,7 @@ def run(args: argparse.Namespace) -> RiskCostmap:
     read = bag_input if is_bag(args.input) else file_input
     got = read(args, box, segmentation, robot.robot.sensor_height)
     log.info("input checks: dropped %s; self box %s", drop_summary(got.counts, got.points), box)
-    result = risk_costmap(
+    results = risk_costmaps(
         got.cloud,
         predictor,
         args.alpha,
@@ -365,16 +295,18 @@ def run(args: argparse.Namespace) -> RiskCostmap:
         source=str(args.input),
         fallback=fallback,
     )
-    result.inputs = {
-        **drop_record(got.counts),
-        "sensor_level": got.check.array(),
-        "level": np.asarray(args.level),
-    }
-    npz = out or check_output(OUT_DIR / f"{got.name}.npz", ".npz", inputs)
-    png = None if args.no_png else npz.with_suffix(".png")
-    save(result, npz, png)
-    log.info("wrote %s%s", npz, "" if png is None else f" and {png}")
-    return result
+    if outs is None:
+        outs = [check_output(OUT_DIR / n, ".npz", inputs) for n in npz_names(got.name, args.alpha)]
+    for result, npz in zip(results, outs, strict=True):
+        result.inputs = {
+            **drop_record(got.counts),
+            "sensor_level": got.check.array(),
+            "level": np.asarray(args.level),
+        }
+        png = None if args.no_png else npz.with_suffix(".png")
+        save(result, npz, png)
+        log.info("wrote %s%s", npz, "" if png is None else f" and {png}")
+    return results
 
 
 def configure_logging(quiet: bool, prog: str) -> None:

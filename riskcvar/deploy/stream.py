@@ -9,6 +9,8 @@ every call, a stream pays them once)::
     stream = CostmapStream("model.onnx", alpha=0.9)  # a .ckpt works too
     for t, cloud in scans:  # PointClouds in the sensor's frame
         result = stream(cloud, sensor_pose=SensorPose(z=0.6), time=t)  # a RiskCostmap
+        # or several alphas of the cloud, mapped once: a list of RiskCostmaps
+        # results = stream.costmaps(cloud, SensorPose(z=0.6), alphas=[0.5, 0.9], time=t)
     print(stream.timer.report())  # steady-state rate and per-stage times
 
 The command over a directory of scans or a bag's whole time range is ``riskcvar-stream``
@@ -21,9 +23,11 @@ import logging
 import math
 import os
 import statistics
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from time import perf_counter, process_time
+from typing import Any
 
 import numpy as np
 
@@ -31,9 +35,9 @@ from riskcvar.alpha import parse_alpha
 from riskcvar.calibrate import Calibration, load_calibration
 from riskcvar.checks import check_cloud
 from riskcvar.cost import CostConfig
-from riskcvar.deploy import costmap as costmap_cmd
 from riskcvar.deploy.predictor import Predictor, load_predictor
 from riskcvar.deploy.result import RiskCostmap
+from riskcvar.deploy.risk_maps import risk_costmaps
 from riskcvar.deploy.runtime import (
     keep_freed_memory,
     single_threaded_blas,
@@ -145,9 +149,10 @@ class StageTimer:
 
 class CostmapStream:
     """One model loaded once; ``stream(cloud, ...)`` makes one costmap per cloud (module
-    docstring). ``model`` is a ``.ckpt`` / ``.onnx`` path or a loaded ``Predictor``; ``mapping``
-    overrides its recorded mapping config, ``threads`` onnxruntime's threads, ``calibration``
-    (a file or a ``Calibration``) recalibrates alpha; ``cost`` is the handcrafted baseline's
+    docstring), ``stream.costmaps(cloud, alphas=...)`` one per alpha of a cloud mapped once.
+    ``model`` is a ``.ckpt`` / ``.onnx`` path or a loaded ``Predictor``; ``mapping`` overrides
+    its recorded mapping config, ``threads`` onnxruntime's threads, ``calibration`` (a file or
+    a ``Calibration``) recalibrates alpha; ``cost`` is the handcrafted baseline's
     config (default: the model's robot, else ``CostConfig()``, Spot) unless ``baseline=False``
     -- a model that reads the handcrafted mu and sigma needs it. Its robot's sensor height
     follows each cloud's.
@@ -207,22 +212,36 @@ class CostmapStream:
         cloud: PointCloud,
         sensor_pose: SensorPose | np.ndarray | None = None,
         *,
-        time: float = math.nan,
         alpha: float | str | None = None,
+        **options: Any,
+    ) -> RiskCostmap:
+        """The costmap of one cloud at ``alpha`` (default the stream's): ``costmaps`` with one
+        alpha (the same options)."""
+        alphas = [self.alpha if alpha is None else alpha]
+        return self.costmaps(cloud, sensor_pose, alphas=alphas, **options)[0]
+
+    def costmaps(
+        self,
+        cloud: PointCloud,
+        sensor_pose: SensorPose | np.ndarray | None = None,
+        *,
+        alphas: Sequence[float | str] | None = None,
+        time: float = math.nan,
         map_frame: np.ndarray | None = None,
         sensor_height: float | None = None,
         source: str = "cloud",
         timings: dict[str, float] | None = None,
         dropped: dict[str, int] | None = None,
-    ) -> RiskCostmap:
-        """The costmap of one cloud at ``alpha`` (default the stream's). ``cloud`` is in the
-        sensor's frame with ``sensor_pose`` (a ``SensorPose`` or ``robot_T_sensor`` 4 x 4;
-        its height sets the baseline's sensor height), or already in the robot frame when
-        None (a bag's window: give ``sensor_height``). ``map_frame`` (world_T_map) and
-        ``time`` go into the result. Stage times go to ``timer`` (and ``timings``), one
-        sample per call unless ``timings`` is given (the caller adds the sample itself).
-        ``dropped``: points the caller's reading already dropped, per reason, added to this
-        call's in the result's ``inputs``."""
+    ) -> list[RiskCostmap]:
+        """The costmaps of one cloud at each of ``alphas`` (default the stream's alpha), the
+        cloud mapped once (``risk_maps.risk_costmaps``). ``cloud`` is in the sensor's frame
+        with ``sensor_pose`` (a ``SensorPose`` or ``robot_T_sensor`` 4 x 4; its height sets the
+        baseline's sensor height), or already in the robot frame when None (a bag's window:
+        give ``sensor_height``). ``map_frame`` (world_T_map) and ``time`` go into the results.
+        Stage times go to ``timer`` (and are added to ``timings``), one sample per call -- all
+        the alphas of the cloud -- unless ``timings`` is given (the caller adds the sample
+        itself). ``dropped``: points the caller's reading already dropped, per reason, added
+        to this call's in each result's ``inputs``."""
         stages: dict[str, float] = {} if timings is None else timings
         t0 = perf_counter()
         counts = {"origin": 0}
@@ -237,10 +256,10 @@ class CostmapStream:
         cloud, counts["self_box"] = drop_self(cloud, self.self_box)
         cloud = check_cloud(cloud, source=source)
         lap = {"read": perf_counter() - t0}
-        result = costmap_cmd.risk_costmap(
+        results = risk_costmaps(
             cloud,
             self.predictor,
-            self.alpha if alpha is None else alpha,
+            [self.alpha] if alphas is None else alphas,
             self.cost_for(sensor_height),
             pose_sigma=self.pose_sigma,
             map_frame=map_frame,
@@ -251,9 +270,10 @@ class CostmapStream:
         )
         for reason, n in (dropped or {}).items():
             counts[reason] = counts.get(reason, 0) + n
-        result.inputs = drop_record(counts)
-        for k, v in lap.items():  # summed: several alphas of one cloud are one sample
+        for result in results:
+            result.inputs = drop_record(counts)
+        for k, v in lap.items():  # added: the caller's reading is in there already
             stages[k] = stages.get(k, 0.0) + v
         if timings is None:
             self.timer.add(stages)
-        return result
+        return results

@@ -29,7 +29,6 @@ from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from time import perf_counter
 
-from riskcvar.alpha import parse_alpha
 from riskcvar.cli import check_output, check_output_dir, run_command
 from riskcvar.cost import CostConfig
 from riskcvar.deploy import costmap as costmap_cmd
@@ -64,13 +63,6 @@ log = logging.getLogger("riskcvar.deploy")
 OUT_DIR = Path("outputs/stream")
 
 
-def _alphas(text: str) -> float | str:
-    try:
-        return parse_alpha(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
-
-
 def parser() -> argparse.ArgumentParser:
     """``riskcvar-costmap``'s options (its parser is the parent), with the stream's input,
     outputs and report."""
@@ -89,14 +81,6 @@ def parser() -> argparse.ArgumentParser:
     source.help = (
         "a directory of point cloud files (.bin .pcd .ply .npz .npy; one costmap each, in name "
         "order) or a bag (.bag, ROS2 bag directory, .db3, .mcap)"
-    )
-    p.add_argument(
-        "--alpha",
-        type=_alphas,
-        nargs="+",
-        default=[0.9],
-        help="risk levels in [0, 1] or 'radial' (default 0.9); each one a full "
-        "pass of mapping and network",
     )
     p.add_argument(
         "-o",
@@ -173,6 +157,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def _check_args(args: argparse.Namespace) -> None:
+    costmap_cmd.check_alphas(args.alpha)
     if args.time is not None:
         raise ValueError("--time is riskcvar-costmap's (one window): a stream takes --start/--end")
     if args.limit is not None and args.limit < 1:
@@ -218,8 +203,9 @@ def stream_samples(
     progress: bool = True,
     desc: str = "costmaps",
 ) -> StageTimer:
-    """Every sample's costmap at each of ``alphas`` (default the stream's), one npz per sample
-    and alpha into ``out`` (with ``png`` a figure beside it), the messages into ``writer``.
+    """Every sample's costmap at each of ``alphas`` (default the stream's; the sample mapped
+    once, ``CostmapStream.costmaps``), one npz per sample and alpha into ``out`` (with ``png``
+    a figure beside it), the messages into ``writer``.
     Samples are read ``prefetch`` ahead and their npz files written up to ``write_behind``
     behind, each in one background thread (0: in this one; figures are always drawn here,
     pyplot is not thread-safe, and the bag written here, its sqlite3 connection is this
@@ -238,9 +224,9 @@ def stream_samples(
     def write(sample: Sample, results: list[RiskCostmap], stages: dict[str, float]) -> None:
         t0 = perf_counter()
         if out is not None:
-            for alpha, result in zip(alphas, results, strict=True):
-                suffix = "" if len(alphas) == 1 else f"_a{alpha}"
-                npz = check_output(out / f"{sample.name}{suffix}.npz", ".npz")
+            names = costmap_cmd.npz_names(sample.name, alphas)
+            for name, result in zip(names, results, strict=True):
+                npz = check_output(out / name, ".npz")
                 costmap_cmd.save(result, npz, npz.with_suffix(".png") if png else None)
         stages["write"] = stages.get("write", 0.0) + perf_counter() - t0
         stream.timer.add(stages)
@@ -252,12 +238,11 @@ def stream_samples(
         with ThreadPoolExecutor(1, thread_name_prefix="riskcvar-write") as pool:
             for sample in prefetched(iter(samples), prefetch):
                 stages: dict[str, float] = {"read": sample.read_s}
-                results = [
-                    stream(sample.cloud, time=sample.relative_time, alpha=alpha,
-                           map_frame=sample.map_frame, sensor_height=sample.sensor_height,
-                           source=sample.source, timings=stages, dropped=sample.counts)
-                    for alpha in alphas
-                ]  # fmt: skip
+                results = stream.costmaps(
+                    sample.cloud, alphas=alphas, time=sample.relative_time,
+                    map_frame=sample.map_frame, sensor_height=sample.sensor_height,
+                    source=sample.source, timings=stages, dropped=sample.counts,
+                )  # fmt: skip
                 if writer is not None:  # here: rosbags' sqlite3 connection is this thread's
                     t0 = perf_counter()
                     writer.write(results, sample.stamp)
