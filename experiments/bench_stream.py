@@ -189,14 +189,16 @@ def alpha_ratios(timers: dict[str, object], n: int) -> list[str]:
     for one, old, new in zip(names[::3], names[1::3], names[2::3], strict=True):
         runtime = one.split(":")[0]
         ms = {k: timers[k].stage_ms()["compute"][0] for k in (one, old, new)}
+        net = {k: timers[k].stage_ms()["network"][0] for k in (one, old, new)}
         cpu = {k: timers[k].cpu_ms for k in (one, old, new)}
         lines.append(
             f"{runtime}, {n} alphas: mapped once / a pass each: mapping + costmaps "
             f"{ms[new]:.0f} / {ms[old]:.0f} ms = {ms[new] / ms[old]:.2f}, CPU "
             f"{cpu[new]:.0f} / {cpu[old]:.0f} ms = {cpu[new] / cpu[old]:.2f}, rate "
             f"x{timers[new].rate / timers[old].rate:.2f}; each alpha beyond the first: "
-            f"{(ms[new] - ms[one]) / (n - 1):.0f} ms (mapped once) vs "
-            f"{(ms[old] - ms[one]) / (n - 1):.0f} ms (a pass each)"
+            f"{(ms[new] - ms[one]) / (n - 1):.0f} ms (the network "
+            f"{(net[new] - net[one]) / (n - 1):.0f}) mapped once vs "
+            f"{(ms[old] - ms[one]) / (n - 1):.0f} ms a pass each"
         )
     return lines
 

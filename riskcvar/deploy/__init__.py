@@ -10,6 +10,8 @@
   of the mapping pipeline's features, with the mapping config the model was trained on;
 * ``riskcvar.deploy.robot``: the robot of the handcrafted baseline -- the model's recorded
   one unless ``--cost`` names another (with a warning);
+* ``riskcvar.deploy.risk_maps``: a robot-frame cloud's costmaps at one or several alphas, the
+  cloud mapped once (``risk_costmaps``; ``risk_costmap`` for one alpha);
 * ``riskcvar.deploy.costmap``: the ``riskcvar-costmap`` command (npz + PNG);
 * ``riskcvar.deploy.stream``: ``CostmapStream`` (the model loaded once, a costmap per cloud);
   ``stream_command`` (its inputs in ``stream_inputs``): the ``riskcvar-stream`` command over a
