@@ -14,3 +14,15 @@ def test_bench_stream_prints_rate_and_stages(capsys):
         assert row in out, row
     rate_row = next(line for line in out.splitlines() if line.startswith("| rate"))
     assert all(float(v) > 0 for v in rate_row.split("|")[2:4])
+
+
+def test_bench_stream_compares_alphas_mapped_once_with_a_pass_each(capsys):
+    bench = load_experiment("bench_stream")
+    bench.main(["--n", "4", "--grid-size", "64", "--resolution", "0.25", "--alphas", "0.1", "0.9",
+                "--density", "--runtimes", "onnxruntime"])  # fmt: skip
+    out = capsys.readouterr().out
+    for column in ("onnxruntime: alpha 0.1", "onnxruntime: 2 alphas, a pass each",
+                   "onnxruntime: 2 alphas, mapped once", "unfamiliar score on"):  # fmt: skip
+        assert column in out, column
+    (ratio,) = [line for line in out.splitlines() if "mapped once / a pass each" in line]
+    assert ratio.startswith("onnxruntime, 2 alphas") and "each alpha beyond the first" in ratio
