@@ -11,11 +11,12 @@ ARGS ?=
 # their core made training ~6x slower (1.2 vs 7.4 steps/s with other jobs running).
 export OMP_WAIT_POLICY ?= PASSIVE
 
-.PHONY: help venv train toy test test-slow lint format tensorboard clean figure-kitti bench-mapping \
+.PHONY: help venv train train-full toy test test-slow lint format tensorboard clean figure-kitti bench-mapping \
 	bench-models bench-stream data figure-dataset bench-sim sweep compare report plan timing frontier
 
 help:
 	@echo "make train        main job: small data, PartialConv U-Net CVaR model, ID test vs handcrafted"
+	@echo "make train-full   the most accurate recipe: medium data, residual head (~45 min)"
 	@echo "make data         generate the synthetic dataset (ARGS=\"data=tiny|paper\")"
 	@echo "make sweep        leave-one-environment-out holdouts (all six), then the report"
 	@echo "make compare      loss=cvar,l1,gaussian_nll on the random split, then the report"
@@ -57,6 +58,11 @@ system-deps:
 # ID test against the handcrafted baseline, TensorBoard logs under logs/.
 train: $(STAMP)
 	$(PY) -m riskcvar.train $(ARGS)
+
+# The most accurate recipe (README "Beating the handcrafted costmap"): data=medium (generated
+# first if missing), the residual head; about 45 min on 2 cores.
+train-full: $(STAMP)
+	$(PY) -m riskcvar.train experiment=most_accurate $(ARGS)
 
 data: $(STAMP)
 	$(PY) -m riskcvar.data.generate $(ARGS)
