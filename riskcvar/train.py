@@ -242,6 +242,7 @@ def store_calibration(
     """The validation split's alpha recalibration (``riskcvar.training.calibration``), into
     ``<run dir>/calibration.json`` and the run's checkpoints; None, with a warning, where
     the split has no labelled cell."""
+    datamodule.setup()  # a no-op after a fit; fit=false has not read the data yet
     data, rows = datamodule.data, datamodule.rows
     try:
         calibration = validation_calibration(module.net.cpu(), SampleSet(data, rows["val"]))

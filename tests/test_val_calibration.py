@@ -86,6 +86,16 @@ def test_fitted_on_the_validation_split_and_stored(calibrated_run, tiny_dataset)
     assert np.all(np.diff(cal(np.asarray(CALIBRATION_GRID))) >= 0)
 
 
+def test_fit_false_fits_it_for_a_finished_run(calibrated_run, tiny_dataset, tmp_path):
+    out = tmp_path / "again"
+    run(tiny_train_config(tiny_dataset, out, "run_name=valcal", "logger=none", "fit=false",
+                          f"ckpt_path={calibrated_run / 'checkpoints' / 'last.ckpt'}",
+                          "val_calibration=true"))  # fmt: skip
+    assert load_calibration(out / "calibration.json") == load_calibration(
+        calibrated_run / "calibration.json"
+    )
+
+
 def test_onnx_export_records_the_checkpoints_calibration(calibrated_run, tmp_path):
     ckpt = calibrated_run / "checkpoints" / "last.ckpt"
     onnx = tmp_path / "m.onnx"
