@@ -7,11 +7,14 @@ reaching the cost config."""
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+import riskcvar
 from riskcvar.cost import CostConfig, RobotSpec
 from riskcvar.deploy.command_inputs import cost_from_args
 from riskcvar.deploy.costmap import main as costmap_main
@@ -93,6 +96,39 @@ def test_a_tunnels_walls_and_ceiling_are_not_its_floor():
     level = _level_with(sensor_xyz, SensorPose(z=1.2))
     assert level.height == pytest.approx(0.6, abs=0.03)
     np.testing.assert_allclose(np.degrees([level.roll, level.pitch]), [-6, 10], atol=0.5)
+
+
+def _plane_values(plane) -> tuple[float, ...]:
+    """The plane's normal and offset, compared exactly (``repr`` of a float round-trips)."""
+    return (*plane.normal.tolist(), plane.offset)
+
+
+def test_the_same_cloud_gives_the_same_ground_bit_for_bit():
+    """Seeded but threaded, open3d's RANSAC gave 4 to 7 different planes in 20 calls on a
+    KITTI scan (offset spread 6e-3 m): eight calls, on the scan as it is and tilted, now agree
+    exactly, and open3d's thread limit is as it was."""
+    import open3d as o3d
+
+    threads = o3d.utility.get_max_threads()
+    xyz = read_points(KITTI / "000001.bin").xyz.astype(np.float64)
+    for cloud in (xyz, xyz @ rotation(math.radians(-12), math.radians(8), 0.0)):
+        planes = {_plane_values(fit_ground(cloud)) for _ in range(8)}
+        assert len(planes) == 1
+    assert o3d.utility.get_max_threads() == threads
+
+
+def test_another_process_gives_the_same_ground_bit_for_bit():
+    """What a second ``riskcvar-costmap`` run on the same file sees: a fresh process."""
+    path = KITTI / "000000.bin"
+    code = ("import numpy as np; from riskcvar.deploy.ground import fit_ground; "
+            "from riskcvar.io.pointcloud import read_points; "
+            f"p = fit_ground(read_points({str(path)!r}).xyz.astype(np.float64)); "
+            "print(repr((*p.normal.tolist(), p.offset)))")  # fmt: skip
+    root = Path(riskcvar.__file__).parents[1]  # the same package in the other process
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=root)  # fmt: skip
+    here = fit_ground(read_points(path).xyz.astype(np.float64))
+    assert out.stdout.strip() == repr(_plane_values(here))
 
 
 def test_too_few_ground_points_give_no_estimate_and_level_auto_stops(checkpoint, tmp_path, capsys):

@@ -6,10 +6,11 @@ A wrong sensor height or tilt gives a wrong map without a word: 0.6 m given for 
 its ground is. Candidates come from the mapping's own ground segmentation
 (``riskcvar.mapping.segmentation``: lowest points per cell under a cone, so walls and ceilings
 never count -- a plain RANSAC plane locks onto a tunnel's wall), inside ``near_radius`` of
-the robot; open3d's RANSAC ``segment_plane`` then finds the dominant plane among them (the
-road, not a kerb, a car's flank or a sidewalk), and a least-squares fit to its inliers gives
-the plane. Twice: the second pass segments the cloud levelled by the first, so a tilt of
-tens of degrees still finds the floor.
+the robot; open3d's RANSAC ``segment_plane`` (seeded, on one thread: the same cloud gives
+the same plane bit for bit) then finds the dominant plane among them (the road, not a kerb,
+a car's flank or a sidewalk), and a least-squares fit to its inliers gives the plane.
+Twice: the second pass segments the cloud levelled by the first, so a tilt of tens of
+degrees still finds the floor.
 
 The ground near the robot is taken as level (perpendicular to gravity): its plane gives the
 sensor's height above it and the roll and pitch that level it. Yaw, x and y cannot be seen
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +33,8 @@ from riskcvar.grid import GridSpec
 from riskcvar.mapping.segmentation import GROUND, SegmentationConfig, segment
 
 log = logging.getLogger("riskcvar.deploy")
+#: held while open3d is limited to one thread (its seed and thread limit are process-wide)
+_OPEN3D_THREADS = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -156,12 +160,31 @@ def _fit_once(
 
 def _ransac_plane(points: np.ndarray, cfg: GroundCheckConfig) -> np.ndarray:
     """(a, b, c, d) of the dominant plane ``a x + b y + c z + d = 0``, (a, b, c) a unit vector
-    (open3d's RANSAC, seeded)."""
+    (open3d's RANSAC, seeded and on one thread).
+
+    Seeded alone, ``segment_plane`` is not reproducible: its threads draw from one shared
+    sampler and shorten the loop as the best fit improves, so which samples are tried depends
+    on the threads' timing (the plane offset varied by 6e-3 m over twenty calls on a KITTI
+    scan). On one thread the draws follow the seed. ``set_max_threads`` (open3d >= 0.20) is
+    process-wide: the limit found is put back after the call, under a lock so that two
+    threads fitting at once cannot leave it at one.
+    """
     import open3d as o3d  # here: the deployment's other paths load without it
 
-    o3d.utility.random.seed(0)
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    model, _ = cloud.segment_plane(cfg.inlier_distance, 3, cfg.ransac_iterations)
+    if not hasattr(o3d.utility, "set_max_threads"):
+        raise RuntimeError(
+            f"the ground check needs open3d >= 0.20 (o3d.utility.set_max_threads) for a "
+            f"reproducible RANSAC, found {o3d.__version__}: pip install -U open3d, or --level off"
+        )
+    with _OPEN3D_THREADS:
+        threads = o3d.utility.get_max_threads()
+        o3d.utility.set_max_threads(1)
+        try:
+            o3d.utility.random.seed(0)
+            cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+            model, _ = cloud.segment_plane(cfg.inlier_distance, 3, cfg.ransac_iterations)
+        finally:
+            o3d.utility.set_max_threads(threads)
     model = np.asarray(model, dtype=np.float64)
     return model / np.linalg.norm(model[:3])
 
