@@ -131,6 +131,15 @@ def test_another_process_gives_the_same_ground_bit_for_bit():
     assert out.stdout.strip() == repr(_plane_values(here))
 
 
+def test_an_open3d_without_a_thread_limit_is_named(monkeypatch):
+    """Before 0.20 open3d cannot run its RANSAC on one thread: say so, not a varying plane."""
+    import open3d as o3d
+
+    monkeypatch.delattr(o3d.utility, "set_max_threads")
+    with pytest.raises(RuntimeError, match=r"open3d >= 0\.20"):
+        fit_ground(read_points(KITTI / "000000.bin").xyz)
+
+
 def test_too_few_ground_points_give_no_estimate_and_level_auto_stops(checkpoint, tmp_path, capsys):
     floor = np.random.default_rng(0).uniform(-3, 3, (100, 3)) * np.array([1, 1, 0])
     assert fit_ground(floor) is None  # fewer than min_points (200)
