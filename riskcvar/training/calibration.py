@@ -26,22 +26,32 @@ CHUNK = 33
 
 
 @torch.no_grad()
-def sample_var(net: CostmapNet, sample: dict[str, Any], alphas: np.ndarray) -> np.ndarray:
-    """The network's VaR maps (A, H, W) of one ``riskcvar.data.datamodule.SampleSet`` item
-    at constant ``alphas`` (the handcrafted mu and sigma appended for models that read them)."""
+def sample_var_cvar(
+    net: CostmapNet, sample: dict[str, Any], alphas: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The network's VaR and CVaR maps (A, H, W) of one ``riskcvar.data.datamodule.SampleSet``
+    item at constant ``alphas`` (the handcrafted mu and sigma appended for models that read
+    them)."""
     features, mask = sample["features"][None], sample["mask"][None]
     if net.handcrafted_inputs:
         features = with_handcrafted(features, sample["mu"][None], sample["sigma"][None])
     vox = sample["voxels"][None] if net.needs_voxels else None
-    out = []
+    out_v, out_c = [], []
     for i in range(0, len(alphas), CHUNK):
         a = torch.as_tensor(np.asarray(alphas[i : i + CHUNK]), dtype=torch.float32)
         n = len(a)
         alpha = a.view(n, 1, 1, 1).expand(n, 1, *features.shape[2:])
-        var, _ = net.var_cvar(features.expand(n, -1, -1, -1), mask.expand(n, -1, -1, -1), alpha,
-                              None if vox is None else vox.expand(n, -1, -1, -1))  # fmt: skip
-        out.append(var[:, 0].numpy())
-    return np.concatenate(out)
+        batch_vox = None if vox is None else vox.expand(n, -1, -1, -1)
+        var, cvar = net.var_cvar(features.expand(n, -1, -1, -1), mask.expand(n, -1, -1, -1),
+                                 alpha, batch_vox)  # fmt: skip
+        out_v.append(var[:, 0].numpy())
+        out_c.append(cvar[:, 0].numpy())
+    return np.concatenate(out_v), np.concatenate(out_c)
+
+
+def sample_var(net: CostmapNet, sample: dict[str, Any], alphas: np.ndarray) -> np.ndarray:
+    """The VaR maps of ``sample_var_cvar``."""
+    return sample_var_cvar(net, sample, alphas)[0]
 
 
 def validation_calibration(
