@@ -272,6 +272,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reuse", action="store_true",
                    help="reuse an environment's results already under --out")  # fmt: skip
     p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--atom-snap", type=float, default=None,
+                   help="test the runs with this model.atom_snap instead of their own")  # fmt: skip
     args = p.parse_args(argv)
     runs = sweep_runs(p, args)
     rows, online = [], []
@@ -286,6 +288,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             log.info("%s: %s held out, data %s", run.name, env, root)
             ckpt = load_checkpoint(run / "checkpoints/last.ckpt")
+            if args.atom_snap is not None:
+                ckpt.net.atom_snap = args.atom_snap
             r, o = study_environment(ckpt, Dataset(root, verify=False), env, args.out, args.gamma,
                                      tuple(args.n), args.refinements)  # fmt: skip
             r = r.assign(run_dir=str(run))
