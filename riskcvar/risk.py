@@ -190,7 +190,7 @@ def project_onto_support(
     The snap is for the atoms: most cells' costs sit exactly at 0 (free) or 1 (lethal) in many
     draws, and a quantile there *is* the atom, but a network's smooth output lands a few
     hundredths off it -- where every draw on the atom counts as strictly below the VaR (the
-    randomized implied alpha rises, 0.139 for 0.1 on held-out worlds) and the error grows."""
+    randomized implied alpha rises above alpha) and the error grows."""
     if support is None:
         return var, cvar
     lo, hi = support

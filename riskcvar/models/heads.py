@@ -133,12 +133,11 @@ class CertainResidualCVaRHead(ResidualCVaRHead):
     """``ResidualCVaRHead`` with no correction where the handcrafted cost is certain
     (sigma <= ``CERTAIN_SIGMA``): there the pair is the handcrafted (mu, mu).
 
-    Why: those cells are the handcrafted costmap's lethal ones (a third of the known cells of
-    the held-out worlds, and all 32 label draws are 1 in 99.997 % of them). The baseline is
-    exact there, but a convolutional correction bleeds across the boundary from the uncertain
-    cells next to them, and at low alpha the quantile loss barely pushes back (a VaR below a
-    sure label costs alpha per unit): the plain residual head's VaR error at 0.1 was 0.012 per
-    such cell against the baseline's 0."""
+    Why: those cells are almost all the handcrafted costmap's lethal ones, where every label
+    draw is 1 too, so the baseline is exact there; a convolutional correction bleeds across
+    the boundary from the uncertain cells next to them, and at low alpha the quantile loss
+    barely pushes back (a VaR below a sure label costs alpha per unit). The README's
+    "Where the errors at low alpha come from" measures it."""
 
     #: the handcrafted sigma at or below which a cell counts as certain
     CERTAIN_SIGMA = 1e-6

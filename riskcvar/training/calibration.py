@@ -1,11 +1,13 @@
 """The alpha recalibration a run fits on its own validation split after training.
 
-The network is fitted to the label draws at every alpha, but on new worlds its randomized
-implied alpha still drifts from the asked one (0.135 at 0.1, 0.547 at 0.5 for the residual
-head). The validation split is labelled, unseen by the optimiser and drawn from the training
-distribution, so an isotonic recalibration fitted there (``riskcvar.calibrate``) is the
-in-distribution correction; the checkpoint carries it and deployment applies it by default.
-A place's own calibration (``calibration=FILE``, ``--calibration FILE``) replaces it.
+The network is fitted to the label draws at every alpha, but its randomized implied alpha can
+still drift from the asked one. The validation split is labelled, unseen by the optimiser and
+drawn from the training distribution, so an isotonic recalibration fitted there
+(``riskcvar.calibrate``) is the in-distribution correction; the checkpoint carries it and
+deployment applies it by default. A place's own calibration (``calibration=FILE``,
+``--calibration FILE``) replaces it. It moves alpha for every cell alike, so where the
+miscalibration sits in a few cells (VaR just off an atom) it costs accuracy elsewhere: the
+README's ablation measures both.
 """
 
 from __future__ import annotations
