@@ -15,22 +15,21 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
-from riskcvar.channels import with_handcrafted
 from riskcvar.data.datamodule import CostmapDataModule, SampleSet
 from riskcvar.deploy.predictor import load_checkpoint
 from riskcvar.evaluate import oracle_risk
+from riskcvar.models.heads import CertainResidualCVaRHead
 from riskcvar.risk import handcrafted_var_cvar
+from riskcvar.training.calibration import sample_var_cvar
 
-#: the handcrafted sigma at or below which a cell counts as certain
-CERTAIN_SIGMA = 1e-6
+#: the handcrafted sigma at or below which a cell counts as certain (the certain head's)
+CERTAIN_SIGMA = CertainResidualCVaRHead.CERTAIN_SIGMA
 BUCKETS = ("sigma 0, draws equal", "sigma 0, draws spread", "sigma > 0, draws equal",
            "sigma > 0, draws spread")  # fmt: skip
 
 
-@torch.no_grad()
 def bucket_errors(ckpt_path: str, root: str, alpha: float, split: str) -> dict[str, np.ndarray]:
     """Per bucket: [cells, |hc VaR - oracle|, |model VaR - oracle|, the same for CVaR] sums."""
     ckpt = load_checkpoint(ckpt_path)
@@ -45,11 +44,7 @@ def bucket_errors(ckpt_path: str, root: str, alpha: float, split: str) -> dict[s
         draws = labels.reshape(labels.shape[0], -1)[:, idx]
         mu, sigma = s["mu"][0].numpy().ravel()[idx], s["sigma"][0].numpy().ravel()[idx]
         hv, hc = handcrafted_var_cvar(mu, sigma, alpha, net.support, net.atom_snap)
-        f = s["features"][None]
-        if net.handcrafted_inputs:
-            f = with_handcrafted(f, s["mu"][None], s["sigma"][None])
-        a = torch.full_like(s["mask"][None], alpha)
-        mv, mc = (x[0, 0].numpy().ravel()[idx] for x in net.var_cvar(f, s["mask"][None], a))
+        mv, mc = (x[0].ravel()[idx] for x in sample_var_cvar(net, s, np.array([alpha])))
         agree = draws.max(0) == draws.min(0)
         certain = sigma <= CERTAIN_SIGMA
         for name, m in zip(BUCKETS, (certain & agree, certain & ~agree, ~certain & agree,

@@ -152,8 +152,9 @@ def bottleneck_cells(
     return h[0].double().numpy(), (m[0, 0] > 0.5).numpy()
 
 
-def _batch_of(sample: dict[str, Any], net: CostmapNet, alpha: float) -> tuple[Tensor, ...]:
-    """(features, mask, alpha, voxels or None) of one unbatched ``SampleSet`` item."""
+def sample_batch(sample: dict[str, Any], net: CostmapNet, alpha: float) -> tuple[Tensor, ...]:
+    """(features, mask, alpha, voxels or None) of one unbatched ``SampleSet`` item as a batch
+    of one: the handcrafted mu and sigma appended for models that read them."""
     features, mask = sample["features"][None], sample["mask"][None]
     if net.handcrafted_inputs:
         features = with_handcrafted(features, sample["mu"][None], sample["sigma"][None])
@@ -170,7 +171,7 @@ def sample_vectors(
     was = net.training
     net.eval()
     try:
-        out = [bottleneck_features(net, *_batch_of(s, net, alpha))[0]
+        out = [bottleneck_features(net, *sample_batch(s, net, alpha))[0]
                for s in tqdm(samples, desc=desc, leave=False, disable=desc is None)]  # fmt: skip
     finally:
         net.train(was)
@@ -184,7 +185,7 @@ def cell_vectors(
     """(M, C): the known bottleneck cells of every ``SampleSet`` item, at a constant alpha."""
     out = []
     for s in tqdm(samples, desc=desc, leave=False, disable=desc is None):
-        h, m = bottleneck_cells(net.eval(), *_batch_of(s, net, alpha))
+        h, m = bottleneck_cells(net.eval(), *sample_batch(s, net, alpha))
         out.append(h[:, m].T)
     return np.concatenate(out) if out else np.zeros((0, 0))
 
@@ -195,7 +196,7 @@ def cell_relative(
     """(H, W): each grid cell's relative score, that of the bottleneck cell above it (nearest;
     NaN under unknown bottleneck cells), under a per-cell ``density`` (``training_density``
     with ``per_cell``)."""
-    h, m = bottleneck_cells(net.eval(), *_batch_of(sample, net, density.alpha))
+    h, m = bottleneck_cells(net.eval(), *sample_batch(sample, net, density.alpha))
     r = np.full(m.shape, np.nan)
     r[m] = density.relative(h[:, m].T)
     height, width = sample["mask"].shape[-2:]

@@ -19,9 +19,9 @@ import numpy as np
 import torch
 
 from riskcvar.calibrate import Calibration, calibrate_samples
-from riskcvar.channels import with_handcrafted
 from riskcvar.evaluate import TIE_TOLERANCE
 from riskcvar.models import CostmapNet
+from riskcvar.unfamiliar import sample_batch
 
 #: Alphas per forward pass (memory: a batch of this many copies of one sample).
 CHUNK = 33
@@ -34,10 +34,7 @@ def sample_var_cvar(
     """The network's VaR and CVaR maps (A, H, W) of one ``riskcvar.data.datamodule.SampleSet``
     item at constant ``alphas`` (the handcrafted mu and sigma appended for models that read
     them)."""
-    features, mask = sample["features"][None], sample["mask"][None]
-    if net.handcrafted_inputs:
-        features = with_handcrafted(features, sample["mu"][None], sample["sigma"][None])
-    vox = sample["voxels"][None] if net.needs_voxels else None
+    features, mask, _, vox = sample_batch(sample, net, 0.0)
     out_v, out_c = [], []
     for i in range(0, len(alphas), CHUNK):
         a = torch.as_tensor(np.asarray(alphas[i : i + CHUNK]), dtype=torch.float32)

@@ -97,8 +97,9 @@ class CostmapModule(L.LightningModule):
             raise ValueError(f"draws_per_step must be >= 1, got {draws_per_step}")
         self.draws_per_step = int(draws_per_step)
         self.reference: RiskReference | None = None  # from the training labels, at fit/test
-        #: alpha -> the network's alpha, set for the test (``riskcvar.calibrate``; not a
-        #: hyperparameter: a calibration belongs to a place, not to the checkpoint)
+        #: alpha -> the network's alpha, set for the test (``riskcvar.calibrate``: a place's
+        #: file or the validation split's, ``train.store_calibration``; not a hyperparameter:
+        #: it is fitted after the weights, and stored beside them)
         self.calibration: Calibration | None = None
         self.test_rows: list[dict[str, Any]] = []
         self.test_previews: list[dict[str, Any]] = []
