@@ -6,7 +6,8 @@ For every finished leave-one-environment-out run under SWEEP_DIR (``.hydra/confi
 ``data.holdout`` and ``data.root``, ``checkpoints/last.ckpt``, ``metrics.parquet``): the
 held-out environment's samples in time order (world, time), the model run at
 ``CALIBRATION_GRID``; for n = 5, 10, 20 an isotonic calibration (``riskcvar.calibrate``) on the
-first n samples, tested on the rest against the uncalibrated model on the same samples --
+first n samples, tested on the rest against the uncalibrated model on the same samples (at
+n = 10 also the map fitted on those test samples themselves: the best any alpha map does) --
 pooled randomized implied alpha and CVaR error against the K draws (``cvar_oracle_mae``) at the
 evaluation alphas -- and adaptive conformal inference along the whole traverse (the running
 implied alpha). Writes ``summary.md``, ``rows.parquet`` (one row per env x n x alpha),
@@ -35,21 +36,28 @@ from riskcvar.calibrate import (
     ACI_STEP,
     CALIBRATION_GRID,
     REFINEMENTS,
+    Calibration,
     adaptive_alphas,
     calibrate_samples,
     implied_at,
     randomized_terms,
     running_mean,
 )
+from riskcvar.data.datamodule import SampleSet
 from riskcvar.data.store import Dataset
 from riskcvar.deploy.predictor import Checkpoint, load_checkpoint
 from riskcvar.evaluate import TIE_TOLERANCE, RiskReference, pooled, sample_metrics
+from riskcvar.training.calibration import sample_var, sample_var_cvar
 
 log = logging.getLogger("calibration")
 N_CALIBRATION = (5, 10, 20)
+#: The n the acceptance bar is read at; the study also fits the map on that n's test samples
+#: themselves there (``IN_SAMPLE``): the best any alpha map can do, so a miss it shares is the
+#: model's, not too few samples' or a change along the traverse.
+N_BAR = 10
+IN_SAMPLE = "in-sample map"
 #: The alphas the acceptance bar is read at (0.1 .. 0.9).
 BAR_ALPHAS = tuple(a for a in EVAL_ALPHAS if 0.1 - 1e-9 <= a <= 0.9 + 1e-9)
-CHUNK = 33  # alphas per forward pass
 
 
 def finished_runs(sweep: Path) -> list[tuple[Path, str, Path]]:
@@ -82,27 +90,6 @@ def sweep_runs(
     return runs
 
 
-@torch.no_grad()
-def model_var_cvar(
-    ckpt: Checkpoint, sample: dict[str, np.ndarray], alphas: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """The checkpoint's VaR and CVaR (A, H, W) of one stored sample at constant ``alphas``."""
-    f = torch.from_numpy(sample["features"].astype(np.float32))[None]
-    m = torch.from_numpy(sample["known"].astype(np.float32))[None, None]
-    vox = torch.from_numpy(sample["voxels"].astype(np.float32))[None] if ckpt.net.needs_voxels \
-        else None  # fmt: skip
-    out_v, out_c = [], []
-    for i in range(0, len(alphas), CHUNK):
-        a = torch.as_tensor(alphas[i : i + CHUNK], dtype=torch.float32)
-        n = len(a)
-        alpha = a.view(n, 1, 1, 1).expand(n, 1, *f.shape[2:])
-        v, c = ckpt.net.var_cvar(f.expand(n, -1, -1, -1), m.expand(n, -1, -1, -1), alpha,
-                                 None if vox is None else vox.expand(n, -1, -1, -1))  # fmt: skip
-        out_v.append(v[:, 0].numpy())
-        out_c.append(c[:, 0].numpy())
-    return np.concatenate(out_v), np.concatenate(out_c)
-
-
 def study_environment(
     ckpt: Checkpoint,
     data: Dataset,
@@ -111,19 +98,22 @@ def study_environment(
     gamma: float = ACI_STEP,
     n_calibration: tuple[int, ...] = N_CALIBRATION,
     refinements: int = REFINEMENTS,
+    in_sample_at: int = N_BAR,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Rows (env, n, method, alpha, pooled metrics) and the online curve of one environment."""
+    """Rows (env, n, method, alpha, pooled metrics) and the online curve of one environment
+    (``IN_SAMPLE`` rows at n = ``in_sample_at``)."""
     rows = data.manifest.reset_index(drop=True)
     order = rows.index[rows["environment"] == env]
     order = rows.loc[order].sort_values(["world", "time"]).index.to_numpy()
     grid = np.asarray(CALIBRATION_GRID)
     targets = np.asarray(EVAL_ALPHAS)
     idx = [CALIBRATION_GRID.index(a) for a in EVAL_ALPHAS]
+    items = SampleSet(data, order)  # the network's inputs (with the handcrafted mu, sigma)
     below, known, samples, before = [], [], [], []
     ref = None
-    for i in tqdm(order, desc=f"{env}: model at {len(grid)} alphas", leave=False):
+    for j, i in enumerate(tqdm(order, desc=f"{env}: model at {len(grid)} alphas", leave=False)):
         s = data[int(i)]
-        var, cvar = model_var_cvar(ckpt, s, grid)
+        var, cvar = sample_var_cvar(ckpt.net, items[j], grid)
         b, n = randomized_terms(s["labels"], s["known"], var, grid, TIE_TOLERANCE)
         below.append(b)
         known.append(n)
@@ -132,37 +122,49 @@ def study_environment(
         samples.append(s)
         before.append(_metrics(s, var[idx], cvar[idx], targets, ref))
     below, known = np.stack(below), np.asarray(known)
+
+    def fit(fit_on: np.ndarray, source: str) -> Calibration:
+        return calibrate_samples(
+            lambda j, a: sample_var(ckpt.net, items[int(fit_on[j])], a),
+            [(samples[j]["labels"], samples[j]["known"]) for j in fit_on], TIE_TOLERANCE,
+            source=source, grid=grid, refinements=refinements,
+            first=(below[fit_on], known[fit_on]),
+        )  # fmt: skip
+
+    def scored(model_alphas: np.ndarray, test: np.ndarray, desc: str) -> list[pd.DataFrame]:
+        frames = []
+        for j in tqdm(test, desc=desc, leave=False):
+            var, cvar = sample_var_cvar(ckpt.net, items[int(j)], model_alphas)
+            frames.append(_metrics(samples[j], var, cvar, targets, ref))
+        return frames
+
     out_rows = []
     for n_cal in n_calibration:
         if n_cal >= len(order):
             log.warning("%s: %d samples, too few to calibrate on %d and test", env, len(order),
                         n_cal)  # fmt: skip
             continue
-        cal = calibrate_samples(
-            lambda j, a: model_var_cvar(ckpt, samples[j], a)[0],
-            [(s["labels"], s["known"]) for s in samples[:n_cal]], TIE_TOLERANCE,
-            source=f"{env}: first {n_cal} samples", grid=grid, refinements=refinements,
-            first=(below[:n_cal], known[:n_cal]),
-        )  # fmt: skip
+        test = np.arange(n_cal, len(order))
+        cal = fit(np.arange(n_cal), f"{env}: first {n_cal} samples")
         cal.save(out / f"{env}_n{n_cal}.json")
-        test = range(n_cal, len(order))
-        model_alphas = np.asarray(cal(targets))
-        after = []
-        for j in tqdm(test, desc=f"{env}: calibrated on {n_cal}", leave=False):
-            var, cvar = model_var_cvar(ckpt, samples[j], model_alphas)
-            after.append(_metrics(samples[j], var, cvar, targets, ref))
-        # the model's curve at alpha'(t): the implied alpha if ties were spread over the model's
-        # own alphas (what the online methods use); implied_alpha_rand is the metric of record
-        fine = {"uncalibrated": implied_at(np.tile(targets, (len(test), 1)), grid, below[n_cal:],
-                                           known[n_cal:]),
-                f"n={n_cal}": implied_at(np.tile(model_alphas, (len(test), 1)), grid,
-                                         below[n_cal:], known[n_cal:])}  # fmt: skip
-        for method, frames in (("uncalibrated", [before[j] for j in test]),
-                               (f"n={n_cal}", after)):  # fmt: skip
-            p = pooled(pd.concat(frames), ["alpha"]).assign(
+        maps = {"uncalibrated": targets, f"n={n_cal}": np.asarray(cal(targets))}
+        frames = {
+            "uncalibrated": [before[j] for j in test],
+            f"n={n_cal}": scored(maps[f"n={n_cal}"], test, f"{env}: calibrated on {n_cal}"),
+        }
+        if n_cal == in_sample_at:  # the best any alpha map can do on these test samples
+            best = fit(test, f"{env}: its {len(test)} test samples")
+            maps[IN_SAMPLE] = np.asarray(best(targets))
+            frames[IN_SAMPLE] = scored(maps[IN_SAMPLE], test, f"{env}: {IN_SAMPLE}")
+        for method, f in frames.items():
+            # the model's curve at alpha'(t): the implied alpha if ties were spread over the
+            # model's own alphas (what the online methods use); implied_alpha_rand is the
+            # metric of record
+            fine = implied_at(np.tile(maps[method], (len(test), 1)), grid, below[test],
+                              known[test])  # fmt: skip
+            p = pooled(pd.concat(f), ["alpha"]).assign(
                 env=env, n_calibration=n_cal, method=method, n_test=len(test),
-                implied_alpha_fine=(fine[method] * known[n_cal:, None]).sum(0)
-                / known[n_cal:].sum(),
+                implied_alpha_fine=(fine * known[test, None]).sum(0) / known[test].sum(),
             )  # fmt: skip
             out_rows.append(p)
     np.savez(out / f"{env}_curves.npz", below=below, known=known, alphas=grid)
@@ -235,8 +237,10 @@ def figures(rows: pd.DataFrame, online: pd.DataFrame, out: Path) -> None:
         r = rows[rows["env"] == env]
         unc = r[(r["method"] == "uncalibrated") & (r["n_calibration"] == r["n_calibration"].min())]
         ax.plot(unc["alpha"], unc["implied_alpha_rand"], "k--", label="uncalibrated")
-        for n_cal, g in r[r["method"] != "uncalibrated"].groupby("n_calibration"):
+        for n_cal, g in r[r["method"].str.startswith("n=")].groupby("n_calibration"):
             ax.plot(g["alpha"], g["implied_alpha_rand"], marker=".", label=f"n = {n_cal}")
+        best = r[r["method"] == IN_SAMPLE]
+        ax.plot(best["alpha"], best["implied_alpha_rand"], "k:", label=IN_SAMPLE)
         ax.plot([0, 1], [0, 1], color="0.7", lw=0.8)
         ax.set(title=f"{env} held out", xlabel="alpha", xlim=(0, 1), ylim=(0, 1))
     axes[0, 0].set_ylabel("implied alpha (ties at random)")
@@ -271,6 +275,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--gamma", type=float, default=ACI_STEP, help="ACI step size")
     p.add_argument("--reuse", action="store_true",
                    help="reuse an environment's results already under --out")  # fmt: skip
+    p.add_argument("--in-sample-at", type=int, default=N_BAR,
+                   help=f"the n whose test samples also get a map fitted on themselves "
+                        f"(default {N_BAR})")  # fmt: skip
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--atom-snap", type=float, default=None,
                    help="test the runs with this model.atom_snap instead of their own")  # fmt: skip
@@ -291,7 +298,8 @@ def main(argv: list[str] | None = None) -> int:
             if args.atom_snap is not None:
                 ckpt.net.atom_snap = args.atom_snap
             r, o = study_environment(ckpt, Dataset(root, verify=False), env, args.out, args.gamma,
-                                     tuple(args.n), args.refinements)  # fmt: skip
+                                     tuple(args.n), args.refinements,
+                                     args.in_sample_at)  # fmt: skip
             r = r.assign(run_dir=str(run))
             r.to_parquet(cache[0])
             o.to_parquet(cache[1])

@@ -27,7 +27,7 @@ from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
-from calibration import BAR_ALPHAS, model_var_cvar, sweep_runs
+from calibration import BAR_ALPHAS, sweep_runs
 from omegaconf import OmegaConf
 from tqdm import tqdm
 
@@ -37,6 +37,7 @@ from riskcvar.deploy.predictor import load_checkpoint
 from riskcvar.evaluate import RiskReference, pooled, sample_metrics
 from riskcvar.fallback import FallbackRule, blend, fit_rule, weight_errors
 from riskcvar.risk import empirical_cvar, handcrafted_var_cvar
+from riskcvar.training.calibration import sample_var_cvar
 from riskcvar.unfamiliar import cell_relative, run_density, sample_vectors, training_density
 
 log = logging.getLogger("fallback")
@@ -98,7 +99,7 @@ def run_samples(
             all_known = np.isfinite(labels[:, 0]).all(axis=0)
             if labels.shape[0] < 2 or not all_known.any():
                 continue
-            var, cvar = model_var_cvar(ckpt, s, alphas)
+            var, cvar = sample_var_cvar(ckpt.net, items[i], alphas)
             a = alphas[:, None]
             mu, sigma = (np.asarray(s[k], np.float32)[known][None] for k in ("mu", "sigma"))
             hv, hc = handcrafted_var_cvar(mu, sigma, a, support)
