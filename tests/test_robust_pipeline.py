@@ -1,14 +1,18 @@
 """Issue 15 beyond the readers: weights checksums, output checks, the commands' one error
 contract, output paths, the manifest against the journal, config checks before generation."""
 
+import json
 import shutil
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
 import torch
 
+from riskcvar.calibrate import ONNX_KEY as CALIBRATION_KEY
+from riskcvar.calibrate import Calibration
 from riskcvar.checks import check_costmap
 from riskcvar.cli import check_output, check_output_dir
 from riskcvar.data.datamodule import CostmapDataModule
@@ -23,6 +27,7 @@ from riskcvar.models.checksum import (
     ONNX_KEY,
     WeightsChecksumError,
     checkpoint_sha256,
+    onnx_graph_sha256,
     verify_checkpoint,
 )
 from tests.conftest import tiny_train_config
@@ -100,6 +105,96 @@ def test_onnx_checksum_catches_copied_metadata(checkpoint, tmp_path):
     model = onnx.load(str(foreign))
     onnx.helper.set_model_props(model, props)  # metadata copied from another model
     onnx.save(model, str(foreign))
+    with pytest.raises(
+        WeightsChecksumError, match=r"foreign\.onnx: the checksum .* does not match the graph and"
+    ):
+        load_predictor(foreign)
+
+
+def onnx_props(path) -> dict[str, str]:
+    """An ONNX file's metadata, as it is stored."""
+    import onnx
+
+    return {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+
+
+def with_onnx_props(src, props: dict[str, str], dst):
+    """A copy of the ONNX file ``src`` at ``dst`` whose metadata is ``props`` (set by hand, as
+    an editor would: no checksum recomputed)."""
+    import onnx
+
+    model = onnx.load(str(src))
+    onnx.helper.set_model_props(model, props)
+    onnx.save(model, str(dst))
+    return dst
+
+
+def _loads_quietly(path):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        return load_predictor(path)
+
+
+CAL = Calibration((0.3, 0.9), (0.1, 0.5), n_samples=5, source="test")
+
+
+def test_onnx_checksum_covers_the_metadata(checkpoint, tmp_path):
+    cal = export_checkpoint(checkpoint, tmp_path / "cal.onnx", check=False, calibration=CAL)[0]
+    assert _loads_quietly(cal).calibration == CAL  # unedited: verified, no warning
+    props = onnx_props(cal)
+    assert CALIBRATION_KEY in json.loads(props[ONNX_KEY])["metadata"]
+
+    edited = json.loads(props[CALIBRATION_KEY])
+    edited["model_alphas"] = [0.2, 0.6]  # still a valid calibration: it would load silently
+    edited = {**props, CALIBRATION_KEY: json.dumps(edited)}
+    unchecked = with_onnx_props(cal, {k: v for k, v in edited.items() if k != ONNX_KEY},
+                                tmp_path / "unchecked.onnx")  # fmt: skip
+    with pytest.warns(UserWarning, match=r"unchecked\.onnx: no weights checksum"):
+        assert load_predictor(unchecked).calibration.model_alphas == (0.2, 0.6)
+    with pytest.raises(WeightsChecksumError, match=r"edited\.onnx: the checksum in its metadata "
+                       r"\(riskcvar\.weights_sha256\) does not match the metadata entry "
+                       r"riskcvar\.calibration \(edited, or copied"):  # fmt: skip
+        load_predictor(with_onnx_props(cal, edited, tmp_path / "edited.onnx"))
+
+    # entries copied from another exported model: its calibration, its checkpoint's name
+    other = tmp_path / "other.ckpt"
+    _edit_checkpoint(checkpoint, other, lambda s: s[_first_weight(s)].mul_(4), rehash=True)
+    theirs = onnx_props(export_checkpoint(other, tmp_path / "o.onnx", check=False,
+                        calibration=Calibration((0.5,), (0.2,), source="other"))[0])  # fmt: skip
+    assert theirs[CALIBRATION_KEY] != props[CALIBRATION_KEY]
+    for key in (CALIBRATION_KEY, "riskcvar.checkpoint"):
+        copied = with_onnx_props(cal, {**props, key: theirs[key]}, tmp_path / "copied.onnx")
+        with pytest.raises(WeightsChecksumError, match=rf"copied\.onnx: .* entry {key} \(edited"):
+            load_predictor(copied)
+    plain = export_checkpoint(checkpoint, tmp_path / "plain.onnx", check=False)[0]
+    mine = onnx_props(plain)
+    added = with_onnx_props(plain, {**mine, CALIBRATION_KEY: theirs[CALIBRATION_KEY]},
+                            tmp_path / "added.onnx")  # fmt: skip
+    with pytest.raises(WeightsChecksumError, match=r"added\.onnx: .* riskcvar\.calibration "
+                       r"\(added after export\)"):  # fmt: skip
+        load_predictor(added)
+    removed = with_onnx_props(cal, {k: v for k, v in props.items() if k != CALIBRATION_KEY},
+                              tmp_path / "removed.onnx")  # fmt: skip
+    with pytest.raises(WeightsChecksumError, match=r"riskcvar\.calibration \(removed after"):
+        load_predictor(removed)
+    bad = with_onnx_props(cal, {**props, ONNX_KEY: '{"graph": 1}'}, tmp_path / "bad.onnx")
+    with pytest.raises(WeightsChecksumError, match=r"bad\.onnx: .* is not a riskcvar checksum"):
+        load_predictor(bad)
+
+
+def test_onnx_graph_only_checksum_still_loads_with_a_warning(checkpoint, tmp_path):
+    """A file exported before the metadata was covered: its checksum is the graph's digest."""
+    import onnx
+
+    cal = export_checkpoint(checkpoint, tmp_path / "cal.onnx", check=False, calibration=CAL)[0]
+    graph_only = onnx_graph_sha256(onnx.load(str(cal)))
+    old = with_onnx_props(cal, {**onnx_props(cal), ONNX_KEY: graph_only}, tmp_path / "old.onnx")
+    with pytest.warns(UserWarning, match=r"old\.onnx: its checksum covers the graph only"):
+        assert load_predictor(old).calibration == CAL
+    other = tmp_path / "other.ckpt"  # its graph is still verified
+    _edit_checkpoint(checkpoint, other, lambda s: s[_first_weight(s)].mul_(4), rehash=True)
+    foreign = export_checkpoint(other, tmp_path / "foreign.onnx", check=False)[0]
+    foreign = with_onnx_props(foreign, onnx_props(old), foreign)
     with pytest.raises(WeightsChecksumError, match=r"foreign\.onnx: the graph and weights"):
         load_predictor(foreign)
 

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import replace
 from pathlib import Path
@@ -16,6 +17,7 @@ from riskcvar.data.datamodule import SampleSet
 from riskcvar.data.store import Dataset
 from riskcvar.deploy.costmap import main as costmap_main
 from riskcvar.deploy.costmap import risk_costmap
+from riskcvar.deploy.export import export_checkpoint
 from riskcvar.deploy.export import main as export_main
 from riskcvar.deploy.predictor import (
     ModelFileError,
@@ -29,6 +31,8 @@ from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.models.checksum import CHECKPOINT_KEY as CHECKSUM_KEY
 from riskcvar.models.checksum import WeightsChecksumError, checkpoint_sha256
 from riskcvar.unfamiliar import CHECKPOINT_KEY, FeatureDensity, attach_density, sample_vectors
+from riskcvar.unfamiliar import ONNX_KEY as ONNX_DENSITY_KEY
+from tests.test_robust_pipeline import onnx_props, with_onnx_props
 
 KITTI = Path(__file__).parent / "data" / "kitti" / "000000.bin"
 MAPPING = "riskcvar/conf/mapping/default.yaml"
@@ -64,6 +68,20 @@ def test_the_density_loads_and_the_checksum_covers_it(with_density, tmp_path):
     torch.save(ckpt, tmp_path / "malformed.ckpt")
     with pytest.raises(ModelFileError, match=r"malformed\.ckpt.*do not fit"):
         load_checkpoint(tmp_path / "malformed.ckpt")
+
+
+def test_the_onnx_checksum_covers_the_density(with_density, tmp_path):
+    path, d = with_density
+    onnx = export_checkpoint(path, tmp_path / "m.onnx", check=False)[0]
+    assert load_predictor(onnx).density.threshold == d.threshold
+    props = onnx_props(onnx)
+    raised = json.loads(props[ONNX_DENSITY_KEY])
+    raised["threshold"] = 1e9  # silence the unfamiliar-terrain warning by hand: refused
+    edited = with_onnx_props(onnx, {**props, ONNX_DENSITY_KEY: json.dumps(raised)},
+                             tmp_path / "edited.onnx")  # fmt: skip
+    with pytest.raises(WeightsChecksumError, match=r"edited\.onnx: .* the metadata entry "
+                       r"riskcvar\.feature_density \(edited, or copied"):  # fmt: skip
+        load_predictor(edited)
 
 
 def test_costmap_writes_the_score_and_warns(with_density, checkpoint, tmp_path, caplog):

@@ -14,7 +14,9 @@ PyTorch on random inputs (``--no-check`` skips it). ``--calibration FILE``
 (``riskcvar.calibrate``) records an alpha recalibration in the metadata, which
 ``riskcvar-costmap`` then applies. A checkpoint that carries the training feature density
 (``riskcvar.unfamiliar``) gets it in the metadata and a ``bottleneck`` output in the graph, so
-``riskcvar-costmap`` scores unfamiliar scans with the ONNX file too.
+``riskcvar-costmap`` scores unfamiliar scans with the ONNX file too. The graph and every
+metadata entry are under the file's checksum (``riskcvar.models.checksum``): an edited or
+copied entry is refused on load.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from riskcvar.mapping import MappingConfig
 from riskcvar.mapping.features import voxel_shape
 from riskcvar.models import GaussianHead
 from riskcvar.models.bottleneck import has_bottleneck
-from riskcvar.models.checksum import ONNX_KEY, onnx_graph_sha256
+from riskcvar.models.checksum import ONNX_KEY, onnx_checksum
 from riskcvar.models.export import Outputs, example_inputs, export_onnx, onnx_parity
 from riskcvar.unfamiliar import ONNX_KEY as DENSITY_KEY
 
@@ -116,11 +118,13 @@ def export_checkpoint(
 
 def write_metadata(path: Path, props: dict[str, str]) -> None:
     """Store ``props`` as the ONNX file's metadata (onnxruntime: ``custom_metadata_map``),
-    with the checksum of its graph (``riskcvar.models.checksum``)."""
+    replacing what it had, with the checksum of its graph and of every entry of ``props``
+    (``riskcvar.models.checksum``): the one way riskcvar writes an ONNX file's metadata."""
     import onnx
 
     model = onnx.load(str(path))
-    onnx.helper.set_model_props(model, {**props, ONNX_KEY: onnx_graph_sha256(model)})
+    props = {k: v for k, v in props.items() if k != ONNX_KEY}
+    onnx.helper.set_model_props(model, {**props, ONNX_KEY: onnx_checksum(model, props)})
     onnx.save(model, str(path))
 
 

@@ -7,8 +7,17 @@ verified when it is loaded: one flipped bit in a weight changes a costmap silent
   (``DENSITY_KEY``, ``riskcvar.unfamiliar``) and the validation split's alpha recalibration
   (``CALIBRATION_KEY``, ``riskcvar.calibrate``) when the checkpoint has them;
   ``CostmapModule.on_save_checkpoint`` writes it.
-* ONNX: metadata ``ONNX_KEY`` holds ``onnx_graph_sha256(model)``, the SHA-256 of the
-  serialized graph (its weights are the graph's initializers; the metadata is outside it).
+* ONNX: metadata ``ONNX_KEY`` holds ``onnx_checksum(model, props)``, a JSON object of the
+  SHA-256 of the serialized graph (its weights are the graph's initializers) and of every other
+  metadata entry, by key, in key order. The metadata changes what the deployed model outputs
+  (the alpha recalibration, the unfamiliar-terrain density and threshold, the mapping / model /
+  robot configs), so an entry edited, copied from another model, added or removed is refused
+  too. One digest per entry rather than one over all: the same coverage, and the error names
+  the entry.
+  Files exported before the metadata was covered hold the graph's hex digest alone. The stored
+  value's form (a hex string, not a JSON object) tells them apart, not a second key: a marker
+  key would be one more entry to drop or copy, with its own cases. Such a file loads with a
+  warning that its metadata is not verified (its graph is); exporting it again covers it.
 A file whose stored checksum disagrees is refused with ``WeightsChecksumError`` naming it; a
 file without one (written before checksums) loads with a warning.
 """
@@ -101,18 +110,90 @@ def onnx_graph_sha256(model: Any) -> str:
     return hashlib.sha256(model.graph.SerializeToString(deterministic=True)).hexdigest()
 
 
+def _entry_digests(props: Mapping[str, str]) -> dict[str, str]:
+    """SHA-256 of each metadata entry's value but the checksum's own, in key order."""
+    return {
+        k: hashlib.sha256(props[k].encode()).hexdigest() for k in sorted(props) if k != ONNX_KEY
+    }
+
+
+def _digests(model: Any, props: Mapping[str, str]) -> dict[str, Any]:
+    """The checksum object: the graph's digest and the entries' digests by key."""
+    return {"graph": onnx_graph_sha256(model), "metadata": _entry_digests(props)}
+
+
+def onnx_checksum(model: Any, props: Mapping[str, str]) -> str:
+    """The ``ONNX_KEY`` value for ``model`` carrying the metadata ``props``: the digests of its
+    graph and of every entry of ``props`` (``ONNX_KEY`` itself excepted), as JSON."""
+    return json.dumps(_digests(model, props))
+
+
+def _stored_digests(path: str | Path, stored: str) -> dict[str, Any] | None:
+    """The stored checksum as ``{"graph": ..., "metadata": {...}}``, or None for a file that
+    holds the graph's hex digest alone (exported before the metadata was covered)."""
+    if not stored.lstrip().startswith("{"):
+        return None
+    try:
+        digests = json.loads(stored)
+    except json.JSONDecodeError as err:
+        raise WeightsChecksumError(f"{path}: its {ONNX_KEY} is not JSON ({err})") from None
+    if (
+        not isinstance(digests, dict)
+        or not isinstance(digests.get("graph"), str)
+        or not isinstance(digests.get("metadata"), dict)
+    ):
+        raise WeightsChecksumError(
+            f"{path}: its {ONNX_KEY} is not a riskcvar checksum (wants an object of a "
+            '"graph" digest and "metadata" digests by key)'
+        )
+    return digests
+
+
+def _mismatches(stored: Mapping[str, Any], actual: Mapping[str, Any]) -> list[str]:
+    """What of the graph and the metadata differs between two ``onnx_checksum`` objects."""
+    out = ["the graph and weights"] if stored["graph"] != actual["graph"] else []
+    was, now = stored["metadata"], actual["metadata"]
+    for keys, why in (
+        (sorted(k for k in now.keys() & was.keys() if now[k] != was[k]),
+         "edited, or copied from another model"),
+        (sorted(now.keys() - was.keys()), "added after export"),
+        (sorted(was.keys() - now.keys()), "removed after export"),
+    ):  # fmt: skip
+        if keys:
+            entries = "entry" if len(keys) == 1 else "entries"
+            out.append(f"the metadata {entries} {', '.join(keys)} ({why})")
+    return out
+
+
 def verify_onnx(path: str | Path, metadata: Mapping[str, str]) -> None:
-    """Refuse an ONNX file whose graph does not match the checksum in its metadata."""
+    """Refuse an ONNX file whose graph or ``metadata`` (every entry, as the loader reads it)
+    does not match the checksum stored in it; warn for a file whose checksum predates the
+    metadata's coverage or which has none."""
     stored = metadata.get(ONNX_KEY)
     if stored is None:
         warnings.warn(f"{path}: no weights checksum in its metadata", stacklevel=2)
         return
     import onnx
 
-    actual = onnx_graph_sha256(onnx.load(str(path)))
-    if actual != stored:
+    model = onnx.load(str(path))
+    digests = _stored_digests(path, stored)
+    if digests is None:  # a graph-only checksum
+        actual = onnx_graph_sha256(model)
+        if actual != stored:
+            raise WeightsChecksumError(
+                f"{path}: the graph and weights do not match the checksum in its metadata "
+                f"(stored {stored[:12]}..., computed {actual[:12]}...): corrupt, or metadata "
+                "copied from another model"
+            )
+        warnings.warn(
+            f"{path}: its checksum covers the graph only (exported before riskcvar covered "
+            "the metadata): its calibration, density and configs are not verified; export "
+            "it again to cover them",
+            stacklevel=2,
+        )
+        return
+    wrong = "; ".join(_mismatches(digests, _digests(model, metadata)))
+    if wrong:
         raise WeightsChecksumError(
-            f"{path}: the graph and weights do not match the checksum in its metadata "
-            f"(stored {stored[:12]}..., computed {actual[:12]}...): corrupt, or metadata "
-            "copied from another model"
+            f"{path}: the checksum in its metadata ({ONNX_KEY}) does not match {wrong}"
         )
