@@ -141,7 +141,8 @@ def latencies(run_dirs: list[Path], repeats: int) -> pd.DataFrame:
 def _inputs(net, prod, base, alpha) -> tuple[torch.Tensor, ...]:
     features = prod.features
     if net.handcrafted_inputs:
-        features = with_handcrafted(features, base.mu[None], base.sigma[None])
+        components = base.component_stack() if net.handcrafted_components else None
+        features = with_handcrafted(features, base.mu[None], base.sigma[None], components)
     mask = prod.elevation.known.astype(np.float32)[None, None]
     return torch.from_numpy(np.ascontiguousarray(features))[None], torch.from_numpy(mask), alpha
 

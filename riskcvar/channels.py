@@ -7,6 +7,7 @@ exactly what ``riskcvar.mapping`` produces. Unknown cells hold 0 in every channe
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -36,21 +37,45 @@ ELEVATION, DISTANCE, KNOWN = 0, 8, 9
 #: model learns the label distribution around the physics-based cost instead of recomputing
 #: the geometry from the ten channels, at the price of running the handcrafted costmap first.
 HANDCRAFTED_CHANNELS: tuple[str, ...] = ("hc_mu", "hc_sigma")
+#: The handcrafted cost's five component costs (``riskcvar.cost.handcrafted.CostMap.components``,
+#: this order), after mu and sigma for models with ``handcrafted_components`` too. mu alone does
+#: not say which limit a cell is near; the labels redraw those limits (the robot-interaction
+#: parameters), so how far they spread a cell's cost depends on which component makes it.
+HANDCRAFTED_COMPONENTS: tuple[str, ...] = ("slope", "step", "roughness", "negative", "collision")
 
 
-def n_inputs(handcrafted: bool) -> int:
-    """Input channels of a BEV model: the features, then (``handcrafted``) mu and sigma."""
-    return N_FEATURES + (len(HANDCRAFTED_CHANNELS) if handcrafted else 0)
+def n_inputs(handcrafted: bool, components: bool = False) -> int:
+    """Input channels of a BEV model: the features, then (``handcrafted``) mu and sigma, then
+    (``components``) the handcrafted component costs."""
+    if components and not handcrafted:
+        raise ValueError("handcrafted_components needs handcrafted_inputs (mu and sigma first)")
+    return (N_FEATURES + (len(HANDCRAFTED_CHANNELS) if handcrafted else 0)
+            + (len(HANDCRAFTED_COMPONENTS) if components else 0))  # fmt: skip
 
 
-def with_handcrafted(features: Any, mu: Any, sigma: Any) -> Any:
-    """``features`` (..., 10, H, W) with the handcrafted mu and sigma (..., 1, H, W) appended
-    as channels, NaN (unknown) as 0; numpy arrays or torch tensors."""
+def handcrafted_components(arrays: Mapping[str, Any], needed: bool) -> Any:
+    """A sample's or batch's ``components`` when the model reads them (``needed``), else None;
+    a ValueError when a dataset written before samples stored them lacks them."""
+    if not needed:
+        return None
+    if "components" not in arrays:
+        raise ValueError("the model reads the handcrafted component costs, which this "
+                         "dataset's samples do not store (written before they did): generate "
+                         "it again (data.overwrite=true) or train without "
+                         "model.handcrafted_components")  # fmt: skip
+    return arrays["components"]
+
+
+def with_handcrafted(features: Any, mu: Any, sigma: Any, components: Any = None) -> Any:
+    """``features`` (..., 10, H, W) with the handcrafted mu and sigma (..., 1, H, W) and, when
+    given, its ``components`` (..., 5, H, W) appended as channels, NaN (unknown) as 0; numpy
+    arrays or torch tensors."""
+    extra = [mu, sigma] if components is None else [mu, sigma, components]
     if hasattr(features, "detach"):
         import torch
 
-        return torch.cat([features, torch.nan_to_num(mu), torch.nan_to_num(sigma)], dim=-3)
-    parts = [np.nan_to_num(np.asarray(a, np.float32)) for a in (mu, sigma)]
+        return torch.cat([features, *(torch.nan_to_num(a) for a in extra)], dim=-3)
+    parts = [np.nan_to_num(np.asarray(a, np.float32)) for a in extra]
     return np.concatenate([np.asarray(features, np.float32), *parts], axis=-3)
 
 

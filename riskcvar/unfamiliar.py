@@ -33,7 +33,7 @@ from scipy.stats import mannwhitneyu
 from torch import Tensor
 from tqdm import tqdm
 
-from riskcvar.channels import with_handcrafted
+from riskcvar.channels import handcrafted_components, with_handcrafted
 from riskcvar.models import CostmapNet
 from riskcvar.models.bottleneck import bottleneck_stats, capture_bottleneck
 from riskcvar.models.checksum import DENSITY_KEY as CHECKPOINT_KEY
@@ -157,7 +157,9 @@ def sample_batch(sample: dict[str, Any], net: CostmapNet, alpha: float) -> tuple
     of one: the handcrafted mu and sigma appended for models that read them."""
     features, mask = sample["features"][None], sample["mask"][None]
     if net.handcrafted_inputs:
-        features = with_handcrafted(features, sample["mu"][None], sample["sigma"][None])
+        components = handcrafted_components(sample, net.handcrafted_components)
+        features = with_handcrafted(features, sample["mu"][None], sample["sigma"][None],
+                                    None if components is None else components[None])  # fmt: skip
     vox = sample["voxels"][None] if net.needs_voxels else None
     return features, mask, torch.full_like(mask, alpha), vox
 

@@ -268,10 +268,13 @@ def test_every_file_format_gives_the_same_cloud(tmp_path, suffix):
     np.testing.assert_allclose(a.cloud.intensity, b.cloud.intensity, atol=1e-6)
 
 
-def test_handcrafted_inputs_model_through_the_cli_and_onnx(tmp_path):
-    """A model reading the handcrafted mu and sigma gets them from the CLI's cost config, in
-    eager PyTorch and in ONNX alike; without a cost config it stops with a clear error."""
-    model = {**TINY_UNET, "handcrafted_inputs": True, "support": [0.0, 1.0]}  # an untrained net
+@pytest.mark.parametrize("components", [False, True])
+def test_handcrafted_inputs_model_through_the_cli_and_onnx(tmp_path, components):
+    """A model reading the handcrafted mu and sigma (and component costs) gets them from the
+    CLI's cost config, in eager PyTorch and in ONNX alike; without a cost config it stops with
+    a clear error."""
+    model = {**TINY_UNET, "handcrafted_inputs": True, "support": [0.0, 1.0],
+             "handcrafted_components": components}  # an untrained net  # fmt: skip
     ckpt = saved_checkpoint(tmp_path / "hc.ckpt", model, SMALL)
     path, error = export_checkpoint(ckpt, tmp_path / "hc.onnx")
     assert error < 1e-4
@@ -280,7 +283,8 @@ def test_handcrafted_inputs_model_through_the_cli_and_onnx(tmp_path):
         npz = tmp_path / f"{kind}.npz"
         _costmap(KITTI / "000001.bin", "--model", model, "--kitti", "--alpha", "0.7", "-o", npz)
         maps[kind] = np.load(npz, allow_pickle=False)
-        assert load_predictor(model).handcrafted_inputs
+        predictor = load_predictor(model)
+        assert predictor.handcrafted_inputs and predictor.handcrafted_components == components
     known = maps["ckpt"]["known"]
     assert known.any() and np.isfinite(maps["ckpt"]["cvar"][known]).all()
     np.testing.assert_allclose(maps["onnx"]["cvar"][known], maps["ckpt"]["cvar"][known],

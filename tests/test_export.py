@@ -55,6 +55,17 @@ def test_onnx_parity_handcrafted_inputs(tmp_path):
         model(inputs[0][:, :10], *inputs[1:])
 
 
+def test_onnx_parity_handcrafted_components(tmp_path):
+    """... and with the five handcrafted component costs, 17."""
+    model = tiny(handcrafted_inputs=True, handcrafted_components=True).eval()
+    inputs = example_inputs(model, (37, 48), batch=2)
+    assert inputs[0].shape[1] == 17
+    path = export_onnx(model, tmp_path / "model.onnx", inputs)
+    assert onnx_parity(model, path, inputs) < 1e-4
+    with pytest.raises(ValueError, match="handcrafted_components needs handcrafted_inputs"):
+        tiny(handcrafted_components=True)
+
+
 def test_onnx_parity_with_the_atom_snap(tmp_path):
     model = tiny(support=(0.0, 1.0), atom_snap=0.06)
     inputs = example_inputs(model, (37, 48), batch=2)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from riskcvar.channels import KNOWN, N_FEATURES
+from riskcvar.channels import HANDCRAFTED_COMPONENTS, KNOWN, N_FEATURES
 from riskcvar.config import compose_config
 from riskcvar.data.generate import data_config, generate, per_environment
 from riskcvar.data.store import JOURNAL, ChecksumError, Dataset, DatasetError, completed
@@ -44,6 +44,13 @@ def test_tiny_generates_in_seconds(full):
         assert s[name].dtype == np.dtype(dtype), name
     assert s["features"].shape == (N_FEATURES, 32, 32) and s["labels"].shape == (4, 32, 32)
     assert np.array_equal(s["known"], s["features"][KNOWN] > 0)
+    # the handcrafted component costs: unknown where mu is, in [0, 1], and mu their noisy-or
+    c = s["components"].astype(np.float32)
+    assert c.shape == (len(HANDCRAFTED_COMPONENTS), 32, 32)
+    assert np.array_equal(np.isnan(c).any(0), np.isnan(s["mu"])) and s["known"].any()
+    k = s["known"]
+    assert ((c[:, k] >= 0) & (c[:, k] <= 1)).all()
+    np.testing.assert_allclose(1 - np.prod(1 - c[:, k], axis=0), s["mu"][k], atol=2e-3)
     table = per_environment(ds.manifest)
     assert list(table.index) == ["SA", "SO", "LM", "LC", "TA", "TB"]
     assert (table.samples == 2).all() and (table.heldout_world_samples == 1).all()

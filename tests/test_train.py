@@ -15,6 +15,7 @@ import pytest
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+from riskcvar.channels import handcrafted_components
 from riskcvar.data.datamodule import CostmapDataModule, split_rows
 from riskcvar.data.generate import generate
 from riskcvar.evaluate import METRIC_COLUMNS
@@ -183,14 +184,24 @@ def test_a_misspelt_key_fails_at_start_naming_it(tmp_path, key):
     assert not (tmp_path / "none").exists()  # nothing was generated
 
 
-def test_handcrafted_inputs_model_trains_and_tests(tiny_root, tmp_path):
+@pytest.mark.parametrize("components", [False, True])
+def test_handcrafted_inputs_model_trains_and_tests(tiny_root, tmp_path, components):
+    flag = f"model.handcrafted_components={str(components).lower()}"
     rows = run(_cfg(tiny_root, tmp_path, "model.handcrafted_inputs=true", "trainer.max_epochs=1",
-                    "logger=none"))  # fmt: skip
+                    "logger=none", flag))  # fmt: skip
     model = rows[rows["method"] == "model"]
     assert len(model) and np.isfinite(model["var_oracle_mae"]).all()
     ckpt = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=True)
     first = next(v for k, v in ckpt["state_dict"].items() if k.endswith("weight"))
-    assert first.shape[1] == 10 + 2 + 1  # features, handcrafted mu and sigma, alpha
+    # features, handcrafted mu and sigma (and the five component costs), alpha
+    assert first.shape[1] == 10 + 2 + (5 if components else 0) + 1
+
+
+def test_a_dataset_without_the_components_is_refused_clearly():
+    mu = np.zeros((4, 4), np.float32)
+    assert handcrafted_components({"mu": mu}, needed=False) is None
+    with pytest.raises(ValueError, match="generate it again"):
+        handcrafted_components({"mu": mu}, needed=True)
 
 
 def test_the_checkpoints_carry_the_training_feature_density(tiny_run):

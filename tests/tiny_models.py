@@ -26,7 +26,7 @@ TINY_MODEL = [
 
 def tiny(
     backbone="pconv_unet", head="cvar", support=None, handcrafted_inputs=False, atom_snap=0.0,
-    **unet,
+    handcrafted_components=False, **unet,
 ):  # fmt: skip
     """A tiny model; unbounded outputs unless ``support`` is given (the heads' raw forms);
     ``unet`` overrides fields of ``TINY_UNET``."""
@@ -36,6 +36,7 @@ def tiny(
         support=support,
         atom_snap=atom_snap,
         handcrafted_inputs=handcrafted_inputs,
+        handcrafted_components=handcrafted_components,
         pconv_unet=dataclasses.replace(TINY_UNET, **unet),
         linknet_voxel=TINY_LINKNET,
     )

@@ -53,6 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import riskcvar.cost.terrain as terrain
+from riskcvar.channels import HANDCRAFTED_COMPONENTS
 from riskcvar.cost.robot import RobotSpec
 from riskcvar.cost.scaling import COMBINE, combine, ramp, ramp_moments
 from riskcvar.grid import GridSpec
@@ -116,6 +117,13 @@ class CostMap:
     known: np.ndarray
     components: dict[str, np.ndarray]
     geometry: dict[str, np.ndarray]
+
+    def component_stack(self) -> np.ndarray:
+        """The component costs (5, H, W) float32 in ``riskcvar.channels.HANDCRAFTED_COMPONENTS``
+        order, NaN where unknown: a model's ``handcrafted_components`` inputs."""
+        return np.stack([self.components[name] for name in HANDCRAFTED_COMPONENTS]).astype(
+            np.float32, copy=False
+        )
 
     def var(self, alpha: float | np.ndarray) -> np.ndarray:
         """Gaussian VaR_alpha of (mu, sigma): the handcrafted baseline, unclipped."""

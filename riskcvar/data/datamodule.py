@@ -38,7 +38,7 @@ from riskcvar.evaluate import RiskReference
 #: (name in the sample file, name in the batch, whether an (H, W) map gets a channel axis)
 ARRAYS = (("features", "features", False), ("known", "mask", True), ("labels", "labels", False),
           ("truth", "truth", True), ("mu", "mu", True), ("sigma", "sigma", True),
-          ("voxels", "voxels", False))  # fmt: skip
+          ("voxels", "voxels", False), ("components", "components", False))  # fmt: skip
 
 
 class SampleSet(TorchDataset):

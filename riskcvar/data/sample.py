@@ -141,6 +141,7 @@ def sample_arrays(
         "truth_elevation": truth_elevation,
         "mu": base.mu,
         "sigma": base.sigma,
+        "components": base.component_stack(),
         "interaction": interaction,
         "pose": pose,
         "believed_pose": believed_pose,

@@ -31,6 +31,8 @@ SAMPLE_ARRAYS: dict[str, tuple[str, str, str]] = {
     "truth_elevation": ("float16", "(H, W)", "true ground height, robot frame (m)"),
     "mu": ("float16", "(H, W)", "handcrafted mean cost of the input, NaN unknown"),
     "sigma": ("float16", "(H, W)", "handcrafted cost std of the input, NaN unknown"),
+    "components": ("float16", "(5, H, W)", "handcrafted component costs of the input "
+                   "(riskcvar.channels.HANDCRAFTED_COMPONENTS), NaN unknown"),
     "interaction": ("float32", "(K, 4)", "per draw: max_step, max_drop, max_slope_deg, "
                     "roughness_lethal"),
     "pose": ("float64", "(4, 4)", "true world_T_body"),

@@ -150,6 +150,8 @@ class Predictor:
     needs_voxels: bool
     #: the model reads the handcrafted costmap's mu and sigma beside the features
     handcrafted_inputs: bool
+    #: ... and its five component costs after them
+    handcrafted_components: bool = False
     path: Path
     #: the monotone map target alpha -> the network's alpha; None runs the network at alpha
     calibration: Calibration | None = None
@@ -164,11 +166,13 @@ class Predictor:
         known: np.ndarray,
         alpha: np.ndarray,
         voxels: np.ndarray | None = None,
-        handcrafted: tuple[np.ndarray, np.ndarray] | None = None,
+        handcrafted: tuple[np.ndarray, ...] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """(VaR, CVaR), each (H, W) float32, of ``features`` (10, H, W), ``known`` (H, W),
         ``alpha`` (H, W), for voxel models ``voxels`` (C, Hv, Wv), and for models with
-        ``handcrafted_inputs`` the handcrafted costmap's ``(mu, sigma)`` (H, W) each."""
+        ``handcrafted_inputs`` the handcrafted costmap's ``(mu, sigma)`` (H, W) each, or
+        ``(mu, sigma, components)`` with ``CostMap.component_stack()`` (5, H, W), which
+        models with ``handcrafted_components`` need."""
         if self.calibration is not None:
             alpha = self.calibration(np.asarray(alpha, np.float32))
         var, cvar = self._run(self._inputs(features, known, alpha, voxels, handcrafted))
@@ -179,7 +183,7 @@ class Predictor:
         features: np.ndarray,
         known: np.ndarray,
         voxels: np.ndarray | None = None,
-        handcrafted: tuple[np.ndarray, np.ndarray] | None = None,
+        handcrafted: tuple[np.ndarray, ...] | None = None,
     ) -> float:
         """The scan's unfamiliar-terrain score (inputs as ``var_cvar``'s); NaN without
         ``density`` or known cells."""
@@ -195,14 +199,20 @@ class Predictor:
         known: np.ndarray,
         alpha: np.ndarray,
         voxels: np.ndarray | None,
-        handcrafted: tuple[np.ndarray, np.ndarray] | None,
+        handcrafted: tuple[np.ndarray, ...] | None,
     ) -> list[np.ndarray]:
         """The network's batch-of-one inputs, checked against the grid."""
         if self.handcrafted_inputs:
             if handcrafted is None:
                 raise ValueError(f"{self.path}: this model needs the handcrafted mu and sigma")
-            mu, sigma = handcrafted
-            features = with_handcrafted(features, mu[None], sigma[None])
+            mu, sigma, *rest = handcrafted
+            components = None
+            if self.handcrafted_components:
+                if not rest:
+                    raise ValueError(f"{self.path}: this model needs the handcrafted component "
+                                     "costs (CostMap.component_stack())")  # fmt: skip
+                components = rest[0]
+            features = with_handcrafted(features, mu[None], sigma[None], components)
         shape = self.mapping.grid.shape
         if features.shape[1:] != shape or known.shape != shape or alpha.shape != shape:
             raise ValueError(
@@ -234,6 +244,7 @@ class TorchPredictor(Predictor):
         self.net, self.mapping, self.path = ckpt.net.eval(), mapping, ckpt.path
         self.needs_voxels = self.net.needs_voxels
         self.handcrafted_inputs = self.net.handcrafted_inputs
+        self.handcrafted_components = self.net.handcrafted_components
         self.head = ckpt.model.head
         self.density = ckpt.density
         self.cost = ckpt.cost
@@ -277,6 +288,7 @@ class OnnxPredictor(Predictor):
         model = json.loads(meta.get("riskcvar.model", "{}"))
         support = model.get("support")
         self.handcrafted_inputs = bool(model.get("handcrafted_inputs", False))
+        self.handcrafted_components = bool(model.get("handcrafted_components", False))
         self.support = None if support is None else tuple(support)
         self.atom_snap = float(model.get("atom_snap", 0.0))
         if mapping is None:

@@ -73,7 +73,9 @@ def risk_costmaps(
         )
     t0 = perf_counter()
     base = costmap(products.elevation, products.obstacles, cost) if cost is not None else None
-    handcrafted = (base.mu, base.sigma) if predictor.handcrafted_inputs else None
+    handcrafted = (
+        (base.mu, base.sigma, base.component_stack()) if predictor.handcrafted_inputs else None
+    )
     t1 = perf_counter()
     score = predictor.unfamiliar_score(products.features, known, products.voxels, handcrafted)
     network = perf_counter() - t1

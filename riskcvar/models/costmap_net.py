@@ -46,6 +46,9 @@ class ModelConfig:
     #: read the handcrafted costmap's mu and sigma beside the ten BEV features
     #: (``riskcvar.channels.HANDCRAFTED_CHANNELS``; pconv_unet only)
     handcrafted_inputs: bool = False
+    #: also read the handcrafted cost's five component costs after mu and sigma
+    #: (``riskcvar.channels.HANDCRAFTED_COMPONENTS``; needs ``handcrafted_inputs``)
+    handcrafted_components: bool = False
     norm: InputNormConfig = field(default_factory=InputNormConfig)
     pconv_unet: PConvUNetConfig = field(default_factory=PConvUNetConfig)
     linknet_voxel: LinkNetConfig = field(default_factory=LinkNetConfig)
@@ -61,6 +64,7 @@ class CostmapNet(nn.Module):
         support: tuple[float, float] | None = None,
         handcrafted_inputs: bool = False,
         atom_snap: float = 0.0,
+        handcrafted_components: bool = False,
     ) -> None:
         super().__init__()
         if getattr(backbone, "out_channels", None) != head.n_outputs:
@@ -81,6 +85,10 @@ class CostmapNet(nn.Module):
         #: callers append the handcrafted mu and sigma to the features
         #: (``riskcvar.channels.with_handcrafted``)
         self.handcrafted_inputs = bool(handcrafted_inputs)
+        #: ... and the handcrafted component costs after them
+        self.handcrafted_components = bool(handcrafted_components)
+        if self.handcrafted_components and not self.handcrafted_inputs:
+            raise ValueError("handcrafted_components needs handcrafted_inputs")
 
     @property
     def needs_voxels(self) -> bool:
@@ -126,7 +134,8 @@ def build_model(cfg: ModelConfig | None = None, voxels: VoxelSpec | None = None)
                          "handcrafted_inputs: true (the mu and sigma it reads)")  # fmt: skip
     if cfg.backbone == "pconv_unet":
         backbone: nn.Module = PConvUNet(head.n_outputs, cfg.pconv_unet, cfg.norm,
-                                        cfg.handcrafted_inputs)  # fmt: skip
+                                        cfg.handcrafted_inputs,
+                                        cfg.handcrafted_components)  # fmt: skip
     elif cfg.handcrafted_inputs:
         raise ValueError("handcrafted_inputs needs backbone pconv_unet (LinkNet reads voxels)")
     elif cfg.backbone == "linknet_voxel":
@@ -137,7 +146,8 @@ def build_model(cfg: ModelConfig | None = None, voxels: VoxelSpec | None = None)
         backbone.load_vgg19(cfg.linknet_voxel.pretrained)
     if head.residual:  # the correction starts at 0: the model starts as the prior
         backbone.zero_output()
-    return CostmapNet(backbone, head, cfg.support, cfg.handcrafted_inputs, cfg.atom_snap)
+    return CostmapNet(backbone, head, cfg.support, cfg.handcrafted_inputs, cfg.atom_snap,
+                      cfg.handcrafted_components)  # fmt: skip
 
 
 def n_parameters(model: nn.Module) -> int:

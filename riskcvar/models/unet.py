@@ -156,11 +156,12 @@ class PConvUNet(nn.Module):
         cfg: PConvUNetConfig | None = None,
         norm: InputNormConfig | None = None,
         handcrafted_inputs: bool = False,
+        handcrafted_components: bool = False,
     ) -> None:
         super().__init__()
         cfg = cfg or PConvUNetConfig()
         self.cfg, self.out_channels = cfg, out_channels
-        n_in = n_inputs(handcrafted_inputs)
+        n_in = n_inputs(handcrafted_inputs, handcrafted_components)
         self.norm = FeatureNorm(norm, n_in - N_FEATURES)
         widths, kernels = cfg.level_widths(), cfg.level_kernels()
         in_ch = n_in + 1  # features (+ handcrafted mu, sigma) + alpha

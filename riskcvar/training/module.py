@@ -36,7 +36,7 @@ from riskcvar.alpha import (
     validation_alphas,
 )
 from riskcvar.calibrate import Calibration
-from riskcvar.channels import VoxelSpec, with_handcrafted
+from riskcvar.channels import VoxelSpec, handcrafted_components, with_handcrafted
 from riskcvar.config import to_dataclass
 from riskcvar.data.augment import AugmentConfig, random_affine, warp
 from riskcvar.evaluate import RiskReference, oracle_risk, sample_metrics, sample_terms
@@ -156,11 +156,13 @@ class CostmapModule(L.LightningModule):
         return self.loss_fn(out, label, alpha, mask, shifted)
 
     def on_after_batch_transfer(self, batch: dict[str, Any], dataloader_idx: int) -> Any:
-        """The network's inputs (the handcrafted mu, sigma appended for models that read
-        them, before augmentation warps them with the rest) and the labels it is fitted to."""
+        """The network's inputs (the handcrafted mu, sigma -- and components -- appended for
+        models that read them, before augmentation warps them with the rest) and the labels
+        it is fitted to."""
         if self.net.handcrafted_inputs:
+            components = handcrafted_components(batch, self.net.handcrafted_components)
             batch = {**batch, "features": with_handcrafted(batch["features"], batch["mu"],
-                                                           batch["sigma"])}  # fmt: skip
+                                                           batch["sigma"], components)}  # fmt: skip
         if self.label_source == "mu":
             batch = {**batch, "labels": batch["mu"]}
         return batch
