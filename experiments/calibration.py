@@ -109,24 +109,26 @@ def study_environment(
     targets = np.asarray(EVAL_ALPHAS)
     idx = [CALIBRATION_GRID.index(a) for a in EVAL_ALPHAS]
     items = SampleSet(data, order)  # the network's inputs (with the handcrafted mu, sigma)
-    below, known, samples, before = [], [], [], []
+    below, known, samples, labelled, before = [], [], [], [], []
     ref = None
-    for j, i in enumerate(tqdm(order, desc=f"{env}: model at {len(grid)} alphas", leave=False)):
-        s = data[int(i)]
-        var, cvar = sample_var_cvar(ckpt.net, items[j], grid)
-        b, n = randomized_terms(s["labels"], s["known"], var, grid, TIE_TOLERANCE)
+    for j in tqdm(range(len(order)), desc=f"{env}: model at {len(grid)} alphas", leave=False):
+        s = items[j]  # read once, kept: every fit and test below runs the model on it again
+        labels, mask = s["labels"].numpy(), s["mask"][0].numpy()
+        var, cvar = sample_var_cvar(ckpt.net, s, grid)
+        b, n = randomized_terms(labels, mask, var, grid, TIE_TOLERANCE)
         below.append(b)
         known.append(n)
         if ref is None:  # the R2s' reference is not reported here; any labels do
-            ref = RiskReference.from_labels(s["labels"], s["known"], EVAL_ALPHAS)
+            ref = RiskReference.from_labels(labels, mask, EVAL_ALPHAS)
         samples.append(s)
+        labelled.append((labels, mask))
         before.append(_metrics(s, var[idx], cvar[idx], targets, ref))
     below, known = np.stack(below), np.asarray(known)
 
     def fit(fit_on: np.ndarray, source: str) -> Calibration:
         return calibrate_samples(
-            lambda j, a: sample_var(ckpt.net, items[int(fit_on[j])], a),
-            [(samples[j]["labels"], samples[j]["known"]) for j in fit_on], TIE_TOLERANCE,
+            lambda j, a: sample_var(ckpt.net, samples[int(fit_on[j])], a),
+            [labelled[j] for j in fit_on], TIE_TOLERANCE,
             source=source, grid=grid, refinements=refinements,
             first=(below[fit_on], known[fit_on]),
         )  # fmt: skip
@@ -134,7 +136,7 @@ def study_environment(
     def scored(model_alphas: np.ndarray, test: np.ndarray, desc: str) -> list[pd.DataFrame]:
         frames = []
         for j in tqdm(test, desc=desc, leave=False):
-            var, cvar = sample_var_cvar(ckpt.net, items[int(j)], model_alphas)
+            var, cvar = sample_var_cvar(ckpt.net, samples[int(j)], model_alphas)
             frames.append(_metrics(samples[j], var, cvar, targets, ref))
         return frames
 
@@ -188,8 +190,9 @@ def online_curves(env: str, below: np.ndarray, known: np.ndarray, gamma: float) 
 
 
 def _metrics(s, var, cvar, alphas, ref) -> pd.DataFrame:
-    truth = s["truth"].astype(np.float32) if "truth" in s else None
-    m = sample_metrics(s["labels"].astype(np.float32), s["known"], var, cvar, alphas, ref, truth)
+    """The metrics rows of a ``SampleSet`` item's predictions."""
+    truth = s["truth"][0].numpy() if "truth" in s else None
+    m = sample_metrics(s["labels"].numpy(), s["mask"][0].numpy(), var, cvar, alphas, ref, truth)
     return pd.DataFrame({"alpha": alphas, **m})
 
 

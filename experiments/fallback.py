@@ -92,16 +92,16 @@ def run_samples(
         items = SampleSet(data, rows)
         if not per_cell:
             scores = density.relative(sample_vectors(ckpt.net, items, desc=f"{env}: {split}"))
-        for i, row in enumerate(tqdm(rows, desc=f"{env}: {split} maps", leave=False)):
-            s = data[int(row)]
-            known = np.asarray(s["known"]) > 0.5
-            labels = np.asarray(s["labels"], np.float32)[:, known][:, None]
+        for i in tqdm(range(len(rows)), desc=f"{env}: {split} maps", leave=False):
+            s = items[i]  # read once: the network's inputs and the labels
+            known = s["mask"][0].numpy() > 0.5
+            labels = s["labels"].numpy()[:, known][:, None]
             all_known = np.isfinite(labels[:, 0]).all(axis=0)
             if labels.shape[0] < 2 or not all_known.any():
                 continue
-            var, cvar = sample_var_cvar(ckpt.net, items[i], alphas)
+            var, cvar = sample_var_cvar(ckpt.net, s, alphas)
             a = alphas[:, None]
-            mu, sigma = (np.asarray(s[k], np.float32)[known][None] for k in ("mu", "sigma"))
+            mu, sigma = (s[k][0].numpy()[known][None] for k in ("mu", "sigma"))
             hv, hc = handcrafted_var_cvar(mu, sigma, a, support)
             model = (var[:, known][:, None], cvar[:, known][:, None])
             hand = (hv[:, None].astype(np.float32), hc[:, None].astype(np.float32))
@@ -109,7 +109,7 @@ def run_samples(
             stacked = np.broadcast_to(draws[:, None], (draws.shape[0], len(alphas), draws.shape[1]))
             oracle = empirical_cvar(stacked, np.broadcast_to(a, stacked.shape[1:]), axis=0)
             if per_cell:  # unknown bottleneck cells (none under known grid cells): neutral
-                r = np.nan_to_num(cell_relative(ckpt.net, density, items[i])[known], nan=1.0)
+                r = np.nan_to_num(cell_relative(ckpt.net, density, s)[known], nan=1.0)
             else:
                 r = np.full(int(known.sum()), scores[i])
             bins = []
@@ -120,7 +120,7 @@ def run_samples(
                                       hand[1][:, 0, all_known][:, sel], oracle[:, sel])  # fmt: skip
                 bins.append((float(np.exp(np.log(r[all_known][sel]).mean())), int(sel.sum()),
                              curve))  # fmt: skip
-            truth = np.asarray(s["truth"], np.float32)[known][None] if "truth" in s else None
+            truth = s["truth"][0].numpy()[known][None] if "truth" in s else None
             out.append(Sample(env, split, labels, truth, model, hand, r, bins))
     return out
 
