@@ -46,9 +46,8 @@ HANDCRAFTED_COMPONENTS: tuple[str, ...] = ("slope", "step", "roughness", "negati
 
 def n_inputs(handcrafted: bool, components: bool = False) -> int:
     """Input channels of a BEV model: the features, then (``handcrafted``) mu and sigma, then
-    (``components``) the handcrafted component costs."""
-    if components and not handcrafted:
-        raise ValueError("handcrafted_components needs handcrafted_inputs (mu and sigma first)")
+    (``components``) the handcrafted component costs (``CostmapNet`` refuses components
+    without mu and sigma)."""
     return (N_FEATURES + (len(HANDCRAFTED_CHANNELS) if handcrafted else 0)
             + (len(HANDCRAFTED_COMPONENTS) if components else 0))  # fmt: skip
 

@@ -73,9 +73,10 @@ def risk_costmaps(
         )
     t0 = perf_counter()
     base = costmap(products.elevation, products.obstacles, cost) if cost is not None else None
-    handcrafted = (
-        (base.mu, base.sigma, base.component_stack()) if predictor.handcrafted_inputs else None
-    )
+    handcrafted = None
+    if predictor.handcrafted_inputs:  # the component stack is a copy: only for models reading it
+        components = (base.component_stack(),) if predictor.handcrafted_components else ()
+        handcrafted = (base.mu, base.sigma, *components)
     t1 = perf_counter()
     score = predictor.unfamiliar_score(products.features, known, products.voxels, handcrafted)
     network = perf_counter() - t1

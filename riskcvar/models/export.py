@@ -85,16 +85,8 @@ def example_inputs(
     defaults to the costmap grid at 0.5 m when the voxel spec's size divides it (pass it)."""
     g = torch.Generator().manual_seed(seed)
     h, w = shape
-    features = (
-        torch.rand(
-            batch,
-            n_inputs(model.handcrafted_inputs, model.handcrafted_components),
-            h,
-            w,
-            generator=g,
-        )
-        * 3.0
-    )
+    channels = n_inputs(model.handcrafted_inputs, model.handcrafted_components)
+    features = torch.rand(batch, channels, h, w, generator=g) * 3.0
     mask = (torch.rand(batch, 1, h, w, generator=g) > 0.3).float()
     features = features * mask
     alpha = torch.rand(batch, 1, h, w, generator=g)
