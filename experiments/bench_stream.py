@@ -27,7 +27,8 @@ included) and the mean time of every stage for each runtime, and the machine's l
 alpha alone, every alpha a full pass (the stream before ``risk_maps.risk_costmaps``: mapping,
 handcrafted costmap and unfamiliar score redone per alpha) and the cloud mapped once, and
 prints the ratios. ``--density`` gives the fresh network a stand-in training feature density,
-so each cloud pays the unfamiliar-terrain pass as every model trained now does.
+so each cloud pays the unfamiliar-terrain score (of its input features) as every model trained
+now does.
 """
 
 from __future__ import annotations
@@ -68,8 +69,8 @@ from riskcvar.io.ros_out import CostmapBagWriter
 from riskcvar.mapping import MappingConfig
 from riskcvar.models import ModelConfig, build_model
 from riskcvar.models.export import example_inputs, export_onnx
+from riskcvar.unfamiliar import INPUT_CHANNELS, FeatureDensity
 from riskcvar.unfamiliar import ONNX_KEY as DENSITY_KEY
-from riskcvar.unfamiliar import FeatureDensity, bottleneck_features
 
 ROOT = Path(__file__).resolve().parents[1]
 KITTI = ROOT / "tests" / "data" / "kitti"
@@ -108,11 +109,10 @@ def checkpoint_of(model: Path | None, grid: GridSpec) -> tuple[Checkpoint, str]:
 
 
 def with_stand_in_density(ckpt: Checkpoint) -> Checkpoint:
-    """``ckpt`` with an identity Gaussian of its bottleneck features as the training feature
-    density (its score's value does not matter to the rate, its extra pass does; a threshold
-    no scan reaches keeps the warnings out)."""
-    x = bottleneck_features(ckpt.net, *example_inputs(ckpt.net, ckpt.mapping.grid.shape))
-    d = x.shape[1]
+    """``ckpt`` with an identity Gaussian of the input features as the training feature
+    density, as ``riskcvar.train`` stores one (its score's value does not matter to the rate;
+    a threshold no scan reaches keeps the warnings out)."""
+    d = 2 * len(INPUT_CHANNELS)
     return replace(ckpt, density=FeatureDensity(np.zeros(d), np.eye(d), threshold=1e12))
 
 
@@ -124,11 +124,9 @@ def predictor(ckpt: Checkpoint, runtime: str, work: Path, threads: int | None) -
         return TorchPredictor(ckpt, ckpt.mapping)
     g = ckpt.mapping.grid
     path = work / "model.onnx"
-    scored = ckpt.density is not None
-    export_onnx(ckpt.net, path, example_inputs(ckpt.net, g.shape, None, voxels=ckpt.voxels),
-                bottleneck=scored)  # fmt: skip
+    export_onnx(ckpt.net, path, example_inputs(ckpt.net, g.shape, None, voxels=ckpt.voxels))
     meta = onnx_metadata(ckpt, ckpt.mapping, "var_cvar")
-    if scored:
+    if ckpt.density is not None:
         meta[DENSITY_KEY] = ckpt.density.to_json()
     write_metadata(path, meta)
     return load_predictor(path, threads=threads)

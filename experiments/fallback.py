@@ -91,7 +91,8 @@ def run_samples(
         rows = splits[split]
         items = SampleSet(data, rows)
         if not per_cell:
-            scores = density.relative(sample_vectors(ckpt.net, items, desc=f"{env}: {split}"))
+            x = sample_vectors(ckpt.net, items, desc=f"{env}: {split}", features=density.features)
+            scores = density.relative(x)
         for i in tqdm(range(len(rows)), desc=f"{env}: {split} maps", leave=False):
             s = items[i]  # read once: the network's inputs and the labels
             known = s["mask"][0].numpy() > 0.5

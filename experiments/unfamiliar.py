@@ -2,11 +2,13 @@
 
     python experiments/unfamiliar.py logs/sweeps/ood [--out outputs/unfamiliar]
 
-For every finished holdout run (as ``experiments/calibration.py`` finds them): the bottleneck
-features of every sample at alpha 0.5, a Gaussian fitted on the run's training split, and the
-AUROC of the score for telling the held-out environment's samples from the ID test samples
-(the split of ``riskcvar.data.datamodule.split_rows`` with the run's seed). Writes
-``summary.md`` and ``scores.parquet``.
+For every finished holdout run (as ``experiments/calibration.py`` finds them), on the run's own
+split: a Gaussian fitted on the run's training split, of the input-feature vectors (the score
+``riskcvar.train`` stores) and, beside it, of the network's bottleneck vectors at alpha 0.5
+(the score stored before); the AUROC of each for telling the held-out environment's samples
+(its traverse and its held-out worlds) from the ID test samples (the random split's test and
+the other families' held-out worlds: no model saw any of them). Writes ``summary.md`` and
+``scores.parquet``.
 """
 
 from __future__ import annotations
@@ -23,27 +25,37 @@ from omegaconf import OmegaConf
 from riskcvar.data.datamodule import SampleSet, split_rows
 from riskcvar.data.store import Dataset
 from riskcvar.deploy.predictor import load_checkpoint
-from riskcvar.unfamiliar import FeatureDensity, auroc, sample_vectors
+from riskcvar.models.bottleneck import has_bottleneck
+from riskcvar.unfamiliar import BOTTLENECK, FEATURE_KINDS, FeatureDensity, auroc, sample_vectors
 
 log = logging.getLogger("unfamiliar")
 
 
 def run_scores(run: Path, env: str, root: Path) -> pd.DataFrame:
-    """One row per sample: split, environment and score."""
+    """One row per sample: its role (``train``, ``held out``, ``ID test`` or ``other``: the
+    validation split), environment and both scores."""
     cfg = OmegaConf.load(run / ".hydra" / "config.yaml")
     seed = int(OmegaConf.select(cfg, "seed", default=0))
     ckpt = load_checkpoint(run / "checkpoints" / "last.ckpt")
     data = Dataset(root, verify=False)
-    envs = data.manifest["environment"].to_numpy()
-    splits = split_rows(envs, env, seed)
-    split_of = np.full(len(envs), "", dtype=object)
-    for name, rows in splits.items():
-        split_of[rows] = name
-    x = sample_vectors(ckpt.net, SampleSet(data, np.arange(len(data))),
-                       desc=f"{env} held out: bottleneck")  # fmt: skip
-    density = FeatureDensity.fit(x[splits["train"]])
-    return pd.DataFrame({"holdout": env, "environment": envs, "split": split_of,
-                         "score": density.score(x)})  # fmt: skip
+    man = data.manifest
+    envs = man["environment"].to_numpy()
+    held = man["heldout_world"].to_numpy(bool) if "heldout_world" in man else None
+    splits = split_rows(envs, env, seed, heldout_world=held)
+    role = np.full(len(envs), "other", dtype=object)
+    role[splits["train"]] = "train"
+    role[splits["test_id"]] = "ID test"
+    role[splits.get("test_worlds", [])] = "ID test"
+    role[envs == env] = "held out"
+    items = SampleSet(data, np.arange(len(data)))
+    out = {"holdout": env, "environment": envs, "role": role}
+    for kind in FEATURE_KINDS:
+        if kind == BOTTLENECK and not has_bottleneck(ckpt.net):
+            out[kind] = np.nan
+            continue
+        x = sample_vectors(ckpt.net, items, desc=f"{env} held out: {kind}", features=kind)
+        out[kind] = FeatureDensity.fit(x[splits["train"]], features=kind).score(x)
+    return pd.DataFrame(out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,11 +69,16 @@ def main(argv: list[str] | None = None) -> int:
     scores.to_parquet(args.out / "scores.parquet")
     table = []
     for env, g in scores.groupby("holdout"):
-        ood, idt = g[g["split"] == "test_ood"]["score"], g[g["split"] == "test_id"]["score"]
-        medians = f"{ood.median():.1f} / {idt.median():.1f}"
-        table.append({"held out": env, "n OOD": len(ood), "n ID test": len(idt),
-                      "AUROC": auroc(ood, idt), "median score OOD / ID test": medians})  # fmt: skip
-    text = ("## Unfamiliar terrain: Mahalanobis score of the bottleneck features\n\n"
+        ood, idt = g[g["role"] == "held out"], g[g["role"] == "ID test"]
+        row = {"held out": env, "n held out": len(ood), "n ID test": len(idt)}
+        for kind in FEATURE_KINDS:
+            row[f"AUROC {kind}"] = auroc(ood[kind], idt[kind])
+        row["median score held out / ID test"] = (
+            f"{ood[FEATURE_KINDS[0]].median():.1f} / {idt[FEATURE_KINDS[0]].median():.1f}"
+        )
+        table.append(row)
+    text = ("## Unfamiliar terrain: Mahalanobis score of the input features (and, beside it, of "
+            f"the network's {BOTTLENECK})\n\n"
             + pd.DataFrame(table).to_markdown(index=False, floatfmt=".3f") + "\n")  # fmt: skip
     (args.out / "summary.md").write_text(text)
     print(text)

@@ -194,7 +194,7 @@ def run(cfg: DictConfig) -> pd.DataFrame | None:
         start = time.perf_counter()
         trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
         timing = {"fit_seconds": time.perf_counter() - start, "global_step": trainer.global_step}
-        store_density(module, datamodule, trainer)
+        store_density(datamodule, trainer)
     else:
         timing = {"tested_checkpoint": load_weights(module, cfg.get("ckpt_path"))}
     if calibration is None and cfg.get("val_calibration"):
@@ -261,22 +261,20 @@ def store_calibration(
     return calibration
 
 
-def store_density(module: CostmapModule, datamodule: CostmapDataModule, trainer: L.Trainer) -> None:
+def store_density(datamodule: CostmapDataModule, trainer: L.Trainer) -> None:
     """The training split's feature density, its threshold from the validation split, into
     the run's last and best checkpoints (skipped, with a warning, where it cannot be fitted:
-    a model without a U-Net bottleneck, fewer than two training samples)."""
+    fewer than two training samples)."""
     paths = own_checkpoints(trainer)
     if not paths:
         return
     data, rows = datamodule.data, datamodule.rows
-    try:
-        density = training_density(module.net.cpu(), SampleSet(data, rows["train"]),
-                                   SampleSet(data, rows["val"]))  # fmt: skip
+    try:  # of the input features: the network is not run
+        train, val = SampleSet(data, rows["train"]), SampleSet(data, rows["val"])
+        density = training_density(None, train, val)
     except ValueError as err:
         log.warning("no feature density stored: %s", err)
         return
-    finally:
-        module.to(trainer.strategy.root_device)
     for path in sorted(paths):
         attach_density(path, density)
     log.info("feature density of %d training samples in the checkpoints (unfamiliar above %.1f, "

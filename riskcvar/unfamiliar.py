@@ -1,21 +1,31 @@
-"""An unfamiliar-terrain score: how far a sample's bottleneck features lie from the training data's.
+"""An unfamiliar-terrain score: how far a sample lies from the training data.
 
-The U-Net's bottleneck (the last encoder block's output) summarises a 40 m window; its masked
-mean and standard deviation over known cells give one vector per sample. ``FeatureDensity``
-fits a Gaussian to the training samples' vectors (covariance shrunk towards its diagonal's mean:
-a few hundred samples for tens of dimensions) and scores a sample by its squared Mahalanobis
-distance (Lee et al. 2018 use class-conditional Gaussians of a classifier's features the same
-way): large where the network sees what it was not trained on. ``auroc`` says how well the
+A sample's vector is the masked mean and standard deviation, over its known cells, of the ten
+BEV input features but the known mask (``input_features``; ``INPUTS``): what the terrain and
+the sensor gave, the same for every model and free to compute beside the mapping.
+``FeatureDensity`` fits a Gaussian to the training samples' vectors, standardised (so the
+shrinkage below weighs every dimension alike whatever its unit) and with its correlation
+shrunk towards the identity (a few hundred samples for tens of dimensions), and scores a
+sample by its squared Mahalanobis distance (Lee et al. 2018 score a network's features the
+same way): large where the robot sees what it was not trained on. ``auroc`` says how well the
 score tells held-out-environment samples from ID test samples.
+
+Why the inputs and not the network's features: on leave-one-environment-out holdouts the
+U-Net bottleneck (``BOTTLENECK``: the last encoder block's masked mean and std, what
+densities stored before read) told the held-out environment apart worse on every one, and
+worst for models that read the handcrafted cost, whose bottleneck sees familiar costs beside
+unfamiliar geometry (README "Calibrated where it has never been"). A bottleneck density still
+loads and scores as before; the per-cell score (``cell_relative``, an experiment's option)
+reads the bottleneck's cells.
 
 The density travels with the model: ``python -m riskcvar.train`` fits it on the training
 split's vectors after the fit (``training_density``) with a threshold, the
 ``THRESHOLD_QUANTILE`` of the validation split's scores (ID samples it was not fitted on), and
 stores it in the checkpoints (``attach_density``; key ``CHECKPOINT_KEY``, covered by the
 weights checksum) and, through ``riskcvar-export``, in the ONNX metadata (``ONNX_KEY``). Why
-not fit it on load from the dataset: a robot has the model, not the training data. The
+not fit it on load from the dataset: a robot has the model, not the training data. Bottleneck
 vectors are read at a constant ``SCORE_ALPHA`` (alpha is an input channel: the bottleneck
-changes with it), so a deployed score costs one more pass of the network.
+changes with it), so a bottleneck score costs one more pass of the network.
 """
 
 from __future__ import annotations
@@ -24,6 +34,7 @@ import json
 import logging
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +44,7 @@ from scipy.stats import mannwhitneyu
 from torch import Tensor
 from tqdm import tqdm
 
-from riskcvar.channels import handcrafted_components, with_handcrafted
+from riskcvar.channels import KNOWN, N_FEATURES, handcrafted_components, with_handcrafted
 from riskcvar.models import CostmapNet
 from riskcvar.models.bottleneck import bottleneck_stats, capture_bottleneck
 from riskcvar.models.checksum import DENSITY_KEY as CHECKPOINT_KEY
@@ -50,6 +61,25 @@ THRESHOLD_QUANTILE = 0.95
 SCORE_ALPHA = 0.5
 #: Where ``riskcvar-export`` records the density in an ONNX file's metadata (JSON).
 ONNX_KEY = "riskcvar.feature_density"
+#: What a density's vectors summarise: the BEV input features, or the U-Net bottleneck.
+INPUTS, BOTTLENECK = "inputs", "bottleneck"
+FEATURE_KINDS = (INPUTS, BOTTLENECK)
+#: The input features ``INPUTS`` vectors summarise: every BEV channel but the known mask
+#: (1 on every known cell: nothing to tell).
+INPUT_CHANNELS: tuple[int, ...] = tuple(c for c in range(N_FEATURES) if c != KNOWN)
+
+
+def input_features(features: np.ndarray | Tensor, known: np.ndarray | Tensor) -> np.ndarray:
+    """(B, 2 x 9): masked mean and std over known cells of the BEV ``features`` (B, 10, H, W)
+    but the known mask, ``known`` (B, 1, H, W) or (B, H, W)."""
+    f = torch.as_tensor(np.asarray(features, np.float64) if isinstance(features, np.ndarray)
+                        else features.double())  # fmt: skip
+    m = torch.as_tensor(np.asarray(known, np.float64) if isinstance(known, np.ndarray)
+                        else known.double())  # fmt: skip
+    if f.dim() != 4 or f.shape[1] < N_FEATURES:
+        raise ValueError(f"input features must be (B, >= {N_FEATURES}, H, W), got {tuple(f.shape)}")
+    m = m[:, None] if m.dim() == 3 else m
+    return bottleneck_stats(f[:, list(INPUT_CHANNELS)], m).numpy()
 
 
 @torch.no_grad()
@@ -65,7 +95,8 @@ def bottleneck_features(
 @dataclass(frozen=True)
 class FeatureDensity:
     """A Gaussian of training feature vectors; ``score`` is the squared Mahalanobis distance,
-    ``threshold`` (NaN until ``with_threshold``) the score above which a sample is unfamiliar."""
+    ``threshold`` (NaN until ``with_threshold``) the score above which a sample is unfamiliar;
+    ``features`` what the vectors summarise (``FEATURE_KINDS``)."""
 
     mean: np.ndarray
     precision: np.ndarray
@@ -74,16 +105,29 @@ class FeatureDensity:
     n_fit: int = 0
     n_threshold: int = 0
     alpha: float = SCORE_ALPHA
+    features: str = INPUTS
+
+    def __post_init__(self) -> None:
+        if self.features not in FEATURE_KINDS:
+            raise ValueError(f"features must be one of {FEATURE_KINDS}, got {self.features!r}")
 
     @classmethod
-    def fit(cls, x: np.ndarray, shrinkage: float = SHRINKAGE) -> FeatureDensity:
+    def fit(
+        cls, x: np.ndarray, shrinkage: float = SHRINKAGE, features: str = INPUTS
+    ) -> FeatureDensity:
+        """The Gaussian of ``x`` (N, D): standardised, its correlation shrunk towards the
+        identity, the precision stated in ``x``'s own units (a dimension constant in ``x``
+        keeps unit scale)."""
         x = np.asarray(x, np.float64)
         if x.ndim != 2 or len(x) < 2:
             raise ValueError(f"need (N >= 2, D) training vectors, got {x.shape}")
-        cov = np.cov(x, rowvar=False)
+        sd = x.std(0)
+        scale = np.where(sd > 0, sd, 1.0)
+        cov = np.atleast_2d(np.cov(x / scale, rowvar=False))
         target = np.trace(cov) / cov.shape[0] * np.eye(cov.shape[0])
         cov = (1 - shrinkage) * cov + shrinkage * target
-        return cls(x.mean(0), np.linalg.pinv(cov), n_fit=len(x))
+        precision = np.linalg.pinv(cov) / scale[:, None] / scale[None, :]
+        return cls(x.mean(0), precision, n_fit=len(x), features=features)
 
     def score(self, x: np.ndarray) -> np.ndarray:
         d = np.asarray(x, np.float64) - self.mean
@@ -127,6 +171,8 @@ class FeatureDensity:
             precision = np.asarray(d["precision"], np.float64)
             rest = {k: type(getattr(cls, k))(v) for k, v in d.items()
                     if k not in ("mean", "precision")}  # fmt: skip
+            rest.setdefault("features", BOTTLENECK)  # stored before the inputs' density
+            density = cls(mean, precision, **rest)
         except (TypeError, ValueError) as err:
             raise ValueError(f"{where}: bad feature density ({err})") from None
         if mean.ndim != 1 or precision.shape != (mean.size, mean.size):
@@ -134,7 +180,7 @@ class FeatureDensity:
                              "do not fit")  # fmt: skip
         if not (np.isfinite(mean).all() and np.isfinite(precision).all()):
             raise ValueError(f"{where}: non-finite feature density")
-        return cls(mean, precision, **rest)
+        return density
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict())
@@ -165,11 +211,17 @@ def sample_batch(sample: dict[str, Any], net: CostmapNet, alpha: float) -> tuple
 
 
 def sample_vectors(
-    net: CostmapNet, samples: Iterable[dict[str, Any]], alpha: float = SCORE_ALPHA,
-    desc: str | None = None,
+    net: CostmapNet | None, samples: Iterable[dict[str, Any]], alpha: float = SCORE_ALPHA,
+    desc: str | None = None, features: str = INPUTS,
 ) -> np.ndarray:  # fmt: skip
-    """(N, 2C) bottleneck vectors of ``riskcvar.data.datamodule.SampleSet`` items at a
-    constant ``alpha``."""
+    """(N, D) vectors of ``riskcvar.data.datamodule.SampleSet`` items: of their input
+    features (``INPUTS``: no network), or of ``net``'s bottleneck at a constant ``alpha``."""
+    if features == INPUTS:
+        out = [input_features(s["features"][None], s["mask"][None])[0]
+               for s in tqdm(samples, desc=desc, leave=False, disable=desc is None)]  # fmt: skip
+        return np.stack(out) if out else np.zeros((0, 0))
+    if net is None:
+        raise ValueError("bottleneck vectors need the network")
     was = net.training
     net.eval()
     try:
@@ -197,7 +249,7 @@ def cell_relative(
 ) -> np.ndarray:  # fmt: skip
     """(H, W): each grid cell's relative score, that of the bottleneck cell above it (nearest;
     NaN under unknown bottleneck cells), under a per-cell ``density`` (``training_density``
-    with ``per_cell``)."""
+    with ``per_cell``: of bottleneck cells)."""
     h, m = bottleneck_cells(net.eval(), *sample_batch(sample, net, density.alpha))
     r = np.full(m.shape, np.nan)
     r[m] = density.relative(h[:, m].T)
@@ -207,15 +259,19 @@ def cell_relative(
 
 
 def training_density(
-    net: CostmapNet, train: Iterable[dict[str, Any]], held: Iterable[dict[str, Any]],
-    quantile: float = THRESHOLD_QUANTILE, per_cell: bool = False,
+    net: CostmapNet | None, train: Iterable[dict[str, Any]], held: Iterable[dict[str, Any]],
+    quantile: float = THRESHOLD_QUANTILE, per_cell: bool = False, features: str = INPUTS,
 ) -> FeatureDensity:  # fmt: skip
-    """The density of ``train``'s vectors with its threshold from ``held`` (ID samples not in
-    ``train``: the validation split); ``per_cell``: of their bottleneck cells' C channels
-    instead of the per-sample mean and std (an experiment's option, not stored in models)."""
-    vectors = cell_vectors if per_cell else sample_vectors
-    density = FeatureDensity.fit(vectors(net, train, desc="feature density: train"))
-    held_x = vectors(net, held, desc="feature density: threshold")
+    """The density of ``train``'s vectors (``features``: of the inputs, or of ``net``'s
+    bottleneck) with its threshold from ``held`` (ID samples not in ``train``: the validation
+    split); ``per_cell``: of their bottleneck cells' C channels instead (an experiment's
+    option, not stored in models)."""
+    if per_cell:
+        vectors, features = partial(cell_vectors, net), BOTTLENECK
+    else:
+        vectors = partial(sample_vectors, net, features=features)
+    density = FeatureDensity.fit(vectors(train, desc="feature density: train"), features=features)
+    held_x = vectors(held, desc="feature density: threshold")
     if not len(held_x):
         raise ValueError("no ID samples outside the training split for the threshold")
     return density.with_threshold(density.score(held_x), quantile)

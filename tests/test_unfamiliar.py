@@ -1,5 +1,5 @@
-"""The unfamiliar-terrain score: bottleneck vectors of a U-Net, a Mahalanobis density that
-ranks shifted vectors above familiar ones, and the AUROC."""
+"""The unfamiliar-terrain score: input-feature and bottleneck vectors, a Mahalanobis density
+that ranks shifted vectors above familiar ones whatever the units, and the AUROC."""
 
 from __future__ import annotations
 
@@ -7,7 +7,15 @@ import numpy as np
 import pytest
 import torch
 
-from riskcvar.unfamiliar import FeatureDensity, auroc, bottleneck_features
+from riskcvar.unfamiliar import (
+    BOTTLENECK,
+    INPUT_CHANNELS,
+    INPUTS,
+    FeatureDensity,
+    auroc,
+    bottleneck_features,
+    input_features,
+)
 from tests.tiny_models import inputs, tiny
 
 
@@ -19,6 +27,36 @@ def test_bottleneck_features_shape_and_mask():
     assert x.shape == (2, 2 * c) and np.isfinite(x).all() and (x[:, c:] >= 0).all()
     with pytest.raises(ValueError, match="no encoder"):
         bottleneck_features(tiny("linknet_voxel"), f, m, a, torch.zeros(2, 8, 16, 16))
+
+
+def test_input_features_read_the_known_cells_only():
+    f, m, _, _ = inputs(2, 32, 32)
+    x = input_features(f, m)
+    assert x.shape == (2, 2 * len(INPUT_CHANNELS)) and np.isfinite(x).all()
+    holes = f.clone()
+    holes[m.expand_as(f) < 0.5] = 123.0  # what lies in unknown cells does not count
+    np.testing.assert_allclose(input_features(holes, m[:, 0].numpy()), x)
+    one = torch.zeros_like(m)
+    one[:, :, 3, 4] = 1.0  # one known cell: its values, no spread
+    y = input_features(f, one)
+    np.testing.assert_allclose(y[:, : len(INPUT_CHANNELS)], f[:, list(INPUT_CHANNELS), 3, 4])
+    assert (y[:, len(INPUT_CHANNELS) :] == 0).all()
+    with pytest.raises(ValueError, match="input features"):
+        input_features(f[:, :4], m)
+
+
+def test_density_is_unit_free():
+    """Standardised before the shrinkage: the same data in other units (a dimension x 1000,
+    another / 1000) scores the same, and a dimension constant in training stays finite."""
+    rng = np.random.default_rng(2)
+    x = rng.multivariate_normal(np.zeros(4), np.diag([1.0, 2.0, 0.5, 1.0]), 200)
+    x[:, 3] = 1.0
+    test = rng.normal(size=(20, 4))
+    units = np.array([1000.0, 0.001, 1.0, 1.0])
+    a = FeatureDensity.fit(x).score(test)
+    b = FeatureDensity.fit(x * units).score(test * units)
+    np.testing.assert_allclose(a, b, rtol=1e-6)
+    assert np.isfinite(a).all()
 
 
 def test_density_ranks_shifted_vectors_higher():
@@ -56,6 +94,11 @@ def test_density_threshold_and_dict_round_trip():
         FeatureDensity.from_dict(bad, "x.ckpt")
     with pytest.raises(ValueError, match="unknown"):
         FeatureDensity.from_dict({**t.to_dict(), "colour": 1}, "x.ckpt")
+    assert back.features == INPUTS
+    old = {k: v for k, v in t.to_dict().items() if k != "features"}  # stored before the field
+    assert FeatureDensity.from_dict(old).features == BOTTLENECK
+    with pytest.raises(ValueError, match="features must be"):
+        FeatureDensity.from_dict({**t.to_dict(), "features": "colours"}, "x.ckpt")
     with pytest.raises(ValueError, match="ID scores"):
         d.with_threshold(np.array([]))
 

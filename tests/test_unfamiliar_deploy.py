@@ -30,7 +30,14 @@ from riskcvar.fallback import FallbackRule
 from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.models.checksum import CHECKPOINT_KEY as CHECKSUM_KEY
 from riskcvar.models.checksum import WeightsChecksumError, checkpoint_sha256
-from riskcvar.unfamiliar import CHECKPOINT_KEY, FeatureDensity, attach_density, sample_vectors
+from riskcvar.unfamiliar import (
+    BOTTLENECK,
+    CHECKPOINT_KEY,
+    INPUTS,
+    FeatureDensity,
+    attach_density,
+    sample_vectors,
+)
 from riskcvar.unfamiliar import ONNX_KEY as ONNX_DENSITY_KEY
 from tests.test_robust_pipeline import onnx_props, with_onnx_props
 
@@ -38,11 +45,13 @@ KITTI = Path(__file__).parent / "data" / "kitti" / "000000.bin"
 MAPPING = "riskcvar/conf/mapping/default.yaml"
 
 
-def _density(checkpoint: Path, bag_dataset: Path, threshold_quantile: float) -> FeatureDensity:
+def _density(
+    checkpoint: Path, bag_dataset: Path, threshold_quantile: float, features: str = INPUTS
+) -> FeatureDensity:
     net = load_checkpoint(checkpoint).net
     data = Dataset(bag_dataset, verify=False)
-    x = sample_vectors(net, SampleSet(data, np.arange(len(data))))
-    d = FeatureDensity.fit(x)
+    x = sample_vectors(net, SampleSet(data, np.arange(len(data))), features=features)
+    d = FeatureDensity.fit(x, features=features)
     return d.with_threshold(d.score(x), threshold_quantile)
 
 
@@ -112,12 +121,21 @@ def test_costmap_writes_the_score_and_warns(with_density, checkpoint, tmp_path, 
     assert np.isnan(float(np.load(tmp_path / "c.npz")["unfamiliar_score"]))
 
 
-def test_onnx_export_carries_the_density_and_scores_alike(with_density, checkpoint, tmp_path):
+@pytest.mark.parametrize("features", [INPUTS, BOTTLENECK])
+def test_onnx_export_carries_the_density_and_scores_alike(
+    with_density, checkpoint, bag_dataset, tmp_path, features
+):
+    """An input-feature density needs no graph output; a bottleneck one (stored before) gets
+    the ``bottleneck`` output and scores as eager PyTorch does."""
     path, d = with_density
+    if features == BOTTLENECK:
+        d = _density(checkpoint, bag_dataset, 0.5, BOTTLENECK)
+        path = attach_density(checkpoint, d, tmp_path / "b.ckpt")
     onnx = tmp_path / "m.onnx"
     export_main([str(path), "-o", str(onnx), "--grid-size", "160", "-q"])  # parity checked
     pred = load_predictor(onnx)
     assert pred.density is not None and pred.density.threshold == d.threshold
+    assert pred.density.features == features and pred.scored == (features == BOTTLENECK)
     eager = load_predictor(path, load_section(MappingConfig, MAPPING, "mapping"))
     maps = build_map(cloud_from_file(KITTI, SensorPose.kitti()).cloud, pred.mapping, 0.05)
     args = (maps.features, maps.elevation.known)

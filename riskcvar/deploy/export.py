@@ -13,8 +13,9 @@ ONNX has no operator for: its file returns (mu, log_var) and ``riskcvar-costmap`
 PyTorch on random inputs (``--no-check`` skips it). ``--calibration FILE``
 (``riskcvar.calibrate``) records an alpha recalibration in the metadata, which
 ``riskcvar-costmap`` then applies. A checkpoint that carries the training feature density
-(``riskcvar.unfamiliar``) gets it in the metadata and a ``bottleneck`` output in the graph, so
-``riskcvar-costmap`` scores unfamiliar scans with the ONNX file too. The graph and every
+(``riskcvar.unfamiliar``) gets it in the metadata (and, for a density of bottleneck features, a
+``bottleneck`` output in the graph), so ``riskcvar-costmap`` scores unfamiliar scans with the
+ONNX file too. The graph and every
 metadata entry are under the file's checksum (``riskcvar.models.checksum``): an edited or
 copied entry is refused on load.
 """
@@ -44,6 +45,7 @@ from riskcvar.models import GaussianHead
 from riskcvar.models.bottleneck import has_bottleneck
 from riskcvar.models.checksum import ONNX_KEY, onnx_checksum
 from riskcvar.models.export import Outputs, example_inputs, export_onnx, onnx_parity
+from riskcvar.unfamiliar import BOTTLENECK, INPUTS
 from riskcvar.unfamiliar import ONNX_KEY as DENSITY_KEY
 
 log = logging.getLogger("riskcvar.deploy")
@@ -84,14 +86,15 @@ def export_checkpoint(
     outputs: Outputs = "maps" if isinstance(ckpt.net.head, GaussianHead) else "var_cvar"
     vox = voxel_shape(mapping.grid, ckpt.voxels)[1:] if ckpt.net.needs_voxels else None
     inputs = example_inputs(ckpt.net, mapping.grid.shape, vox, voxels=ckpt.voxels)
-    scored = ckpt.density is not None and has_bottleneck(ckpt.net)
+    density = ckpt.density
+    scored = density is not None and density.features == BOTTLENECK and has_bottleneck(ckpt.net)
     path = export_onnx(ckpt.net, out, inputs, outputs, opset, bottleneck=scored)
     meta = onnx_metadata(ckpt, mapping, outputs)
     calibration = calibration if calibration is not None else ckpt.calibration
     if calibration is not None:
         meta[CALIBRATION_KEY] = calibration.to_json()
-    if scored:
-        meta[DENSITY_KEY] = ckpt.density.to_json()
+    if density is not None and (scored or density.features == INPUTS):
+        meta[DENSITY_KEY] = density.to_json()
     write_metadata(path, meta)
     g = mapping.grid
     log.info(

@@ -17,7 +17,8 @@ for the alpha image it is asked for.
 
 A predictor whose file carries the training feature density (``riskcvar.unfamiliar``: a
 checkpoint of ``riskcvar.train``) has ``density`` and gives ``unfamiliar_score``, the squared
-Mahalanobis distance of the scan's bottleneck features (one more pass at a constant alpha).
+Mahalanobis distance of the scan's input-feature vector (for a density stored before, of its
+bottleneck features: one more pass at a constant alpha).
 """
 
 from __future__ import annotations
@@ -42,8 +43,14 @@ from riskcvar.models import HEADS, CostmapNet, ModelConfig, build_head, build_mo
 from riskcvar.models.checksum import CALIBRATION_KEY, verify_checkpoint, verify_onnx
 from riskcvar.models.export import onnx_session, run_onnx
 from riskcvar.risk import project_onto_support
+from riskcvar.unfamiliar import (
+    INPUTS,
+    FeatureDensity,
+    bottleneck_features,
+    checkpoint_density,
+    input_features,
+)
 from riskcvar.unfamiliar import ONNX_KEY as DENSITY_KEY
-from riskcvar.unfamiliar import FeatureDensity, bottleneck_features, checkpoint_density
 
 log = logging.getLogger("riskcvar.deploy")
 
@@ -189,8 +196,11 @@ class Predictor:
         ``density`` or known cells."""
         if self.density is None or not np.asarray(known).any():
             return float("nan")
-        alpha = np.full(known.shape, self.density.alpha, np.float32)
-        x = self._bottleneck(self._inputs(features, known, alpha, voxels, handcrafted))
+        if self.density.features == INPUTS:
+            x = input_features(features[None], np.asarray(known, np.float32)[None, None])
+        else:
+            alpha = np.full(known.shape, self.density.alpha, np.float32)
+            x = self._bottleneck(self._inputs(features, known, alpha, voxels, handcrafted))
         return float(self.density.score(x)[0])
 
     def _inputs(
@@ -273,7 +283,7 @@ class OnnxPredictor(Predictor):
         meta = self.session.get_modelmeta().custom_metadata_map
         verify_onnx(path, meta)
         names = [o.name for o in self.session.get_outputs()]
-        self.scored = names[-1:] == ["bottleneck"]  # the graph also returns the bottleneck
+        self.scored = names[-1:] == ["bottleneck"]  # a bottleneck density's features
         names = names[:-1] if self.scored else names
         inputs = [i.name for i in self.session.get_inputs()]
         self.needs_voxels = "voxels" in inputs
@@ -306,11 +316,13 @@ class OnnxPredictor(Predictor):
                 self.calibration = Calibration.from_dict(json.loads(meta[ONNX_KEY]), str(path))
             except json.JSONDecodeError as err:
                 raise CalibrationFileError(f"{path}: its {ONNX_KEY} is not JSON ({err})") from None
-        if self.scored and DENSITY_KEY in meta:
+        if DENSITY_KEY in meta:
             try:
-                self.density = FeatureDensity.from_dict(json.loads(meta[DENSITY_KEY]), str(path))
+                density = FeatureDensity.from_dict(json.loads(meta[DENSITY_KEY]), str(path))
             except ValueError as err:  # JSONDecodeError is one
                 raise ModelFileError(f"{path}: its {DENSITY_KEY}: {err}") from None
+            if density.features == INPUTS or self.scored:  # else: no features to score
+                self.density = density
         h, w = self.session.get_inputs()[0].shape[2:]
         if (h, w) != mapping.grid.shape:
             raise ModelFileError(
