@@ -16,7 +16,7 @@ export OMP_WAIT_POLICY ?= PASSIVE
 
 help:
 	@echo "make train        main job: small data, PartialConv U-Net CVaR model, ID test vs handcrafted"
-	@echo "make train-full   the most accurate recipe: medium data, residual head (~45 min)"
+	@echo "make train-full   the most accurate recipe: medium data, residual head + component costs (~45 min)"
 	@echo "make data         generate the synthetic dataset (ARGS=\"data=tiny|paper\")"
 	@echo "make sweep        leave-one-environment-out holdouts (all six), then the report"
 	@echo "make compare      loss=cvar,l1,gaussian_nll on the random split, then the report"
@@ -60,7 +60,7 @@ train: $(STAMP)
 	$(PY) -m riskcvar.train $(ARGS)
 
 # The most accurate recipe (README "Beating the handcrafted costmap"): data=medium (generated
-# first if missing), the residual head; about 45 min on 2 cores.
+# first if missing), the residual head reading the component costs; about 45 min on 2 cores.
 train-full: $(STAMP)
 	$(PY) -m riskcvar.train experiment=most_accurate $(ARGS)
 
