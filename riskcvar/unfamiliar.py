@@ -12,11 +12,11 @@ score tells held-out-environment samples from ID test samples.
 
 Why the inputs and not the network's features: on leave-one-environment-out holdouts the
 U-Net bottleneck (``BOTTLENECK``: the last encoder block's masked mean and std, what
-densities stored before read) told the held-out environment apart worse on every one, and
-worst for models that read the handcrafted cost, whose bottleneck sees familiar costs beside
-unfamiliar geometry (README "Calibrated where it has never been"). A bottleneck density still
-loads and scores as before; the per-cell score (``cell_relative``, an experiment's option)
-reads the bottleneck's cells.
+densities stored before read) told the held-out environment apart no better on any and worse
+on five of six, worst for models that read the handcrafted cost, whose bottleneck sees familiar
+costs beside unfamiliar geometry (README "Calibrated where it has never been"). A bottleneck
+density still loads and scores as before; the per-cell score (``cell_relative``, an
+experiment's option) reads the bottleneck's cells.
 
 The density travels with the model: ``python -m riskcvar.train`` fits it on the training
 split's vectors after the fit (``training_density``) with a threshold, the
@@ -71,15 +71,30 @@ INPUT_CHANNELS: tuple[int, ...] = tuple(c for c in range(N_FEATURES) if c != KNO
 
 def input_features(features: np.ndarray | Tensor, known: np.ndarray | Tensor) -> np.ndarray:
     """(B, 2 x 9): masked mean and std over known cells of the BEV ``features`` (B, 10, H, W)
-    but the known mask, ``known`` (B, 1, H, W) or (B, H, W)."""
-    f = torch.as_tensor(np.asarray(features, np.float64) if isinstance(features, np.ndarray)
-                        else features.double())  # fmt: skip
-    m = torch.as_tensor(np.asarray(known, np.float64) if isinstance(known, np.ndarray)
-                        else known.double())  # fmt: skip
-    if f.dim() != 4 or f.shape[1] < N_FEATURES:
-        raise ValueError(f"input features must be (B, >= {N_FEATURES}, H, W), got {tuple(f.shape)}")
-    m = m[:, None] if m.dim() == 3 else m
-    return bottleneck_stats(f[:, list(INPUT_CHANNELS)], m).numpy()
+    but the known mask, ``known`` (B, 1, H, W) or (B, H, W); zeros without known cells. Two
+    mask-weighted sums per channel (BLAS, float32 in place: ~4 ms at 400 x 400, against ~30 ms
+    for a bottleneck pass of the default network)."""
+    f = np.asarray(features, np.float32)
+    k = np.asarray(known) > 0.5
+    k = k[:, 0] if k.ndim == 4 else k
+    if f.ndim != 4 or f.shape[1] < N_FEATURES or k.shape != (f.shape[0], *f.shape[2:]):
+        raise ValueError(f"input features must be (B, >= {N_FEATURES}, H, W) with a (B, H, W) "
+                         f"mask, got {f.shape} and {np.shape(known)}")  # fmt: skip
+    channels = list(INPUT_CHANNELS)
+    out = np.zeros((f.shape[0], 2 * len(channels)))
+    for b in range(f.shape[0]):
+        w = k[b].reshape(-1).astype(np.float32)
+        n = float(w.sum())
+        if n == 0:
+            continue
+        flat = f[b].reshape(f.shape[1], -1)
+        if not np.isfinite(flat).all():  # NaN / inf in the holes: 0 x NaN would spread
+            flat = np.where(w > 0, np.nan_to_num(flat, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
+        mean = (flat @ w).astype(np.float64) / n
+        square = np.einsum("ij,ij,j->i", flat, flat, w).astype(np.float64) / n
+        std = np.sqrt(np.maximum(square - mean * mean, 0.0))
+        out[b] = np.r_[mean[channels], std[channels]]
+    return out
 
 
 @torch.no_grad()

@@ -35,12 +35,16 @@ def test_input_features_read_the_known_cells_only():
     assert x.shape == (2, 2 * len(INPUT_CHANNELS)) and np.isfinite(x).all()
     holes = f.clone()
     holes[m.expand_as(f) < 0.5] = 123.0  # what lies in unknown cells does not count
-    np.testing.assert_allclose(input_features(holes, m[:, 0].numpy()), x)
+    np.testing.assert_allclose(input_features(holes, m[:, 0].numpy()), x, rtol=1e-5)
+    holes[m.expand_as(f) < 0.5] = float("nan")  # NaN in them neither
+    np.testing.assert_allclose(input_features(holes, m), x, rtol=1e-5)
     one = torch.zeros_like(m)
     one[:, :, 3, 4] = 1.0  # one known cell: its values, no spread
     y = input_features(f, one)
-    np.testing.assert_allclose(y[:, : len(INPUT_CHANNELS)], f[:, list(INPUT_CHANNELS), 3, 4])
-    assert (y[:, len(INPUT_CHANNELS) :] == 0).all()
+    values = f[:, list(INPUT_CHANNELS), 3, 4].numpy()
+    np.testing.assert_allclose(y[:, : len(INPUT_CHANNELS)], values, rtol=1e-5)
+    np.testing.assert_allclose(y[:, len(INPUT_CHANNELS) :], 0, atol=1e-3 * np.abs(values).max())
+    assert (input_features(f, torch.zeros_like(m)) == 0).all()  # no known cell
     with pytest.raises(ValueError, match="input features"):
         input_features(f[:, :4], m)
 
