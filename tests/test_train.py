@@ -206,6 +206,7 @@ def test_a_dataset_without_the_components_is_refused_clearly():
 
 def test_the_checkpoints_carry_the_training_feature_density(tiny_run):
     from riskcvar.deploy.predictor import load_checkpoint
+    from riskcvar.unfamiliar import INPUT_CHANNELS, INPUTS
 
     out, _ = tiny_run
     paths = sorted((out / "checkpoints").glob("*.ckpt"))
@@ -214,7 +215,8 @@ def test_the_checkpoints_carry_the_training_feature_density(tiny_run):
         density = load_checkpoint(path).density
         assert density is not None and density.n_fit >= 2 and density.n_threshold >= 1
         assert np.isfinite(density.threshold) and density.threshold > 0
-        assert density.mean.shape == (2 * 8,)  # the tiny U-Net's bottleneck: 8 channels
+        assert density.features == INPUTS  # of the input features, whatever the network
+        assert density.mean.shape == (2 * len(INPUT_CHANNELS),)
 
 
 def test_evaluating_a_finished_run_with_a_calibration(tiny_root, tiny_run, tmp_path):
