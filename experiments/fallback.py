@@ -38,7 +38,7 @@ from riskcvar.evaluate import RiskReference, pooled, sample_metrics
 from riskcvar.fallback import FallbackRule, blend, fit_rule, weight_errors
 from riskcvar.risk import empirical_cvar, handcrafted_var_cvar
 from riskcvar.training.calibration import sample_var_cvar
-from riskcvar.unfamiliar import cell_relative, run_density, sample_vectors, training_density
+from riskcvar.unfamiliar import cell_relative, run_density, sample_vector, training_density
 
 log = logging.getLogger("fallback")
 #: The test splits of a holdout run the rule is fitted on and judged on.
@@ -90,9 +90,6 @@ def run_samples(
     for split in SPLITS:
         rows = splits[split]
         items = SampleSet(data, rows)
-        if not per_cell:
-            x = sample_vectors(ckpt.net, items, desc=f"{env}: {split}", features=density.features)
-            scores = density.relative(x)
         for i in tqdm(range(len(rows)), desc=f"{env}: {split} maps", leave=False):
             s = items[i]  # read once: the network's inputs and the labels
             known = s["mask"][0].numpy() > 0.5
@@ -112,7 +109,8 @@ def run_samples(
             if per_cell:  # unknown bottleneck cells (none under known grid cells): neutral
                 r = np.nan_to_num(cell_relative(ckpt.net, density, s)[known], nan=1.0)
             else:
-                r = np.full(int(known.sum()), scores[i])
+                x = sample_vector(ckpt.net, s, density.features)
+                r = np.full(int(known.sum()), density.relative(x[None])[0])
             bins = []
             log_r = np.floor(np.log(np.maximum(r[all_known], 1e-12)) / LOG_BIN)
             for b in np.unique(log_r):

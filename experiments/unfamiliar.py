@@ -21,12 +21,13 @@ import numpy as np
 import pandas as pd
 from calibration import sweep_runs
 from omegaconf import OmegaConf
+from tqdm import tqdm
 
 from riskcvar.data.datamodule import SampleSet, split_rows
 from riskcvar.data.store import Dataset
 from riskcvar.deploy.predictor import load_checkpoint
 from riskcvar.models.bottleneck import has_bottleneck
-from riskcvar.unfamiliar import BOTTLENECK, FEATURE_KINDS, FeatureDensity, auroc, sample_vectors
+from riskcvar.unfamiliar import BOTTLENECK, FEATURE_KINDS, FeatureDensity, auroc, sample_vector
 
 log = logging.getLogger("unfamiliar")
 
@@ -47,13 +48,15 @@ def run_scores(run: Path, env: str, root: Path) -> pd.DataFrame:
     role[splits["test_id"]] = "ID test"
     role[splits.get("test_worlds", [])] = "ID test"
     role[envs == env] = "held out"
-    items = SampleSet(data, np.arange(len(data)))
-    out = {"holdout": env, "environment": envs, "role": role}
-    for kind in FEATURE_KINDS:
-        if kind == BOTTLENECK and not has_bottleneck(ckpt.net):
-            out[kind] = np.nan
-            continue
-        x = sample_vectors(ckpt.net, items, desc=f"{env} held out: {kind}", features=kind)
+    kinds = [k for k in FEATURE_KINDS if k != BOTTLENECK or has_bottleneck(ckpt.net)]
+    vectors = {kind: [] for kind in kinds}
+    for sample in tqdm(SampleSet(data, np.arange(len(data))), desc=f"{env} held out",
+                       leave=False):  # fmt: skip
+        for kind in kinds:  # each sample read once for both scores
+            vectors[kind].append(sample_vector(ckpt.net, sample, kind))
+    out = {"holdout": env, "environment": envs, "role": role} | dict.fromkeys(FEATURE_KINDS, np.nan)
+    for kind, x in vectors.items():
+        x = np.stack(x)
         out[kind] = FeatureDensity.fit(x[splits["train"]], features=kind).score(x)
     return pd.DataFrame(out)
 

@@ -225,25 +225,34 @@ def sample_batch(sample: dict[str, Any], net: CostmapNet, alpha: float) -> tuple
     return features, mask, torch.full_like(mask, alpha), vox
 
 
+def sample_vector(
+    net: CostmapNet | None, sample: dict[str, Any], features: str = INPUTS,
+    alpha: float = SCORE_ALPHA,
+) -> np.ndarray:  # fmt: skip
+    """(D,) vector of one ``riskcvar.data.datamodule.SampleSet`` item: of its input features
+    (``INPUTS``: no network), or of ``net``'s bottleneck (in eval mode) at a constant
+    ``alpha``."""
+    if features == INPUTS:
+        return input_features(sample["features"][None], sample["mask"][None])[0]
+    if net is None:
+        raise ValueError("bottleneck vectors need the network")
+    return bottleneck_features(net, *sample_batch(sample, net, alpha))[0]
+
+
 def sample_vectors(
     net: CostmapNet | None, samples: Iterable[dict[str, Any]], alpha: float = SCORE_ALPHA,
     desc: str | None = None, features: str = INPUTS,
 ) -> np.ndarray:  # fmt: skip
-    """(N, D) vectors of ``riskcvar.data.datamodule.SampleSet`` items: of their input
-    features (``INPUTS``: no network), or of ``net``'s bottleneck at a constant ``alpha``."""
-    if features == INPUTS:
-        out = [input_features(s["features"][None], s["mask"][None])[0]
-               for s in tqdm(samples, desc=desc, leave=False, disable=desc is None)]  # fmt: skip
-        return np.stack(out) if out else np.zeros((0, 0))
-    if net is None:
-        raise ValueError("bottleneck vectors need the network")
-    was = net.training
-    net.eval()
+    """(N, D) ``sample_vector``s of ``SampleSet`` items."""
+    was = net is not None and net.training
+    if net is not None:
+        net.eval()
     try:
-        out = [bottleneck_features(net, *sample_batch(s, net, alpha))[0]
+        out = [sample_vector(net, s, features, alpha)
                for s in tqdm(samples, desc=desc, leave=False, disable=desc is None)]  # fmt: skip
     finally:
-        net.train(was)
+        if net is not None:
+            net.train(was)
     return np.stack(out) if out else np.zeros((0, 0))
 
 

@@ -197,7 +197,7 @@ class Predictor:
         if self.density is None or not np.asarray(known).any():
             return float("nan")
         if self.density.features == INPUTS:
-            x = input_features(features[None], np.asarray(known, np.float32)[None, None])
+            x = input_features(features[None], np.asarray(known)[None])
         else:
             alpha = np.full(known.shape, self.density.alpha, np.float32)
             x = self._bottleneck(self._inputs(features, known, alpha, voxels, handcrafted))
