@@ -10,32 +10,52 @@ model's and the handcrafted VaR / CVaR at alpha 0.1 .. 0.9, and each sample's or
 of the blend on ``riskcvar.fallback.WEIGHT_GRID``. The rule for a held-out environment is
 fitted on the *other* runs' test samples (each run's ID and held-out sets weigh alike), so no
 reported number is fitted on itself; ``rule_all.json`` is the rule fitted on every run (the one
-to deploy). ``--per-cell`` scores each grid cell instead (a density of the training split's
-bottleneck cells, fitted here; the rule is fitted on bins of cells of like score). Writes
+to deploy). Online (``riskcvar.fallback.hedge``): along each test set in time order (world,
+then time), Hedge mixes the model, the handcrafted map and the rule, learning from each
+sample's labels once it is passed; its rate is fitted like the rule, on the other runs (with
+the rule fitted on them) and stored in the rule file. ``--per-cell`` scores each grid cell
+instead (a density of the training split's bottleneck cells, fitted here; the rule is fitted on
+bins of cells of like score). Writes
 ``summary.md`` (per environment and alpha: oracle VaR / CVaR errors and randomized implied
-alpha of model, handcrafted and blend, with the oracle's sampling error), ``rows.parquet``
-(pooled rows), ``sample_rows.parquet`` (per sample), ``samples.parquet`` (scores and weights)
-and the rules ``rule_<ENV>.json``.
+alpha of model, handcrafted, blend and online blend, with the oracle's sampling error),
+``rows.parquet`` (pooled rows), ``sample_rows.parquet`` (per sample), ``samples.parquet``
+(scores and weights), ``online.png`` (running CVaR error along each held-out environment) and
+the rules ``rule_<ENV>.json``.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+from dataclasses import replace
 from pathlib import Path
 from typing import NamedTuple
 
+import matplotlib
 import numpy as np
 import pandas as pd
 from calibration import BAR_ALPHAS, sweep_runs
 from omegaconf import OmegaConf
 from tqdm import tqdm
 
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+from riskcvar.calibrate import running_mean
 from riskcvar.data.datamodule import SampleSet, split_rows
 from riskcvar.data.store import Dataset
 from riskcvar.deploy.predictor import load_checkpoint
 from riskcvar.evaluate import RiskReference, pooled, sample_metrics
-from riskcvar.fallback import FallbackRule, blend, fit_rule, weight_errors
+from riskcvar.fallback import (
+    HEDGE_RATES,
+    FallbackRule,
+    blend,
+    blend_error,
+    fit_rule,
+    hedge,
+    mixture_weight,
+    weight_errors,
+)
 from riskcvar.risk import empirical_cvar, handcrafted_var_cvar
 from riskcvar.training.calibration import sample_var_cvar
 from riskcvar.unfamiliar import cell_relative, run_density, sample_vector, training_density
@@ -43,7 +63,7 @@ from riskcvar.unfamiliar import cell_relative, run_density, sample_vector, train
 log = logging.getLogger("fallback")
 #: The test splits of a holdout run the rule is fitted on and judged on.
 SPLITS = {"test_id": "id", "test_ood": "held out"}
-METHODS = ("model", "handcrafted", "blend")
+METHODS = ("model", "handcrafted", "blend", "online")
 
 
 #: Per-cell scores: the cells of a sample are pooled into bins of log relative score this wide
@@ -56,7 +76,7 @@ class Sample(NamedTuple):
     model's and the handcrafted (VaR, CVaR) (A, 1, P), the relative score per cell (P,) (one
     value for all with a per-sample score), and the fit's points: per bin of cells of like score,
     (relative score, cells every draw knows, oracle CVaR error of the blend on the weight grid
-    (W, A))."""
+    (W, A), the same against the oracle of the draws Hedge learns from)."""
 
     run: str
     split: str
@@ -65,14 +85,27 @@ class Sample(NamedTuple):
     model: tuple[np.ndarray, np.ndarray]
     handcrafted: tuple[np.ndarray, np.ndarray]
     relative: np.ndarray
-    bins: list[tuple[float, int, np.ndarray]]
+    bins: list[tuple[float, int, np.ndarray, np.ndarray]]
+
+
+def _oracle(draws: np.ndarray, alphas: np.ndarray) -> np.ndarray:
+    """The per-cell empirical CVaR (A, P) of label draws (K, P)."""
+    stacked = np.broadcast_to(draws[:, None], (draws.shape[0], len(alphas), draws.shape[1]))
+    return empirical_cvar(stacked, np.broadcast_to(alphas[:, None], stacked.shape[1:]), axis=0)
 
 
 def run_samples(
-    run: Path, env: str, root: Path, alphas: np.ndarray, per_cell: bool = False
+    run: Path,
+    env: str,
+    root: Path,
+    alphas: np.ndarray,
+    per_cell: bool = False,
+    hedge_draws: int | None = None,
 ) -> list[Sample]:
-    """The test samples of one holdout run, with their relative scores and blend curves
-    (``per_cell``: a density of the bottleneck cells, fitted here, scores each grid cell)."""
+    """The test samples of one holdout run in time order (world, then time), with their
+    relative scores and blend curves (``per_cell``: a density of the bottleneck cells, fitted
+    here, scores each grid cell; ``hedge_draws``: Hedge learns from the first this many label
+    draws of a sample, default all)."""
     cfg = OmegaConf.load(run / ".hydra" / "config.yaml")
     seed = int(OmegaConf.select(cfg, "seed", default=0))
     ckpt = load_checkpoint(run / "checkpoints" / "last.ckpt")
@@ -88,7 +121,8 @@ def run_samples(
     support = ckpt.net.support
     out = []
     for split in SPLITS:
-        rows = splits[split]
+        rows = np.asarray(splits[split])
+        rows = rows[np.lexsort((man["time"].to_numpy()[rows], man["world"].to_numpy()[rows]))]
         items = SampleSet(data, rows)
         for i in tqdm(range(len(rows)), desc=f"{env}: {split} maps", leave=False):
             s = items[i]  # read once: the network's inputs and the labels
@@ -104,8 +138,8 @@ def run_samples(
             model = (var[:, known][:, None], cvar[:, known][:, None])
             hand = (hv[:, None].astype(np.float32), hc[:, None].astype(np.float32))
             draws = labels[:, 0, all_known].astype(np.float64)
-            stacked = np.broadcast_to(draws[:, None], (draws.shape[0], len(alphas), draws.shape[1]))
-            oracle = empirical_cvar(stacked, np.broadcast_to(a, stacked.shape[1:]), axis=0)
+            oracle = _oracle(draws, alphas)
+            learn = oracle if hedge_draws is None else _oracle(draws[:hedge_draws], alphas)
             if per_cell:  # unknown bottleneck cells (none under known grid cells): neutral
                 r = np.nan_to_num(cell_relative(ckpt.net, density, s)[known], nan=1.0)
             else:
@@ -115,10 +149,11 @@ def run_samples(
             log_r = np.floor(np.log(np.maximum(r[all_known], 1e-12)) / LOG_BIN)
             for b in np.unique(log_r):
                 sel = log_r == b
-                curve = weight_errors(model[1][:, 0, all_known][:, sel],
-                                      hand[1][:, 0, all_known][:, sel], oracle[:, sel])  # fmt: skip
+                m, h = model[1][:, 0, all_known][:, sel], hand[1][:, 0, all_known][:, sel]
+                curve = weight_errors(m, h, oracle[:, sel])
+                learn_curve = curve if learn is oracle else weight_errors(m, h, learn[:, sel])
                 bins.append((float(np.exp(np.log(r[all_known][sel]).mean())), int(sel.sum()),
-                             curve))  # fmt: skip
+                             curve, learn_curve))  # fmt: skip
             truth = s["truth"][0].numpy()[known][None] if "truth" in s else None
             out.append(Sample(env, split, labels, truth, model, hand, r, bins))
     return out
@@ -133,7 +168,7 @@ def fit_rules(samples: list[Sample], alphas: tuple[float, ...]) -> dict[str, Fal
         if not fit:
             log.warning("%s: no other run to fit its rule on", target)
             continue
-        points = [(s, *b) for s in fit for b in s.bins]
+        points = [(s, *b[:3]) for s in fit for b in s.bins]
         rules[target] = fit_rule(
             alphas,
             np.array([r for _, r, _, _ in points]),
@@ -142,24 +177,97 @@ def fit_rules(samples: list[Sample], alphas: tuple[float, ...]) -> dict[str, Fal
             np.array([f"{s.run}/{s.split}" for s, *_ in points]),
             source="runs " + ", ".join(sorted({s.run for s in fit})),
         )
+        rules[target] = replace(rules[target], hedge_rate=fit_rate(fit, rules[target]))
     return rules
 
 
+def expert_losses(s: Sample, rule: FallbackRule) -> np.ndarray:
+    """The oracle CVaR error (3, A) of the model, the handcrafted map and the rule's blend on
+    one sample (its bins pooled by cells), against the oracle of the draws Hedge learns from."""
+    alphas = np.asarray(rule.alphas)
+    out = np.zeros((3, alphas.size))
+    for r, n, _, curve in s.bins:
+        w_rule = rule.weight(r, alphas)[None]
+        w = np.stack([np.zeros_like(w_rule), np.ones_like(w_rule), w_rule])  # (3, 1, A)
+        out += n * blend_error(curve[None], w)[:, 0]
+    return out / _cells(s)
+
+
+def _cells(s: Sample) -> int:
+    """The cells every draw knows in a sample (its bins')."""
+    return max(sum(b[1] for b in s.bins), 1)
+
+
+def sequences(samples: list[Sample]) -> dict[tuple[str, str], list[int]]:
+    """The samples' indices per (run, split), in time order: the traverses Hedge runs along."""
+    out: dict[tuple[str, str], list[int]] = {}
+    for i, s in enumerate(samples):
+        out.setdefault((s.run, s.split), []).append(i)
+    return out
+
+
+def online_probabilities(samples: list[Sample], rule: FallbackRule, rate: float) -> np.ndarray:
+    """Hedge's probabilities (N, 3, A) of every sample, each sequence learning on its own."""
+    losses = np.stack([expert_losses(s, rule) for s in samples])
+    out = np.empty_like(losses)
+    for idx in sequences(samples).values():
+        out[idx] = hedge(losses[idx], rate)
+    return out
+
+
+def online_errors(samples: list[Sample], rule: FallbackRule, p: np.ndarray) -> np.ndarray:
+    """The oracle CVaR error (N, A) of the online blend of every sample (bins pooled)."""
+    alphas = np.asarray(rule.alphas)
+    out = np.zeros((len(samples), alphas.size))
+    for i, s in enumerate(samples):
+        for r, n, curve, _ in s.bins:
+            w = mixture_weight(p[i], rule.weight(r, alphas))
+            out[i] += n * blend_error(curve[None], w[None])[0]
+        out[i] /= _cells(s)
+    return out
+
+
+def fit_rate(samples: list[Sample], rule: FallbackRule) -> float:
+    """Hedge's eta from ``HEDGE_RATES`` minimising the online blend's CVaR error on
+    ``samples`` (mean over alphas of the mean over (run, split) of the pooled error), with
+    ``rule`` (fitted on these samples) as its third expert."""
+    cells = np.array([_cells(s) for s in samples], np.float64)
+    best, best_err = HEDGE_RATES[0], np.inf
+    for rate in HEDGE_RATES:
+        err = online_errors(samples, rule, online_probabilities(samples, rule, rate))
+        per_group = [(err[idx] * cells[idx, None]).sum(0) / max(cells[idx].sum(), 1e-12)
+                     for idx in sequences(samples).values()]  # fmt: skip
+        mean = float(np.mean(per_group))
+        if mean < best_err:
+            best, best_err = rate, mean
+    return best
+
+
 def evaluate(samples: list[Sample], rules: dict[str, FallbackRule], alphas: np.ndarray):
-    """Per-sample metric rows of the three methods (the blend with its run's rule)."""
+    """Per-sample metric rows of the four methods (the blends with their run's rule)."""
     rows, weights = [], []
     ref = RiskReference.from_labels(samples[0].labels, None, tuple(alphas))  # R2s unreported
+    online = {}
+    for run, rule in rules.items():
+        idx = [i for i, s in enumerate(samples) if s.run == run]
+        if idx:
+            p = online_probabilities([samples[i] for i in idx], rule, rule.hedge_rate)
+            online.update(zip(idx, p, strict=True))
     for i, s in enumerate(tqdm(samples, desc="metrics", leave=False)):
         rule = rules.get(s.run)
         maps = {"model": s.model, "handcrafted": s.handcrafted}
         if rule is not None:
             w = rule.weight(s.relative[None, None], alphas[:, None, None])  # (A, 1, P)
             maps["blend"] = blend(s.model, s.handcrafted, w)
-            per_alpha = {f"w_{a:g}": float(x) for a, x in zip(alphas, w.mean(axis=(1, 2)),
-                                                              strict=True)}  # fmt: skip
+            w_online = mixture_weight(online[i][..., None, None], w)
+            maps["online"] = blend(s.model, s.handcrafted, w_online)
             r = float(np.median(s.relative))
             weights.append({"holdout": s.run, "split": SPLITS[s.split], "sample": i,
-                            "relative_score": r, **per_alpha})  # fmt: skip
+                            "relative_score": r,
+                            **{f"w_{a:g}": float(x) for a, x in zip(alphas, w.mean(axis=(1, 2)),
+                                                                    strict=True)},
+                            **{f"online_w_{a:g}": float(x) for a, x in
+                               zip(alphas, w_online.mean(axis=(1, 2)), strict=True)}})  # fmt: skip
         mask = np.ones(s.labels.shape[1:], np.float32)
         for method, (var, cvar) in maps.items():
             m = sample_metrics(s.labels, mask, var, cvar, alphas, ref, s.truth)
@@ -175,8 +283,9 @@ def summary(table: pd.DataFrame, rules: dict[str, FallbackRule], per_cell: bool 
              "rule fitted on the other runs", "",
              "Oracle CVaR / VaR error against the K draws (mean over the cells every draw knows) "
              "and randomized implied alpha; `noise` / `VaR noise` the oracle's own sampling "
-             "error (bootstrap of the K draws); `bar`: blend CVaR error <= min(model, "
-             "handcrafted) + noise.",
+             "error (bootstrap of the K draws); `bar` (`bar online`): blend (online blend) "
+             "CVaR error <= min(model, handcrafted) + noise. The online blend is Hedge over "
+             "model, handcrafted map and rule along each test set in time order.",
              ""]  # fmt: skip
     for split, part in table.groupby("split", sort=False):
         wide = part.pivot_table(index=["holdout", "alpha"], columns="method",
@@ -188,18 +297,41 @@ def summary(table: pd.DataFrame, rules: dict[str, FallbackRule], per_cell: bool 
             out[f"CVaR err {method}"] = wide["cvar_oracle_mae"][method]
         out["noise"] = wide["cvar_oracle_noise"]["model"]
         best = np.minimum(out["CVaR err model"], out["CVaR err handcrafted"])
-        out["bar"] = np.where(out["CVaR err blend"] <= best + out["noise"], "met", "missed")
+        for method, col in (("blend", "bar"), ("online", "bar online")):
+            out[col] = np.where(out[f"CVaR err {method}"] <= best + out["noise"], "met", "missed")
         for method in METHODS:
             out[f"VaR err {method}"] = wide["var_oracle_mae"][method]
         out["VaR noise"] = wide["var_oracle_noise"]["model"]
         for method in METHODS:
             out[f"implied {method}"] = wide["implied_alpha_rand"][method]
         lines += [f"### {split} test samples", "", out.to_markdown(floatfmt=".3f"), ""]
-    lines += ["### Rules (w = sigmoid(a + b log(score / threshold)))", ""]
+    lines += ["### Rules (w = sigmoid(a + b log(score / threshold)); Hedge's eta)", ""]
     for name, rule in rules.items():
         lines.append(f"- {name} ({rule.source}): a = {list(rule.intercepts)}, "
-                     f"b = {list(rule.slopes)}")  # fmt: skip
+                     f"b = {list(rule.slopes)}, eta = {rule.hedge_rate:g}")  # fmt: skip
     return "\n".join(lines) + "\n"
+
+
+def figure(rows: pd.DataFrame, out: Path, alpha: float = 0.9) -> None:
+    """``online.png``: the running mean CVaR error at ``alpha`` of the four methods along each
+    held-out environment's samples in time order."""
+    part = rows[(rows["split"] == SPLITS["test_ood"]) & np.isclose(rows["alpha"], alpha)]
+    envs = sorted(part["holdout"].unique())
+    if not envs:
+        return
+    fig, axes = plt.subplots(1, len(envs), figsize=(3.2 * len(envs), 3.2), squeeze=False)
+    for ax, env in zip(axes[0], envs, strict=True):
+        e = part[part["holdout"] == env]
+        for method in METHODS:
+            g = e[e["method"] == method].sort_values("sample")
+            ax.plot(np.arange(1, len(g) + 1), running_mean(g["cvar_oracle_mae"].to_numpy()),
+                    label=method)  # fmt: skip
+        ax.set(title=f"{env} held out", xlabel="samples in time order")
+    axes[0, 0].set_ylabel(f"running mean CVaR error, alpha {alpha:g}")
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "online.png", dpi=110)
+    plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -209,11 +341,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--per-cell", action="store_true",
                    help="score each grid cell (a density of the bottleneck cells, fitted here) "
                    "instead of each sample (the checkpoint's density)")  # fmt: skip
+    p.add_argument("--hedge-draws", type=int, default=None, metavar="K",
+                   help="Hedge learns from the first K label draws of each passed sample "
+                   "(default all; judged on all)")  # fmt: skip
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     args = p.parse_args(argv)
+    if args.hedge_draws is not None and args.hedge_draws < 2:
+        p.error("--hedge-draws: an empirical CVaR needs at least 2 draws")
     runs = sweep_runs(p, args)
     alphas = np.asarray(BAR_ALPHAS)
-    samples = [s for run in runs for s in run_samples(*run, alphas, args.per_cell)]
+    samples = [
+        s for run in runs for s in run_samples(*run, alphas, args.per_cell, args.hedge_draws)
+    ]
     rules = fit_rules(samples, tuple(BAR_ALPHAS))
     for name, rule in rules.items():
         rule.save(args.out / f"rule_{name}.json")
@@ -222,6 +361,7 @@ def main(argv: list[str] | None = None) -> int:
     table.to_parquet(args.out / "rows.parquet")
     rows.to_parquet(args.out / "sample_rows.parquet")
     weights.to_parquet(args.out / "samples.parquet")
+    figure(rows, args.out)
     text = summary(table, rules, args.per_cell)
     (args.out / "summary.md").write_text(text)
     print(text)

@@ -14,10 +14,25 @@ CVaR error (predicted against the per-cell empirical CVaR of the K label draws) 
 samples from *other* places than those the rule is judged on (``experiments/fallback.py``:
 leave one held-out environment out). The error of a blend is convex in w; each sample's
 error is measured on ``WEIGHT_GRID`` (``weight_errors``) and interpolated.
+
+**Online (``hedge``)**: along a traverse, once the robot has driven over a sample its labels
+give each map's error there, and the weight can learn what the score cannot tell (a place
+where the model loses at every score). Hedge, the exponentially weighted average forecaster
+(Cesa-Bianchi and Lugosi 2006, ch. 2), mixes three experts -- the model (w = 0), the
+handcrafted map (w = 1) and the rule (its w) -- with probabilities ``p_t ~ prior
+exp(-eta_t L_{t-1})``, ``L`` the experts' summed losses so far and ``eta_t = eta / sqrt(t)``;
+the sample's weight is ``p_hand + p_rule w_rule`` (``mixture_weight``). The blend's error is
+convex in w, so the mixture's loss is at most the p-weighted mean of the experts' losses and
+Hedge's bound holds: its summed loss exceeds any expert j's by O(sqrt(T) (ln(1 / prior_j) /
+eta + eta)) for losses in [0, 1], a vanishing excess per sample over the better of model and
+handcrafted map. The prior trusts the rule until labels say otherwise; eta is fitted like the
+rule, on other places (``FallbackRule.hedge_rate``). The loss is the sample's oracle CVaR
+error, so it needs labels with several draws per cell.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -31,6 +46,10 @@ WEIGHT_GRID: tuple[float, ...] = tuple(round(0.05 * i, 2) for i in range(21))
 #: The rule's search grid: intercepts a and slopes b >= 0 of sigmoid(a + b log r).
 INTERCEPTS: tuple[float, ...] = tuple(round(-8.0 + 0.25 * i, 2) for i in range(65))
 SLOPES: tuple[float, ...] = tuple(round(0.25 * i, 2) for i in range(25))
+#: The online fallback's prior over its experts (model, handcrafted map, rule).
+HEDGE_PRIOR: tuple[float, float, float] = (0.1, 0.1, 0.8)
+#: Learning rates eta of the online fallback (``eta_t = eta / sqrt(t)``) it is fitted from.
+HEDGE_RATES: tuple[float, ...] = (2.5, 5.0, 10.0, 20.0, 40.0, 80.0, 160.0, 320.0)
 #: The ``format`` field of a rule file, and its version.
 FILE_FORMAT, FILE_VERSION = "riskcvar-fallback", 1
 
@@ -53,13 +72,15 @@ def blend(
 @dataclass(frozen=True)
 class FallbackRule:
     """``w(r, alpha) = sigmoid(a(alpha) + b(alpha) log r)``, a and b piecewise linear through
-    the knots at ``alphas`` (constant beyond them); ``r`` the relative unfamiliar score."""
+    the knots at ``alphas`` (constant beyond them); ``r`` the relative unfamiliar score.
+    ``hedge_rate``: the online fallback's eta fitted with it (0: none fitted)."""
 
     alphas: tuple[float, ...]
     intercepts: tuple[float, ...]
     slopes: tuple[float, ...]
     n_samples: int = 0
     source: str = ""
+    hedge_rate: float = 0.0
 
     def __post_init__(self) -> None:
         a, b, s = (np.asarray(v, np.float64) for v in (self.alphas, self.intercepts, self.slopes))
@@ -71,6 +92,8 @@ class FallbackRule:
             raise ValueError("alphas must be strictly increasing")
         if (s < 0).any():
             raise ValueError("slopes must be >= 0 (the weight never falls as the score rises)")
+        if not (math.isfinite(self.hedge_rate) and self.hedge_rate >= 0):
+            raise ValueError(f"hedge_rate must be finite and >= 0, got {self.hedge_rate}")
 
     def weight(self, relative: np.ndarray | float, alpha: np.ndarray | float) -> np.ndarray:
         """The handcrafted weight for relative scores and alphas (broadcast together)."""
@@ -95,7 +118,7 @@ class FallbackRule:
         try:
             return cls(tuple(map(float, d["alphas"])), tuple(map(float, d["intercepts"])),
                        tuple(map(float, d["slopes"])), int(d.get("n_samples", 0)),
-                       str(d.get("source", "")))  # fmt: skip
+                       str(d.get("source", "")), float(d.get("hedge_rate", 0.0)))  # fmt: skip
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"{where}: {err}") from None
 
@@ -116,11 +139,8 @@ def weight_errors(
     return np.abs((1.0 - w) * m[None] + w * h[None] - o[None]).mean(axis=-1)
 
 
-def rule_error(
-    weights: np.ndarray, curves: np.ndarray, n_cells: np.ndarray, groups: np.ndarray
-) -> np.ndarray:
-    """The objective of ``fit_rule`` per alpha: the mean over groups of each group's pooled
-    error (cells weigh alike within a group) at per-sample ``weights`` (..., N, A), from
+def blend_error(curves: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Each sample's error (..., N, A) at ``weights`` (..., N, A), interpolated in its
     ``curves`` (N, W, A) measured on ``WEIGHT_GRID``."""
     grid = np.asarray(WEIGHT_GRID)
     pos = np.clip(weights, 0.0, 1.0) * (len(grid) - 1)
@@ -128,7 +148,17 @@ def rule_error(
     frac = pos - lo
     n, _, a = curves.shape
     rows, cols = np.arange(n)[:, None], np.arange(a)[None]
-    err = curves[rows, lo, cols] * (1 - frac) + curves[rows, lo + 1, cols] * frac  # (..., N, A)
+    return curves[rows, lo, cols] * (1 - frac) + curves[rows, lo + 1, cols] * frac
+
+
+def rule_error(
+    weights: np.ndarray, curves: np.ndarray, n_cells: np.ndarray, groups: np.ndarray
+) -> np.ndarray:
+    """The objective of ``fit_rule`` per alpha: the mean over groups of each group's pooled
+    error (cells weigh alike within a group) at per-sample ``weights`` (..., N, A), from
+    ``curves`` (N, W, A) measured on ``WEIGHT_GRID``."""
+    err = blend_error(curves, weights)
+    n_cells = np.asarray(n_cells, np.float64)
     total = 0.0
     names = np.unique(groups)
     for g in names:
@@ -168,3 +198,35 @@ def fit_rule(
     i, s = np.unravel_index(best, err.shape[:2])
     return FallbackRule(tuple(map(float, alphas)), tuple(float(INTERCEPTS[k]) for k in i),
                         tuple(float(SLOPES[k]) for k in s), int(relative.size), source)  # fmt: skip
+
+
+def hedge(losses: np.ndarray, rate: float, prior: tuple[float, ...] = HEDGE_PRIOR) -> np.ndarray:
+    """Hedge along samples in time order (module docstring): from each expert's loss on each
+    sample (N, E, ...), known once the sample is passed, the probabilities (N, E, ...) each
+    sample was given *before* its losses arrived. A sample whose losses are NaN (no labels)
+    changes nothing."""
+    losses = np.asarray(losses, np.float64)
+    prior = np.asarray(prior, np.float64)
+    if not (math.isfinite(rate) and rate > 0):
+        raise ValueError(f"the learning rate must be finite and > 0, got {rate}")
+    if losses.ndim < 2 or prior.shape != losses.shape[1:2]:
+        raise ValueError(f"losses {losses.shape} are not (samples, {prior.size} experts, ...)")
+    if not (np.isfinite(prior).all() and (prior > 0).all()):
+        raise ValueError("the prior's probabilities must be finite and > 0")
+    log_prior = np.log(prior / prior.sum()).reshape(-1, *[1] * (losses.ndim - 2))
+    total, seen = np.zeros(losses.shape[1:]), 0
+    out = np.empty_like(losses)
+    for t, loss in enumerate(losses):
+        z = log_prior - rate / math.sqrt(seen + 1) * (total - total.min(axis=0))
+        p = np.exp(z - z.max(axis=0))
+        out[t] = p / p.sum(axis=0)
+        if np.isfinite(loss).all():
+            total, seen = total + loss, seen + 1
+    return out
+
+
+def mixture_weight(probabilities: np.ndarray, rule_weight: np.ndarray | float) -> np.ndarray:
+    """The handcrafted weight of Hedge's mixture of (model, handcrafted map, rule): its
+    probabilities (3, ...) and the rule's weight (broadcast against them)."""
+    p = np.asarray(probabilities, np.float64)
+    return np.clip(p[1] + p[2] * np.asarray(rule_weight, np.float64), 0.0, 1.0)

@@ -1,6 +1,6 @@
 """The fallback blend: the model's pair at weight 0, the handcrafted one at 1, CVaR >= VaR in
-between; a monotone rule that recovers a known switch; ``experiments/fallback.py`` on a tiny
-two-run sweep."""
+between; a monotone rule that recovers a known switch; Hedge online, which learns what the
+rule cannot; ``experiments/fallback.py`` on a tiny two-run sweep."""
 
 from __future__ import annotations
 
@@ -11,11 +11,16 @@ import pandas as pd
 import pytest
 
 from riskcvar.fallback import (
+    HEDGE_PRIOR,
+    HEDGE_RATES,
     WEIGHT_GRID,
     FallbackRule,
     blend,
+    blend_error,
     fit_rule,
+    hedge,
     load_rule,
+    mixture_weight,
     rule_error,
     weight_errors,
 )
@@ -57,6 +62,12 @@ def test_rule_is_monotone_in_the_score_and_round_trips(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps({**rule.to_dict(), "alphas": [0.9, 0.1]}))
     with pytest.raises(ValueError, match=r"bad\.json.*increasing"):
         load_rule(tmp_path / "bad.json")
+    rated = FallbackRule((0.5,), (0.0,), (1.0,), hedge_rate=40.0)
+    assert load_rule(rated.save(tmp_path / "rated.json")).hedge_rate == 40.0
+    old = {k: v for k, v in rated.to_dict().items() if k != "hedge_rate"}  # before the field
+    assert FallbackRule.from_dict(old).hedge_rate == 0.0
+    with pytest.raises(ValueError, match="hedge_rate"):
+        FallbackRule.from_dict({**old, "hedge_rate": -1.0})
 
 
 def test_fit_recovers_a_switch_from_model_to_handcrafted():
@@ -87,6 +98,57 @@ def test_fit_recovers_a_switch_from_model_to_handcrafted():
         fit_rule(alphas, relative, curves[:, :, :2], cells)
 
 
+def test_hedge_starts_at_the_prior_and_finds_the_better_expert():
+    """The first sample gets the prior; an expert better on every sample takes the mass; the
+    mixture's summed loss stays within Hedge's bound of the best expert's on random losses;
+    unlabelled (NaN) samples change nothing."""
+    rng = np.random.default_rng(2)
+    n, a = 200, 3
+    losses = rng.uniform(0, 1, (n, 3, a))
+    losses[:, 1] *= 0.5  # the handcrafted map: better on average, not on every sample
+    p = hedge(losses, 4.0)
+    assert p.shape == losses.shape
+    np.testing.assert_allclose(p.sum(axis=1), 1.0)
+    np.testing.assert_allclose(p[0], np.broadcast_to(np.asarray(HEDGE_PRIOR)[:, None], (3, a)))
+    assert (p[-20:, 1] > 0.9).all()
+    mixed = (p * losses).sum(axis=(0, 1))
+    best = losses.sum(axis=0).min(axis=0)
+    eta = 4.0  # regret <= sqrt(T) (ln(1 / prior_j) / eta + eta) for losses in [0, 1]
+    assert (mixed - best <= np.sqrt(n) * (np.log(1 / HEDGE_PRIOR[1]) / eta + eta)).all()
+    assert (mixed - best < 0.05 * n).all()  # and far below it in practice
+    gap = losses.copy()
+    gap[5] = np.nan
+    q = hedge(gap, 4.0)
+    np.testing.assert_allclose(q[6], q[5])
+    with pytest.raises(ValueError, match="rate"):
+        hedge(losses, 0.0)
+    with pytest.raises(ValueError, match="experts"):
+        hedge(losses[:, :2], 4.0)
+
+
+def test_online_blend_learns_where_the_rule_cannot():
+    """A place where the model loses at every score while the rule (fitted elsewhere) keeps
+    it: Hedge moves the weight to the handcrafted map within a few samples, and its summed
+    error ends close to the handcrafted map's, far below the rule's."""
+    rng = np.random.default_rng(3)
+    n, p = 60, 40
+    curves = []
+    for _ in range(n):
+        oracle = rng.uniform(0, 1, (3, p))
+        model, hand = oracle + rng.normal(0, 0.2, (3, p)), oracle + rng.normal(0, 0.05, (3, p))
+        curves.append(weight_errors(model, hand, oracle))
+    curves = np.stack(curves)
+    w_rule = np.full((n, 3), 0.05)
+    w = np.stack([np.zeros_like(w_rule), np.ones_like(w_rule), w_rule], axis=1)  # (N, 3, A)
+    losses = np.stack([blend_error(curves, w[:, j]) for j in range(3)], axis=1)
+    probs = hedge(losses, HEDGE_RATES[3])
+    w_online = mixture_weight(np.moveaxis(probs, 1, 0), w_rule)
+    assert (w_online[:2] < 0.5).all() and (w_online[10:] > 0.95).all()
+    err = blend_error(curves, w_online).sum(axis=0)
+    hand_err, rule_err = losses[:, 1].sum(axis=0), losses[:, 2].sum(axis=0)
+    assert (err < hand_err + 0.1 * (rule_err - hand_err)).all()
+
+
 def _sweep(tmp_path, checkpoint, root, envs) -> None:
     for i, env in enumerate(envs):
         run = tmp_path / "sweep" / f"{i}_holdout-{env}"
@@ -107,16 +169,22 @@ def test_fallback_study_on_two_runs(checkpoint, tiny_dataset, tmp_path, per_cell
     _sweep(tmp_path, checkpoint, tiny_dataset, ["LC", "SA"])
     out = tmp_path / "out"
     study = load_experiment("fallback")
-    assert study.main([str(tmp_path / "sweep"), "--out", str(out), *["--per-cell"] * per_cell]) == 0
+    options = ["--per-cell"] if per_cell else ["--hedge-draws", "2"]  # Hedge on 2 of the draws
+    assert study.main([str(tmp_path / "sweep"), "--out", str(out), *options]) == 0
     for name in ("summary.md", "rule_LC.json", "rule_SA.json", "rule_all.json"):
         assert (out / name).is_file(), name
     assert load_rule(out / "rule_LC.json").source == "runs SA"
     rows = pd.read_parquet(out / "rows.parquet")
-    assert set(rows["method"]) == {"model", "handcrafted", "blend"}
+    assert set(rows["method"]) == {"model", "handcrafted", "blend", "online"}
+    assert load_rule(out / "rule_all.json").hedge_rate in HEDGE_RATES
+    assert (out / "online.png").stat().st_size > 0
     assert set(rows["holdout"]) == {"LC", "SA"} and set(rows["split"]) == {"id", "held out"}
     per = pd.read_parquet(out / "sample_rows.parquet").pivot_table(
         index=["holdout", "split", "sample", "alpha"], columns="method", values="cvar_oracle_mae"
     )
-    assert len(per) and (per["blend"] <= per[["model", "handcrafted"]].max(axis=1) + 1e-6).all()
+    worse = per[["model", "handcrafted"]].max(axis=1) + 1e-6
+    assert len(per) and (per["blend"] <= worse).all() and (per["online"] <= worse).all()
     text = (out / "summary.md").read_text()
     assert "held out test samples" in text and ("per-cell" in text) == per_cell
+    with pytest.raises(SystemExit):  # one draw has no CVaR
+        study.main([str(tmp_path / "sweep"), "--out", str(out), "--hedge-draws", "1"])
