@@ -35,6 +35,10 @@ def test_the_buckets_add_up_to_the_runs_pooled_errors(tiny_run, tiny_dataset):
                                rtol=1e-5)  # fmt: skip
     np.testing.assert_allclose(total[4] / total[0], p.loc[("model", 0.1), "cvar_oracle_mae"],
                                rtol=1e-5)  # fmt: skip
+    buckets = load_experiment("error_buckets").bucket_errors
+    split = buckets(str(ckpt), str(tiny_dataset), 0.1, "test_worlds", by_component=True)
+    assert len(split) == 6 and any(k.endswith("lethal by collision") for k in split)
+    np.testing.assert_allclose(sum(split.values()), total, rtol=1e-9)  # a split, nothing lost
 
 
 def test_the_snap_table_at_the_models_snap_is_the_runs_test(tiny_run, tiny_dataset):
