@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import settings
 
@@ -103,3 +104,11 @@ def bag_run(bag_dataset, tmp_path_factory):
 @pytest.fixture(scope="session")
 def checkpoint(bag_run) -> Path:
     return bag_run[1] / "checkpoints" / "last.ckpt"
+
+
+def assert_same_arrays(got: dict[str, np.ndarray], want: dict[str, np.ndarray]) -> None:
+    """Every array of an npz (or ``RiskCostmap.arrays``), equal value for value (NaN = NaN)."""
+    assert sorted(got) == sorted(want)
+    for name in want:
+        np.testing.assert_array_equal(got[name], want[name], err_msg=name)
+        assert np.asarray(got[name]).dtype == np.asarray(want[name]).dtype, name

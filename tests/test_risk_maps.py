@@ -20,6 +20,7 @@ from riskcvar.deploy.sources import SensorPose, cloud_from_file
 from riskcvar.deploy.stream import CostmapStream
 from riskcvar.deploy.stream_command import main as stream_main
 from riskcvar.io.pointcloud import KITTI_BEAM_SPACING_DEG, read_points
+from tests.conftest import assert_same_arrays
 
 KITTI = Path(__file__).parent / "data" / "kitti"
 ALPHAS = (0.1, "radial", 0.9)
@@ -29,14 +30,6 @@ def _kitti_cost() -> CostConfig:
     robot = replace(CostConfig().robot, sensor_height=1.73,
                     sensor_beam_spacing_deg=KITTI_BEAM_SPACING_DEG)  # fmt: skip
     return replace(CostConfig(), robot=robot)
-
-
-def assert_same_arrays(got: dict[str, np.ndarray], want: dict[str, np.ndarray]) -> None:
-    """Every array of an npz (or ``RiskCostmap.arrays``), equal value for value (NaN = NaN)."""
-    assert sorted(got) == sorted(want)
-    for name in want:
-        np.testing.assert_array_equal(got[name], want[name], err_msg=name)
-        assert np.asarray(got[name]).dtype == np.asarray(want[name]).dtype, name
 
 
 def _counting(monkeypatch, owner, name: str) -> list[int]:

@@ -31,6 +31,7 @@ from riskcvar.models.checksum import (
     verify_checkpoint,
 )
 from tests.conftest import tiny_train_config
+from tests.onnx_metadata import onnx_props, with_onnx_props
 
 SCAN = np.random.default_rng(0).uniform(-6, 6, (4000, 3)).astype(np.float32)
 SCAN[:, 2] = np.abs(SCAN[:, 2]) * 0.05 - 0.6  # a floor 0.6 m below the sensor
@@ -109,24 +110,6 @@ def test_onnx_checksum_catches_copied_metadata(checkpoint, tmp_path):
         WeightsChecksumError, match=r"foreign\.onnx: the checksum .* does not match the graph and"
     ):
         load_predictor(foreign)
-
-
-def onnx_props(path) -> dict[str, str]:
-    """An ONNX file's metadata, as it is stored."""
-    import onnx
-
-    return {p.key: p.value for p in onnx.load(str(path)).metadata_props}
-
-
-def with_onnx_props(src, props: dict[str, str], dst):
-    """A copy of the ONNX file ``src`` at ``dst`` whose metadata is ``props`` (set by hand, as
-    an editor would: no checksum recomputed)."""
-    import onnx
-
-    model = onnx.load(str(src))
-    onnx.helper.set_model_props(model, props)
-    onnx.save(model, str(dst))
-    return dst
 
 
 def _loads_quietly(path):

@@ -39,7 +39,8 @@ from riskcvar.unfamiliar import (
     sample_vectors,
 )
 from riskcvar.unfamiliar import ONNX_KEY as ONNX_DENSITY_KEY
-from tests.test_robust_pipeline import onnx_props, with_onnx_props
+from tests.conftest import assert_same_arrays
+from tests.onnx_metadata import onnx_props, with_onnx_props
 
 KITTI = Path(__file__).parent / "data" / "kitti" / "000000.bin"
 MAPPING = "riskcvar/conf/mapping/default.yaml"
@@ -218,7 +219,6 @@ def test_several_alphas_blend_as_one_alpha_calls(with_density, caplog):
     """``risk_costmaps`` with a fallback rule: every array of each alpha's result (the blend,
     its weight, the score) equals the one-alpha call's; the unfamiliar warning comes once."""
     from riskcvar.deploy.risk_maps import risk_costmaps
-    from tests.test_risk_maps import assert_same_arrays
 
     path, _ = with_density
     pred = load_predictor(path, load_section(MappingConfig, MAPPING, "mapping"))
