@@ -45,7 +45,7 @@ from riskcvar.calibrate import running_mean
 from riskcvar.data.datamodule import SampleSet, split_rows
 from riskcvar.data.store import Dataset
 from riskcvar.deploy.predictor import load_checkpoint
-from riskcvar.evaluate import RiskReference, pooled, sample_metrics
+from riskcvar.evaluate import RiskReference, empirical_risk, pooled, sample_metrics
 from riskcvar.fallback import (
     HEDGE_RATES,
     FallbackRule,
@@ -56,7 +56,7 @@ from riskcvar.fallback import (
     mixture_weight,
     weight_errors,
 )
-from riskcvar.risk import empirical_cvar, handcrafted_var_cvar
+from riskcvar.risk import handcrafted_var_cvar
 from riskcvar.training.calibration import sample_var_cvar
 from riskcvar.unfamiliar import cell_relative, run_density, sample_vector, training_density
 
@@ -86,12 +86,6 @@ class Sample(NamedTuple):
     handcrafted: tuple[np.ndarray, np.ndarray]
     relative: np.ndarray
     bins: list[tuple[float, int, np.ndarray, np.ndarray]]
-
-
-def _oracle(draws: np.ndarray, alphas: np.ndarray) -> np.ndarray:
-    """The per-cell empirical CVaR (A, P) of label draws (K, P)."""
-    stacked = np.broadcast_to(draws[:, None], (draws.shape[0], len(alphas), draws.shape[1]))
-    return empirical_cvar(stacked, np.broadcast_to(alphas[:, None], stacked.shape[1:]), axis=0)
 
 
 def run_samples(
@@ -138,8 +132,10 @@ def run_samples(
             model = (var[:, known][:, None], cvar[:, known][:, None])
             hand = (hv[:, None].astype(np.float32), hc[:, None].astype(np.float32))
             draws = labels[:, 0, all_known].astype(np.float64)
-            oracle = _oracle(draws, alphas)
-            learn = oracle if hedge_draws is None else _oracle(draws[:hedge_draws], alphas)
+            oracle = empirical_risk(draws, alphas)[1]
+            learn = oracle
+            if hedge_draws is not None:
+                learn = empirical_risk(draws[:hedge_draws], alphas)[1]
             if per_cell:  # unknown bottleneck cells (none under known grid cells): neutral
                 r = np.nan_to_num(cell_relative(ckpt.net, density, s)[known], nan=1.0)
             else:
@@ -181,16 +177,19 @@ def fit_rules(samples: list[Sample], alphas: tuple[float, ...]) -> dict[str, Fal
     return rules
 
 
-def expert_losses(s: Sample, rule: FallbackRule) -> np.ndarray:
-    """The oracle CVaR error (3, A) of the model, the handcrafted map and the rule's blend on
-    one sample (its bins pooled by cells), against the oracle of the draws Hedge learns from."""
+def expert_losses(samples: list[Sample], rule: FallbackRule) -> np.ndarray:
+    """The oracle CVaR error (N, 3, A) of the model, the handcrafted map and the rule's blend
+    on every sample (its bins pooled by cells), against the oracle of the draws Hedge learns
+    from."""
     alphas = np.asarray(rule.alphas)
-    out = np.zeros((3, alphas.size))
-    for r, n, _, curve in s.bins:
-        w_rule = rule.weight(r, alphas)[None]
-        w = np.stack([np.zeros_like(w_rule), np.ones_like(w_rule), w_rule])  # (3, 1, A)
-        out += n * blend_error(curve[None], w)[:, 0]
-    return out / _cells(s)
+    out = np.zeros((len(samples), 3, alphas.size))
+    for i, s in enumerate(samples):
+        for r, n, _, curve in s.bins:
+            w_rule = rule.weight(r, alphas)[None]
+            w = np.stack([np.zeros_like(w_rule), np.ones_like(w_rule), w_rule])  # (3, 1, A)
+            out[i] += n * blend_error(curve[None], w)[:, 0]
+        out[i] /= _cells(s)
+    return out
 
 
 def _cells(s: Sample) -> int:
@@ -206,9 +205,9 @@ def sequences(samples: list[Sample]) -> dict[tuple[str, str], list[int]]:
     return out
 
 
-def online_probabilities(samples: list[Sample], rule: FallbackRule, rate: float) -> np.ndarray:
-    """Hedge's probabilities (N, 3, A) of every sample, each sequence learning on its own."""
-    losses = np.stack([expert_losses(s, rule) for s in samples])
+def online_probabilities(samples: list[Sample], losses: np.ndarray, rate: float) -> np.ndarray:
+    """Hedge's probabilities (N, 3, A) of every sample from its ``expert_losses``, each
+    sequence learning on its own."""
     out = np.empty_like(losses)
     for idx in sequences(samples).values():
         out[idx] = hedge(losses[idx], rate)
@@ -232,9 +231,10 @@ def fit_rate(samples: list[Sample], rule: FallbackRule) -> float:
     ``samples`` (mean over alphas of the mean over (run, split) of the pooled error), with
     ``rule`` (fitted on these samples) as its third expert."""
     cells = np.array([_cells(s) for s in samples], np.float64)
+    losses = expert_losses(samples, rule)  # the same for every rate
     best, best_err = HEDGE_RATES[0], np.inf
     for rate in HEDGE_RATES:
-        err = online_errors(samples, rule, online_probabilities(samples, rule, rate))
+        err = online_errors(samples, rule, online_probabilities(samples, losses, rate))
         per_group = [(err[idx] * cells[idx, None]).sum(0) / max(cells[idx].sum(), 1e-12)
                      for idx in sequences(samples).values()]  # fmt: skip
         mean = float(np.mean(per_group))
@@ -251,7 +251,8 @@ def evaluate(samples: list[Sample], rules: dict[str, FallbackRule], alphas: np.n
     for run, rule in rules.items():
         idx = [i for i, s in enumerate(samples) if s.run == run]
         if idx:
-            p = online_probabilities([samples[i] for i in idx], rule, rule.hedge_rate)
+            mine = [samples[i] for i in idx]
+            p = online_probabilities(mine, expert_losses(mine, rule), rule.hedge_rate)
             online.update(zip(idx, p, strict=True))
     for i, s in enumerate(tqdm(samples, desc="metrics", leave=False)):
         rule = rules.get(s.run)

@@ -208,13 +208,13 @@ def oracle_risk(labels: np.ndarray, mask: np.ndarray, alphas: np.ndarray) -> Ora
     if not cells.any():
         return OracleRisk(alphas, cells, empty, empty, nan, nan)
     draws = labels[:, cells]  # (K, P)
-    emp_var, emp_cvar = _empirical_risk(draws, alphas)
+    emp_var, emp_cvar = empirical_risk(draws, alphas)
     rng = np.random.default_rng(0)
     k = draws.shape[0]
     noise_v, noise_c = np.zeros(alphas.shape), np.zeros(alphas.shape)
     for _ in range(ORACLE_BOOTSTRAP):
         pick = rng.integers(0, k, size=draws.shape)
-        bv, bc = _empirical_risk(np.take_along_axis(draws, pick, axis=0), alphas)
+        bv, bc = empirical_risk(np.take_along_axis(draws, pick, axis=0), alphas)
         noise_v += np.abs(bv - emp_var).mean(axis=1) / ORACLE_BOOTSTRAP
         noise_c += np.abs(bc - emp_cvar).mean(axis=1) / ORACLE_BOOTSTRAP
     return OracleRisk(alphas, cells, emp_var, emp_cvar, noise_v, noise_c)
@@ -248,7 +248,7 @@ def _oracle_errors(
     return out
 
 
-def _empirical_risk(draws: np.ndarray, alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def empirical_risk(draws: np.ndarray, alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-pixel empirical VaR and CVaR (A, P) of draws (K, P) at each alpha."""
     k, p = draws.shape
     a = np.broadcast_to(alphas[:, None], (len(alphas), p))
