@@ -184,7 +184,7 @@ def register() -> None:
         return
     from hydra.core.config_store import ConfigStore
 
-    from riskcvar.losses import CVaRLoss, GaussianNLLLoss, L1Loss
+    from riskcvar.losses import CVaRLoss, EmpiricalRiskLoss, GaussianNLLLoss, L1Loss
 
     store = ConfigStore.instance()
     for name, cls in (("train_schema", TrainConfig), ("generate_schema", GenerateConfig)):
@@ -193,6 +193,6 @@ def register() -> None:
         # assigned, not when merged from a YAML file)
         node.data.mapping.grid = "${..grid}"
         store.store(name=name, node=node, provider="riskcvar")
-    for cls in (CVaRLoss, L1Loss, GaussianNLLLoss):
+    for cls in (CVaRLoss, EmpiricalRiskLoss, L1Loss, GaussianNLLLoss):
         store.store(group="loss", name=cls.__name__, node=loss_node(cls), provider="riskcvar")
     _REGISTERED.append(True)

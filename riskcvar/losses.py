@@ -19,7 +19,7 @@ from typing import Literal, get_args
 import torch
 from torch import Tensor
 
-from riskcvar.risk import LOG_VAR_RANGE, pinball
+from riskcvar.risk import LOG_VAR_RANGE, empirical_cvar, empirical_var, pinball
 
 CVaRFit = Literal["l1", "mean"]
 #: Smallest ``1 - alpha`` used to weight the ``mean`` CVaR fit (see ``cvar_residual_loss``).
@@ -177,6 +177,34 @@ Outputs = Mapping[str, Tensor]
 ShiftedForward = Callable[[float], Outputs]
 
 
+def _check_weights(lambda_v: float, lambda_c: float, lambda_m: float, delta: float) -> None:
+    """A bad option of a (VaR, CVaR) loss fails at construction, not at step one."""
+    if not delta > 0:
+        raise ValueError(f"loss delta must be > 0, got delta={delta}")
+    if min(lambda_v, lambda_c, lambda_m) < 0:
+        raise ValueError("loss weights lambda_v, lambda_c, lambda_m must be >= 0")
+
+
+def _with_monotonicity(
+    terms: dict[str, Tensor],
+    out: Outputs,
+    shifted: ShiftedForward | None,
+    delta: float,
+    lambda_m: float,
+    mask: Tensor | None,
+) -> dict[str, Tensor]:
+    """``terms`` with the paper's monotonicity term of VaR and CVaR added to its ``loss``."""
+    if lambda_m <= 0 or shifted is None:
+        return terms
+    var, cvar_excess = out["var"], out["cvar_excess"]
+    out2 = shifted(delta)
+    known = _known_in_any_draw(mask, var)
+    l_m = monotonicity_penalty(var, out2["var"], delta, known) + monotonicity_penalty(
+        var + cvar_excess, out2["var"] + out2["cvar_excess"], delta, known
+    )
+    return {**terms, "monotonic": l_m, "loss": terms["loss"] + lambda_m * l_m}
+
+
 @dataclass
 class CVaRLoss:
     """The paper's combined loss ``lambda_V l_V + lambda_C l_C + lambda_m l_m``.
@@ -197,10 +225,9 @@ class CVaRLoss:
     def __post_init__(self) -> None:  # a bad option fails at construction, not at step one
         if self.fit not in get_args(CVaRFit):
             raise ValueError(f"unknown CVaR fit {self.fit!r}; expected one of {get_args(CVaRFit)}")
-        if not self.h > 0 or not self.delta > 0:
-            raise ValueError(f"loss h and delta must be > 0, got h={self.h}, delta={self.delta}")
-        if min(self.lambda_v, self.lambda_c, self.lambda_m) < 0:
-            raise ValueError("loss weights lambda_v, lambda_c, lambda_m must be >= 0")
+        if not self.h > 0:
+            raise ValueError(f"loss h must be > 0, got h={self.h}")
+        _check_weights(self.lambda_v, self.lambda_c, self.lambda_m, self.delta)
 
     def __call__(
         self,
@@ -213,18 +240,62 @@ class CVaRLoss:
         var, cvar_excess = out["var"], out["cvar_excess"]
         l_v = huber_quantile_loss(r, var, alpha, mask, self.h)
         l_c = cvar_residual_loss(r, var, cvar_excess, alpha, mask, self.fit)
-        terms = {"var": l_v, "cvar": l_c}
-        loss = self.lambda_v * l_v + self.lambda_c * l_c
-        if self.lambda_m > 0 and shifted is not None:
-            out2 = shifted(self.delta)
-            known = _known_in_any_draw(mask, var)
-            l_m = monotonicity_penalty(var, out2["var"], self.delta, known) + monotonicity_penalty(
-                var + cvar_excess, out2["var"] + out2["cvar_excess"], self.delta, known
-            )
-            terms["monotonic"] = l_m
-            loss = loss + self.lambda_m * l_m
-        terms["loss"] = loss
-        return terms
+        terms = {"var": l_v, "cvar": l_c, "loss": self.lambda_v * l_v + self.lambda_c * l_c}
+        return _with_monotonicity(terms, out, shifted, self.delta, self.lambda_m, mask)
+
+
+@dataclass
+class EmpiricalRiskLoss:
+    """L1 fit of VaR and CVaR to each sample's per-cell empirical VaR / CVaR of *all* its K
+    label draws, at the per-pixel alpha (plus the paper's monotonicity term).
+
+    The draws are i.i.d. of p(R | m) for the sample's world; the input is one more
+    realisation, which does not pin the world down. The quantile loss on single draws is lowest
+    at the alpha-quantile of the draws pooled over every world the input is consistent with --
+    wider than any one world's: below the per-world VaR that the oracle error judges at low
+    alpha, above it at high alpha. The L1 fit to each sample's own empirical VaR is lowest at
+    the median of the per-world VaR given the input, which is what the oracle error rewards; the
+    price is the pooled calibration at high alpha, where the pooled quantile hedges over the
+    worlds and the median does not (README "Beating the handcrafted costmap"). Needs every draw
+    per step (``needs_all_draws``); cells unknown in any draw are left out, as the oracle does.
+    """
+
+    lambda_v: float = 1.0
+    lambda_c: float = 1.0
+    lambda_m: float = 1e-4
+    delta: float = 0.05
+
+    needs_shift = True
+    needs_all_draws = True
+
+    def __post_init__(self) -> None:
+        _check_weights(self.lambda_v, self.lambda_c, self.lambda_m, self.delta)
+
+    def __call__(
+        self,
+        out: Outputs,
+        r: Tensor,
+        alpha: Tensor,
+        mask: Tensor | None = None,
+        shifted: ShiftedForward | None = None,
+    ) -> dict[str, Tensor]:
+        var, cvar_excess = out["var"], out["cvar_excess"]
+        if r.dim() != 4 or r.shape[1] < 2:
+            raise ValueError(f"the empirical risk loss needs >= 2 label draws (B, K, H, W), got "
+                             f"{tuple(r.shape)}")  # fmt: skip
+        known = torch.isfinite(r).all(dim=1, keepdim=True)
+        if mask is not None:
+            m = mask if mask.dtype == torch.bool else mask > 0.5
+            known = known & torch.broadcast_to(m, r.shape).all(dim=1, keepdim=True)
+        draws = torch.where(torch.isfinite(r), r, torch.zeros_like(r))
+        a = torch.broadcast_to(torch.as_tensor(alpha, dtype=r.dtype, device=r.device), var.shape)
+        target_v = empirical_var(draws, a[:, 0], axis=1).unsqueeze(1)
+        k = known.to(r.dtype)
+        l_v = masked_mean(torch.abs(var - target_v), k)
+        target_c = empirical_cvar(draws, a[:, 0], axis=1).unsqueeze(1)
+        l_c = masked_mean(torch.abs(var.detach() + cvar_excess - target_c), k)
+        terms = {"var": l_v, "cvar": l_c, "loss": self.lambda_v * l_v + self.lambda_c * l_c}
+        return _with_monotonicity(terms, out, shifted, self.delta, self.lambda_m, k)
 
 
 @dataclass

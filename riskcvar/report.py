@@ -35,7 +35,8 @@ from riskcvar.cli import check_output_dir, run_command
 from riskcvar.evaluate import pooled
 
 LOSS_LABELS = {"cvar": "CVaR model (l1 fit)", "cvar_mean": "CVaR model (mean fit)",
-               "l1": "L1 model", "gaussian_nll": "Gaussian NLL model"}  # fmt: skip
+               "empirical_risk": "CVaR model (empirical risk fit)", "l1": "L1 model",
+               "gaussian_nll": "Gaussian NLL model"}  # fmt: skip
 
 
 def collect(root: Path) -> pd.DataFrame:

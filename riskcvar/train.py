@@ -63,7 +63,8 @@ def _container(node: Any) -> Any:
     return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
 
 
-LOSS_NAMES = {"CVaRLoss": "cvar", "L1Loss": "l1", "GaussianNLLLoss": "gaussian_nll"}
+LOSS_NAMES = {"CVaRLoss": "cvar", "EmpiricalRiskLoss": "empirical_risk", "L1Loss": "l1",
+              "GaussianNLLLoss": "gaussian_nll"}  # fmt: skip
 
 
 def loss_name(loss: Any) -> str:

@@ -26,7 +26,7 @@ from riskcvar.data.augment import AugmentConfig
 from riskcvar.data.bag_import import BagImportConfig
 from riskcvar.data.generate import DataConfig, HeldoutWorlds, data_config
 from riskcvar.grid import GridSpec
-from riskcvar.losses import CVaRLoss, GaussianNLLLoss, L1Loss
+from riskcvar.losses import CVaRLoss, EmpiricalRiskLoss, GaussianNLLLoss, L1Loss
 from riskcvar.mapping import MappingConfig
 from riskcvar.models import ModelConfig, PConvUNetConfig
 from riskcvar.sim.recording import SimConfig
@@ -128,7 +128,7 @@ def test_the_train_config_defaults_come_from_the_dataclasses():
     ("loss", "built", "head"),
     [("cvar", CVaRLoss(), "cvar"), ("cvar_mean", CVaRLoss(fit="mean"), "cvar"),
      ("l1", L1Loss(), "point"), ("gaussian_nll", GaussianNLLLoss(), "gaussian"),
-     ("CVaRLoss", CVaRLoss(), "cvar")],
+     ("empirical_risk", EmpiricalRiskLoss(), "cvar"), ("CVaRLoss", CVaRLoss(), "cvar")],
 )  # fmt: skip
 def test_loss_files_start_from_their_class(loss, built, head):
     cfg = compose_config("train", [f"loss={loss}"])

@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 
 from riskcvar.losses import (
     CVaRLoss,
+    EmpiricalRiskLoss,
     GaussianNLLLoss,
     L1Loss,
     cvar_residual_loss,
@@ -178,14 +179,15 @@ def test_several_label_draws_per_step_average_the_per_draw_losses():
     g = torch.Generator().manual_seed(0)
     labels = torch.rand(2, 5, 6, 6, generator=g)
     labels[0, 3, 0, 0] = float("nan")  # one draw saw nothing in one cell
-    picker = SimpleNamespace(draws_per_step=3)
+    picker = SimpleNamespace(draws_per_step=3, loss_fn=CVaRLoss())
     picked = CostmapModule._pick_draw(picker, {"labels": labels}, g)["label"]
     assert picked.shape == (2, 3, 6, 6)
     for b in range(2):  # distinct draws of that sample
         rows = {tuple(labels[b, k].nan_to_num(-1).flatten().tolist()) for k in range(5)}
         got = {tuple(picked[b, j].nan_to_num(-1).flatten().tolist()) for j in range(3)}
         assert len(got) == 3 and got <= rows
-    every = CostmapModule._pick_draw(SimpleNamespace(draws_per_step=9), {"labels": labels}, g)
+    nine = SimpleNamespace(draws_per_step=9, loss_fn=CVaRLoss())
+    every = CostmapModule._pick_draw(nine, {"labels": labels}, g)
     assert every["label"].shape == (2, 5, 6, 6)
     out = {"var": torch.rand(2, 1, 6, 6, generator=g), "cvar_excess": torch.rand(2, 1, 6, 6)}
     alpha = torch.rand(2, 1, 6, 6, generator=g)
@@ -196,3 +198,67 @@ def test_several_label_draws_per_step_average_the_per_draw_losses():
     single = [loss(out, r[:, j : j + 1], alpha, mask[:, :1], lambda d: out) for j in range(3)]
     for key in ("var", "cvar", "loss"):
         torch.testing.assert_close(joint[key], sum(s[key] for s in single) / 3)
+
+
+def test_empirical_risk_loss_fits_the_median_of_the_per_world_risk():
+    """Three worlds the input cannot tell apart, 32 draws each: the L1 fit to each sample's own
+    empirical VaR is lowest at the median of the three per-world VaRs, while the quantile loss on
+    the pooled draws is lowest at the pooled quantile, far below it at alpha 0.1."""
+    from riskcvar.risk import empirical_cvar, empirical_var
+
+    g = torch.Generator().manual_seed(0)
+    centres = torch.tensor([-1.0, 0.0, 1.0])
+    draws = centres[:, None] + 0.1 * torch.randn(3, 32, generator=g)  # (worlds, K)
+    r = draws[:, :, None, None]  # (B = 3, K, 1, 1)
+    alpha = torch.full((3, 1, 1, 1), 0.1)
+    per_world = empirical_var(draws, 0.1, axis=1)
+    grid = torch.linspace(-1.5, 1.0, 501)
+    loss = EmpiricalRiskLoss(lambda_c=0.0, lambda_m=0.0)
+    fit = [loss({"var": v.expand(3, 1, 1, 1), "cvar_excess": torch.zeros(3, 1, 1, 1)}, r, alpha)
+           for v in grid]  # fmt: skip
+    best = grid[int(torch.stack([f["loss"] for f in fit]).argmin())]
+    assert abs(best - per_world.median()) < 0.01
+    pooled = [pinball_loss(draws.flatten(), v, 0.1) for v in grid]
+    assert grid[int(torch.stack(pooled).argmin())] < per_world.median() - 0.5
+    # the CVaR term: L1 to the per-world empirical CVaR with VaR held where it is
+    var = torch.zeros(3, 1, 1, 1, requires_grad=True)
+    excess = torch.zeros(3, 1, 1, 1, requires_grad=True)
+    terms = EmpiricalRiskLoss(lambda_m=0.0)({"var": var, "cvar_excess": excess}, r, alpha)
+    target = empirical_cvar(draws, 0.1, axis=1)
+    assert terms["cvar"].item() == pytest.approx(target.abs().mean().item(), rel=1e-6)
+    terms["cvar"].backward()
+    assert var.grad is None or float(var.grad.abs().sum()) == 0.0
+
+
+def test_empirical_risk_loss_leaves_out_cells_unknown_in_any_draw_and_needs_draws():
+    g = torch.Generator().manual_seed(1)
+    r = torch.rand(1, 4, 2, 2, generator=g)
+    out = {"var": torch.zeros(1, 1, 2, 2), "cvar_excess": torch.zeros(1, 1, 2, 2)}
+    alpha = torch.full((1, 1, 2, 2), 0.5)
+    loss = EmpiricalRiskLoss(lambda_c=0.0, lambda_m=0.0)
+    whole = loss(out, r, alpha)["var"]
+    r2 = r.clone()
+    r2[0, 2, 1, 1] = float("nan")  # one draw did not see one cell
+    mask = torch.isfinite(r2).float()
+    got = loss(out, r2, alpha, mask)["var"]
+    from riskcvar.risk import empirical_var
+
+    target = empirical_var(r[0], 0.5, axis=0)  # (2, 2)
+    keep = torch.tensor([[True, True], [True, False]])
+    assert got.item() == pytest.approx(target[keep].abs().mean().item(), rel=1e-6)
+    assert got.item() != pytest.approx(whole.item())
+    with pytest.raises(ValueError, match=">= 2 label draws"):
+        loss(out, r[:, :1], alpha)
+    with pytest.raises(ValueError, match="delta"):
+        EmpiricalRiskLoss(delta=0.0)
+
+
+def test_the_module_hands_the_empirical_risk_loss_every_draw():
+    from types import SimpleNamespace
+
+    from riskcvar.training.module import CostmapModule
+
+    labels = torch.rand(2, 5, 3, 3)
+    picker = SimpleNamespace(draws_per_step=1, loss_fn=EmpiricalRiskLoss())
+    picked = CostmapModule._pick_draw(picker, {"labels": labels}, torch.Generator())["label"]
+    assert torch.equal(picked, labels)

@@ -197,6 +197,14 @@ def test_handcrafted_inputs_model_trains_and_tests(tiny_root, tmp_path, componen
     assert first.shape[1] == 10 + 2 + (5 if components else 0) + 1
 
 
+def test_the_empirical_risk_loss_trains_and_tests(tiny_root, tmp_path):
+    rows = run(_cfg(tiny_root, tmp_path, "model=pconv_unet_lite_res", "loss=empirical_risk",
+                    "trainer.max_epochs=1", "logger=none"))  # fmt: skip
+    model = rows[rows["method"] == "model"]
+    assert len(model) and np.isfinite(model["var_oracle_mae"]).all()
+    assert set(rows["loss_name"]) == {"empirical_risk"}
+
+
 def test_a_dataset_without_the_components_is_refused_clearly():
     mu = np.zeros((4, 4), np.float32)
     assert handcrafted_components({"mu": mu}, needed=False) is None

@@ -129,9 +129,12 @@ class CostmapModule(L.LightningModule):
         """``draws_per_step`` of the K label draws per sample (without replacement; all K when
         it is K or more): i.i.d. samples of p(R | m). The loss's minimiser per cell is the same
         for any number; more draws give each step a less noisy estimate of the quantile and
-        tail-mean gradients, at the price of the loss's per-pixel terms only."""
+        tail-mean gradients, at the price of the loss's per-pixel terms only. A loss that fits
+        each sample's own empirical risk (``needs_all_draws``) gets all K."""
         labels = batch["labels"]
         b, k = labels.shape[:2]
+        if getattr(self.loss_fn, "needs_all_draws", False):
+            return {**batch, "label": labels}
         n = min(self.draws_per_step, k)
         if n == 1:  # the paper's one draw (the random stream of runs before this option)
             idx = torch.randint(k, (b,), generator=gen)[:, None]
