@@ -177,57 +177,31 @@ Outputs = Mapping[str, Tensor]
 ShiftedForward = Callable[[float], Outputs]
 
 
-def _check_weights(lambda_v: float, lambda_c: float, lambda_m: float, delta: float) -> None:
-    """A bad option of a (VaR, CVaR) loss fails at construction, not at step one."""
-    if not delta > 0:
-        raise ValueError(f"loss delta must be > 0, got delta={delta}")
-    if min(lambda_v, lambda_c, lambda_m) < 0:
-        raise ValueError("loss weights lambda_v, lambda_c, lambda_m must be >= 0")
-
-
-def _with_monotonicity(
-    terms: dict[str, Tensor],
-    out: Outputs,
-    shifted: ShiftedForward | None,
-    delta: float,
-    lambda_m: float,
-    mask: Tensor | None,
-) -> dict[str, Tensor]:
-    """``terms`` with the paper's monotonicity term of VaR and CVaR added to its ``loss``."""
-    if lambda_m <= 0 or shifted is None:
-        return terms
-    var, cvar_excess = out["var"], out["cvar_excess"]
-    out2 = shifted(delta)
-    known = _known_in_any_draw(mask, var)
-    l_m = monotonicity_penalty(var, out2["var"], delta, known) + monotonicity_penalty(
-        var + cvar_excess, out2["var"] + out2["cvar_excess"], delta, known
-    )
-    return {**terms, "monotonic": l_m, "loss": terms["loss"] + lambda_m * l_m}
-
-
 @dataclass
-class CVaRLoss:
-    """The paper's combined loss ``lambda_V l_V + lambda_C l_C + lambda_m l_m``.
-
-    Needs a head that returns ``var`` and ``cvar_excess``. ``fit`` picks the CVaR residual fit;
-    ``delta`` is the alpha shift of the monotonicity forward difference.
-    """
+class _RiskPairLoss:
+    """What the losses of the (VaR, CVaR) heads share: a head that returns ``var`` and
+    ``cvar_excess``, the weights ``lambda_v l_V + lambda_C l_C + lambda_m l_m``, and the paper's
+    monotonicity term ``l_m`` of both maps, a forward difference under an alpha shift of
+    ``delta``. A subclass says how it fits VaR and CVaR (``fits``)."""
 
     lambda_v: float = 10.0
     lambda_c: float = 1.0
     lambda_m: float = 1e-4
-    h: float = 1e-3
-    fit: CVaRFit = "l1"
     delta: float = 0.05
 
     needs_shift = True
 
     def __post_init__(self) -> None:  # a bad option fails at construction, not at step one
-        if self.fit not in get_args(CVaRFit):
-            raise ValueError(f"unknown CVaR fit {self.fit!r}; expected one of {get_args(CVaRFit)}")
-        if not self.h > 0:
-            raise ValueError(f"loss h must be > 0, got h={self.h}")
-        _check_weights(self.lambda_v, self.lambda_c, self.lambda_m, self.delta)
+        if not self.delta > 0:
+            raise ValueError(f"loss delta must be > 0, got delta={self.delta}")
+        if min(self.lambda_v, self.lambda_c, self.lambda_m) < 0:
+            raise ValueError("loss weights lambda_v, lambda_c, lambda_m must be >= 0")
+
+    def fits(
+        self, var: Tensor, cvar_excess: Tensor, r: Tensor, alpha: Tensor, mask: Tensor | None
+    ) -> tuple[Tensor, Tensor, Tensor | None]:
+        """(l_V, l_C, the mask of the maps' cells that the monotonicity term averages over)."""
+        raise NotImplementedError
 
     def __call__(
         self,
@@ -238,14 +212,42 @@ class CVaRLoss:
         shifted: ShiftedForward | None = None,
     ) -> dict[str, Tensor]:
         var, cvar_excess = out["var"], out["cvar_excess"]
-        l_v = huber_quantile_loss(r, var, alpha, mask, self.h)
-        l_c = cvar_residual_loss(r, var, cvar_excess, alpha, mask, self.fit)
+        l_v, l_c, known = self.fits(var, cvar_excess, r, alpha, mask)
         terms = {"var": l_v, "cvar": l_c, "loss": self.lambda_v * l_v + self.lambda_c * l_c}
-        return _with_monotonicity(terms, out, shifted, self.delta, self.lambda_m, mask)
+        if self.lambda_m <= 0 or shifted is None:
+            return terms
+        out2 = shifted(self.delta)
+        l_m = monotonicity_penalty(var, out2["var"], self.delta, known) + monotonicity_penalty(
+            var + cvar_excess, out2["var"] + out2["cvar_excess"], self.delta, known
+        )
+        return {**terms, "monotonic": l_m, "loss": terms["loss"] + self.lambda_m * l_m}
 
 
 @dataclass
-class EmpiricalRiskLoss:
+class CVaRLoss(_RiskPairLoss):
+    """The paper's combined loss: the Huber quantile loss of VaR on the label draws and the CVaR
+    residual fit ``fit`` (``cvar_residual_loss``) with VaR held fixed."""
+
+    h: float = 1e-3
+    fit: CVaRFit = "l1"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.fit not in get_args(CVaRFit):
+            raise ValueError(f"unknown CVaR fit {self.fit!r}; expected one of {get_args(CVaRFit)}")
+        if not self.h > 0:
+            raise ValueError(f"loss h must be > 0, got h={self.h}")
+
+    def fits(
+        self, var: Tensor, cvar_excess: Tensor, r: Tensor, alpha: Tensor, mask: Tensor | None
+    ) -> tuple[Tensor, Tensor, Tensor | None]:
+        l_v = huber_quantile_loss(r, var, alpha, mask, self.h)
+        l_c = cvar_residual_loss(r, var, cvar_excess, alpha, mask, self.fit)
+        return l_v, l_c, _known_in_any_draw(mask, var)
+
+
+@dataclass
+class EmpiricalRiskLoss(_RiskPairLoss):
     """L1 fit of VaR and CVaR to each sample's per-cell empirical VaR / CVaR of *all* its K
     label draws, at the per-pixel alpha (plus the paper's monotonicity term).
 
@@ -261,25 +263,12 @@ class EmpiricalRiskLoss:
     """
 
     lambda_v: float = 1.0
-    lambda_c: float = 1.0
-    lambda_m: float = 1e-4
-    delta: float = 0.05
 
-    needs_shift = True
     needs_all_draws = True
 
-    def __post_init__(self) -> None:
-        _check_weights(self.lambda_v, self.lambda_c, self.lambda_m, self.delta)
-
-    def __call__(
-        self,
-        out: Outputs,
-        r: Tensor,
-        alpha: Tensor,
-        mask: Tensor | None = None,
-        shifted: ShiftedForward | None = None,
-    ) -> dict[str, Tensor]:
-        var, cvar_excess = out["var"], out["cvar_excess"]
+    def fits(
+        self, var: Tensor, cvar_excess: Tensor, r: Tensor, alpha: Tensor, mask: Tensor | None
+    ) -> tuple[Tensor, Tensor, Tensor | None]:
         if r.dim() != 4 or r.shape[1] < 2:
             raise ValueError(f"the empirical risk loss needs >= 2 label draws (B, K, H, W), got "
                              f"{tuple(r.shape)}")  # fmt: skip
@@ -290,12 +279,11 @@ class EmpiricalRiskLoss:
         draws = torch.where(torch.isfinite(r), r, torch.zeros_like(r))
         a = torch.broadcast_to(torch.as_tensor(alpha, dtype=r.dtype, device=r.device), var.shape)
         target_v = empirical_var(draws, a[:, 0], axis=1).unsqueeze(1)
+        target_c = empirical_cvar(draws, a[:, 0], axis=1).unsqueeze(1)
         k = known.to(r.dtype)
         l_v = masked_mean(torch.abs(var - target_v), k)
-        target_c = empirical_cvar(draws, a[:, 0], axis=1).unsqueeze(1)
         l_c = masked_mean(torch.abs(var.detach() + cvar_excess - target_c), k)
-        terms = {"var": l_v, "cvar": l_c, "loss": self.lambda_v * l_v + self.lambda_c * l_c}
-        return _with_monotonicity(terms, out, shifted, self.delta, self.lambda_m, k)
+        return l_v, l_c, k
 
 
 @dataclass
