@@ -25,7 +25,7 @@ from riskcvar.metrics import (
     safe_ratio,
     var_r2_terms,
 )
-from riskcvar.risk import empirical_cvar, empirical_var
+from riskcvar.risk import empirical_var_cvar
 
 #: Columns of every metrics row, after the identifying ones (method, split, env, sample, alpha).
 METRIC_COLUMNS: tuple[str, ...] = (
@@ -253,7 +253,7 @@ def empirical_risk(draws: np.ndarray, alphas: np.ndarray) -> tuple[np.ndarray, n
     k, p = draws.shape
     a = np.broadcast_to(alphas[:, None], (len(alphas), p))
     stacked = np.broadcast_to(draws[:, None, :], (k, len(alphas), p))
-    return empirical_var(stacked, a, axis=0), empirical_cvar(stacked, a, axis=0)
+    return empirical_var_cvar(stacked, a, axis=0)
 
 
 def pooled(rows: pd.DataFrame, by: list[str]) -> pd.DataFrame:

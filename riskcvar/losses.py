@@ -19,7 +19,7 @@ from typing import Literal, get_args
 import torch
 from torch import Tensor
 
-from riskcvar.risk import LOG_VAR_RANGE, empirical_cvar, empirical_var, pinball
+from riskcvar.risk import LOG_VAR_RANGE, empirical_var_cvar, pinball
 
 CVaRFit = Literal["l1", "mean"]
 #: Smallest ``1 - alpha`` used to weight the ``mean`` CVaR fit (see ``cvar_residual_loss``).
@@ -278,8 +278,7 @@ class EmpiricalRiskLoss(_RiskPairLoss):
             known = known & torch.broadcast_to(m, r.shape).all(dim=1, keepdim=True)
         draws = torch.where(torch.isfinite(r), r, torch.zeros_like(r))
         a = torch.broadcast_to(torch.as_tensor(alpha, dtype=r.dtype, device=r.device), var.shape)
-        target_v = empirical_var(draws, a[:, 0], axis=1).unsqueeze(1)
-        target_c = empirical_cvar(draws, a[:, 0], axis=1).unsqueeze(1)
+        target_v, target_c = (t.unsqueeze(1) for t in empirical_var_cvar(draws, a[:, 0], axis=1))
         k = known.to(r.dtype)
         l_v = masked_mean(torch.abs(var - target_v), k)
         l_c = masked_mean(torch.abs(var.detach() + cvar_excess - target_c), k)

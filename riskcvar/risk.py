@@ -83,17 +83,23 @@ def empirical_var(samples: Array, alpha: Array | float, axis: int = 0) -> Array:
     return out.squeeze(axis) if is_torch(out) else np.squeeze(out, axis)
 
 
-def empirical_cvar(samples: Array, alpha: Array | float, axis: int = 0) -> Array:
-    """Empirical CVaR (Rockafellar-Uryasev superquantile) of ``samples`` along ``axis``."""
+def empirical_var_cvar(samples: Array, alpha: Array | float, axis: int = 0) -> tuple[Array, Array]:
+    """Empirical VaR and CVaR (Rockafellar-Uryasev superquantile) of ``samples`` along
+    ``axis``: the CVaR is the VaR plus its tail excess, so one sort gives both."""
     axis = axis % samples.ndim
     a = as_alpha(alpha, samples)
     var = empirical_var(samples, a, axis)
     tail = 1.0 - a  # at alpha = 1 the excess is 0 and CVaR = VaR = max
     if is_torch(samples):
         excess = relu(samples - var.unsqueeze(axis)).mean(dim=axis)
-        return var + excess / torch.clamp(tail, min=1e-12)
+        return var, var + excess / torch.clamp(tail, min=1e-12)
     excess = relu(samples - np.expand_dims(var, axis)).mean(axis=axis)
-    return var + excess / np.maximum(tail, 1e-12)
+    return var, var + excess / np.maximum(tail, 1e-12)
+
+
+def empirical_cvar(samples: Array, alpha: Array | float, axis: int = 0) -> Array:
+    """Empirical CVaR (Rockafellar-Uryasev superquantile) of ``samples`` along ``axis``."""
+    return empirical_var_cvar(samples, alpha, axis)[1]
 
 
 #: Giles (2010), "Approximating the erfinv function" (GPU Computing Gems), single precision:

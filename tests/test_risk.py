@@ -7,6 +7,7 @@ import torch
 from riskcvar.risk import (
     empirical_cvar,
     empirical_var,
+    empirical_var_cvar,
     gaussian_cvar,
     gaussian_var,
     pinball,
@@ -142,3 +143,14 @@ def test_the_atom_snap_puts_a_var_near_0_or_1_on_the_atom(as_torch):
     hv, hc = handcrafted_var_cvar(np.full(3, 0.05), np.full(3, 0.0), 0.5, (0.0, 1.0), 0.06)
     np.testing.assert_allclose(hv, 0.0)
     np.testing.assert_allclose(hc, 0.05)
+
+
+def test_the_pair_from_one_sort_is_the_two_functions():
+    rng = np.random.default_rng(0)
+    x = rng.random((8, 3, 5))
+    a = rng.random((3, 5))
+    var, cvar = empirical_var_cvar(x, a)
+    assert np.array_equal(var, empirical_var(x, a)) and np.array_equal(cvar, empirical_cvar(x, a))
+    t = torch.as_tensor(x)
+    tv, tc = empirical_var_cvar(t, torch.as_tensor(a), axis=0)
+    assert np.array_equal(tv.numpy(), var) and np.allclose(tc.numpy(), cvar)
