@@ -38,7 +38,7 @@ help:
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml setup.py
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	@$(PY) -m pip install -q --upgrade pip
 	@$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q "$(TORCH_SPEC)"
@@ -57,66 +57,66 @@ system-deps:
 # The main job: data=small (generated first if missing), the PartialConv U-Net CVaR model,
 # ID test against the handcrafted baseline, TensorBoard logs under logs/.
 train: $(STAMP)
-	$(PY) -m riskcvar.train $(ARGS)
+	$(BIN)/riskcvar-train $(ARGS)
 
 # The most accurate recipe (README "Beating the handcrafted costmap"): data=medium (generated
 # first if missing), the residual head reading the component costs; about 45 min on 2 cores.
 train-full: $(STAMP)
-	$(PY) -m riskcvar.train experiment=most_accurate $(ARGS)
+	$(BIN)/riskcvar-train experiment=most_accurate $(ARGS)
 
 data: $(STAMP)
-	$(PY) -m riskcvar.data.generate $(ARGS)
+	$(BIN)/riskcvar-generate $(ARGS)
 
 # Sweeps generate the data once up front, so parallel jobs never race to write it.
 sweep: $(STAMP)
-	$(PY) -m riskcvar.data.generate
-	$(PY) -m riskcvar.train -m experiment=sweep_ood $(ARGS)
-	$(PY) -m riskcvar.plan logs/sweeps/ood
-	$(PY) experiments/calibration.py logs/sweeps/ood --out logs/sweeps/ood/report/calibration
-	$(PY) experiments/unfamiliar.py logs/sweeps/ood --out logs/sweeps/ood/report/unfamiliar
-	$(PY) experiments/fallback.py logs/sweeps/ood --out logs/sweeps/ood/report/fallback
-	$(PY) -m riskcvar.report logs/sweeps/ood
+	$(BIN)/riskcvar-generate
+	$(BIN)/riskcvar-train -m experiment=sweep_ood $(ARGS)
+	$(BIN)/riskcvar-plan logs/sweeps/ood
+	$(BIN)/riskcvar-study calibration logs/sweeps/ood --out logs/sweeps/ood/report/calibration
+	$(BIN)/riskcvar-study unfamiliar logs/sweeps/ood --out logs/sweeps/ood/report/unfamiliar
+	$(BIN)/riskcvar-study fallback logs/sweeps/ood --out logs/sweeps/ood/report/fallback
+	$(BIN)/riskcvar-report logs/sweeps/ood
 
 compare: $(STAMP)
-	$(PY) -m riskcvar.data.generate
-	$(PY) -m riskcvar.train -m experiment=compare $(ARGS)
-	$(PY) -m riskcvar.plan logs/sweeps/compare
-	$(PY) -m riskcvar.report logs/sweeps/compare
+	$(BIN)/riskcvar-generate
+	$(BIN)/riskcvar-train -m experiment=compare $(ARGS)
+	$(BIN)/riskcvar-plan logs/sweeps/compare
+	$(BIN)/riskcvar-report logs/sweeps/compare
 
 DIR ?= logs
 report: $(STAMP)
-	$(PY) -m riskcvar.report $(DIR) $(ARGS)
+	$(BIN)/riskcvar-report $(DIR) $(ARGS)
 
 plan: $(STAMP)
-	$(PY) -m riskcvar.plan $(DIR) $(ARGS)
+	$(BIN)/riskcvar-plan $(DIR) $(ARGS)
 
 timing: $(STAMP)
-	$(PY) experiments/timing.py $(ARGS)
+	$(PY) -m benchmarks.timing $(ARGS)
 
 figure-dataset: $(STAMP)
-	$(PY) experiments/figure_dataset.py --root data/small $(ARGS)
+	$(PY) -m experiments.figure_dataset --root data/small $(ARGS)
 
 bench-sim: $(STAMP)
-	$(PY) experiments/bench_sim.py $(ARGS)
+	$(PY) -m benchmarks.sim $(ARGS)
 
 toy: $(STAMP)
-	$(PY) experiments/toy_1d.py $(ARGS)
+	$(PY) -m experiments.toy_1d $(ARGS)
 
 figure-kitti: $(STAMP)
-	$(PY) experiments/figure_kitti.py $(ARGS)
+	$(PY) -m experiments.figure_kitti $(ARGS)
 
 bench-mapping: $(STAMP)
-	$(PY) experiments/bench_mapping.py $(ARGS)
+	$(PY) -m benchmarks.mapping $(ARGS)
 
 bench-models: $(STAMP)
-	$(PY) experiments/bench_models.py $(ARGS)
+	$(PY) -m benchmarks.models $(ARGS)
 
 bench-stream: $(STAMP)
-	$(PY) experiments/bench_stream.py $(ARGS)
+	$(PY) -m benchmarks.stream $(ARGS)
 
 RUNS ?= logs/abl/*
 frontier: $(STAMP)
-	$(PY) experiments/frontier.py $(RUNS) $(ARGS)
+	$(BIN)/riskcvar-report --frontier $(RUNS) $(ARGS)
 
 test: $(STAMP)
 	$(PY) -m pytest -q $(ARGS)

@@ -20,7 +20,7 @@ from riskcvar.data.datamodule import CostmapDataModule, SampleSet
 from riskcvar.deploy.predictor import load_checkpoint
 from riskcvar.evaluate import TIE_TOLERANCE, oracle_risk
 from riskcvar.risk import project_onto_support
-from riskcvar.training.calibration import sample_var_cvar
+from riskcvar.training.val_calibration import sample_var_cvar
 
 ALPHAS = np.round(np.arange(0.1, 0.91, 0.1), 2)
 SNAPS = (0.0, 0.02, 0.03, 0.04, 0.05, 0.06, 0.08)

@@ -2,7 +2,7 @@
 judges the same terrain as Spot's.
 
     python experiments/compare_robots.py spot=logs/.../last.ckpt husky=logs/.../last.ckpt \
-        [--scan tests/data/kitti/000000.bin] [--alpha 0.9] [-o outputs/robots]
+        [--scan tests/fixtures/kitti/000000.bin] [--alpha 0.9] [-o outputs/robots]
 
 Each model maps the scan with its own recorded mapping config and gets the handcrafted
 baseline of its own recorded robot (``riskcvar.deploy.robot``; KITTI's sensor geometry), as
@@ -28,15 +28,15 @@ import numpy as np
 import pandas as pd
 
 from riskcvar.cost import with_kitti_sensor
-from riskcvar.deploy.costmap import risk_costmap
 from riskcvar.deploy.predictor import load_predictor
 from riskcvar.deploy.result import RiskCostmap
+from riskcvar.deploy.risk_maps import risk_costmap
 from riskcvar.deploy.robot import baseline_cost, describe
 from riskcvar.deploy.sources import SensorPose, cloud_from_file
 from riskcvar.plots import RISK_CMAP
 
 ROOT = Path(__file__).resolve().parents[1]
-SCAN = ROOT / "tests" / "data" / "kitti" / "000000.bin"
+SCAN = ROOT / "tests" / "fixtures" / "kitti" / "000000.bin"
 
 
 def costmaps(

@@ -25,7 +25,7 @@ from riskcvar.deploy.predictor import load_checkpoint
 from riskcvar.evaluate import oracle_risk
 from riskcvar.models.heads import CertainResidualCVaRHead
 from riskcvar.risk import handcrafted_var_cvar
-from riskcvar.training.calibration import sample_var_cvar
+from riskcvar.training.val_calibration import sample_var_cvar
 
 #: the handcrafted sigma at or below which a cell counts as certain (the certain head's)
 CERTAIN_SIGMA = CertainResidualCVaRHead.CERTAIN_SIGMA

@@ -1,6 +1,6 @@
 """Every mapping and cost stage of one real KITTI scan, as pictures.
 
-    python experiments/figure_kitti.py [--scan tests/data/kitti/000000.bin] [--out outputs/kitti]
+    python -m experiments.figure_kitti [--scan tests/fixtures/kitti/000000.bin] [--out DIR]
 
 writes ``segmentation.png`` (points by class, top and side views), ``elevation.png`` (mean,
 std, fused point count), ``features.png`` (the 10 network input channels), ``voxels.png``
@@ -40,7 +40,7 @@ def _imshow(ax, img, grid: GridSpec, title: str, **kw):
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--scan", type=Path, default=Path("tests/data/kitti/000000.bin"))
+    ap.add_argument("--scan", type=Path, default=Path("tests/fixtures/kitti/000000.bin"))
     ap.add_argument("--out", type=Path, default=Path("outputs/kitti"))
     ap.add_argument("--size", type=int, default=400)
     ap.add_argument("--resolution", type=float, default=0.1)

@@ -6,7 +6,7 @@ of a network fitted to it (``loss=l1 module.label_source=mu``) is the floor of w
 inputs and that network allow -- missing information or missing fit -- before any label noise.
 Train, then point this script at the runs:
 
-    python -m riskcvar.train loss=l1 module.label_source=mu hydra.run.dir=logs/diag/mu_lite
+    riskcvar-train loss=l1 module.label_source=mu hydra.run.dir=logs/diag/mu_lite
     python experiments/mu_floor.py logs/diag/*
 
 It prints the pooled mean absolute error against mu on each test split (for the point head,

@@ -54,8 +54,6 @@ from riskcvar.metrics import randomized_below, safe_ratio
 CALIBRATION_GRID: tuple[float, ...] = tuple(round(0.01 * i, 2) for i in range(1, 100))
 #: The ``format`` field of a calibration file, and its version.
 FILE_FORMAT, FILE_VERSION = "riskcvar-calibration", 1
-#: Where ``riskcvar-export --calibration`` records the calibration in an ONNX file's metadata.
-ONNX_KEY = "riskcvar.calibration"
 #: ACI's step size: ~1/gamma samples to move alpha' by the miscalibration.
 ACI_STEP = 0.1
 #: Rounds of ``compose`` after the first isotonic fit (see the module docstring).

@@ -7,11 +7,13 @@ missing files, permissions, a full disk; Hydra's and OmegaConf's config errors),
 else (a bug: the line names the exception's type, ``RISKCVAR_TRACEBACK=1`` shows the
 traceback), 130 for Ctrl-C. A message that names none of ``inputs`` is prefixed with the
 first, so the user always sees which file it was about. ``check_output`` /
-``check_output_dir`` check an output path before the work starts.
+``check_output_dir`` check an output path before the work starts; ``configure_logging`` shows
+the progress messages of ``LOGGERS`` on stderr.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -20,6 +22,8 @@ from pathlib import Path
 #: Exit status of a failure that bad input explains, of an unexpected one, of Ctrl-C.
 EXIT_INPUT, EXIT_BUG, EXIT_INTERRUPT = 2, 1, 130
 TRACEBACK_ENV = "RISKCVAR_TRACEBACK"
+#: The loggers a command shows: the deployment's, the readers' and the dataset writers'.
+LOGGERS = ("riskcvar.deploy", "riskcvar.io", "riskcvar.data")
 
 
 def one_line(err: BaseException, inputs: Sequence[str | Path] = ()) -> str:
@@ -109,3 +113,14 @@ def check_output_dir(
     if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
         raise PermissionError(f"{what} directory {path} is not writable")
     return path
+
+
+def configure_logging(quiet: bool, prog: str) -> None:
+    """Progress messages of the ``LOGGERS`` on stderr, prefixed with the command's name."""
+    for name in LOGGERS:
+        logger = logging.getLogger(name)
+        logger.handlers.clear()
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter(f"{prog}: %(message)s"))
+        logger.addHandler(handler)
+        logger.setLevel(logging.WARNING if quiet else logging.INFO)

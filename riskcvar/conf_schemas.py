@@ -1,5 +1,5 @@
 """Hydra structured configs: the dataclasses that configure each part are the schemas of the
-YAML under ``riskcvar/conf/`` and the one source of every default; a YAML file holds only what
+YAML under ``conf/`` and the one source of every default; a YAML file holds only what
 differs from its dataclass.
 
 ``register()`` puts them in Hydra's ConfigStore (the entry points, ``riskcvar.config``'s
@@ -28,14 +28,16 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from riskcvar.config import structured_node
+from riskcvar.config import CONF_DIR, structured_node
 from riskcvar.data.augment import AugmentConfig
-from riskcvar.data.generate import DataConfig
+from riskcvar.data.config import DataConfig
 from riskcvar.data.loading import LoadingConfig
 from riskcvar.models import ModelConfig
 
@@ -96,7 +98,7 @@ class PathsConfig:
 
 @dataclass
 class TrainConfig:
-    """``python -m riskcvar.train``: data x model x loss x module x trainer, and the run's
+    """``riskcvar-train``: data x model x loss x module x trainer, and the run's
     own keys. ``ckpt_path: last`` resumes from ``<run dir>/checkpoints/last.ckpt``;
     ``deterministic`` turns on torch's deterministic algorithms (slower; runs are seeded either
     way); ``threads`` sets torch's CPU threads (None: torch's default; sweeps set 1 per job);
@@ -104,7 +106,7 @@ class TrainConfig:
     tests the weights of ``ckpt_path`` (a finished run's checkpoint) under this config;
     ``val_calibration`` fits an alpha
     recalibration on the validation split after the fit, stores it in the checkpoints and
-    tests with it (``riskcvar.training.calibration``); ``calibration`` (a
+    tests with it (``riskcvar.training.val_calibration``); ``calibration`` (a
     ``riskcvar.calibrate`` JSON file) replaces it: the model is tested at alpha' =
     calibration(alpha)."""
 
@@ -118,7 +120,8 @@ class TrainConfig:
     paths: PathsConfig = field(default_factory=PathsConfig)
     task_name: str = "train"
     run_name: str = (
-        "${hydra:runtime.choices.model}_${hydra:runtime.choices.loss}_${split_name:${data.holdout}}"
+        "${basename:${hydra:runtime.choices.model}}_${hydra:runtime.choices.loss}"
+        "_${split_name:${data.holdout}}"
     )
     seed: int = 0
     deterministic: bool = False
@@ -132,7 +135,7 @@ class TrainConfig:
 
 @dataclass
 class GenerateConfig:
-    """``python -m riskcvar.data.generate``: everything lives under ``data``."""
+    """``riskcvar-generate``: everything lives under ``data``."""
 
     data: DataNode = field(default_factory=DataNode)
 
@@ -175,6 +178,20 @@ def check_train_config(cfg: DictConfig) -> None:
         )
 
 
+def split_name(holdout: Any) -> str:
+    """``random`` or ``holdout-ENV``: names runs and their directories."""
+    from riskcvar.data.loading import holdout_env
+
+    env = holdout_env(holdout)
+    return "random" if env is None else f"holdout-{env}"
+
+
+def basename(choice: Any) -> str:
+    """A group option's last part (``ablation/pconv_unet_lite_hc`` -> ``pconv_unet_lite_hc``):
+    run names stay one directory."""
+    return str(choice).rsplit("/", 1)[-1]
+
+
 _REGISTERED: list[bool] = []
 
 
@@ -186,6 +203,9 @@ def register() -> None:
 
     from riskcvar.losses import CVaRLoss, EmpiricalRiskLoss, GaussianNLLLoss, L1Loss
 
+    for name, resolver in (("split_name", split_name), ("basename", basename)):
+        if not OmegaConf.has_resolver(name):
+            OmegaConf.register_new_resolver(name, resolver)
     store = ConfigStore.instance()
     for name, cls in (("train_schema", TrainConfig), ("generate_schema", GenerateConfig)):
         node = structured_node(cls)
@@ -196,3 +216,40 @@ def register() -> None:
     for cls in (CVaRLoss, EmpiricalRiskLoss, L1Loss, GaussianNLLLoss):
         store.store(group="loss", name=cls.__name__, node=loss_node(cls), provider="riskcvar")
     _REGISTERED.append(True)
+
+
+def compose_config(
+    name: str, overrides: Sequence[str] = (), return_hydra_config: bool = False
+) -> DictConfig:
+    """``conf/<name>.yaml`` (``train`` or ``generate``) composed with ``overrides`` as
+    the entry point composes it, without running it: for tests, benchmarks and notebooks."""
+    from hydra import compose, initialize_config_dir
+
+    register()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return compose(name, overrides=list(overrides), return_hydra_config=return_hydra_config)
+
+
+def compose_yaml(path: str | Path) -> DictConfig:
+    """The config of one YAML file of a Hydra group (``conf/model/pconv_unet_paper.yaml``),
+    its ``defaults`` list resolved -- what ``OmegaConf.load`` alone does not do (it keeps
+    ``defaults`` as a key) -- within the file's directory, then ``conf/`` (absolute entries:
+    ``/model/pconv_unet_lite@_here_`` in ``conf/model/ablation/``), and the schemas
+    (``/loss/CVaRLoss``) from ``riskcvar.conf_schemas``."""
+    from hydra import compose, initialize_config_dir
+
+    path = Path(path).resolve()
+    if not path.is_file():
+        raise FileNotFoundError(f"no config file {path}")
+    register()
+    with initialize_config_dir(config_dir=str(path.parent), version_base=None):
+        return compose(config_name=path.stem, overrides=[f"hydra.searchpath=[file://{CONF_DIR}]"])
+
+
+def default_choice(group: str) -> str:
+    """The option of ``group`` that ``conf/train.yaml``'s defaults list picks (``model`` ->
+    ``pconv_unet_lite``): benchmarks time what ``make train`` trains."""
+    for entry in OmegaConf.load(CONF_DIR / "train.yaml").get("defaults", []):
+        if isinstance(entry, DictConfig) and group in entry:
+            return str(entry[group])
+    raise KeyError(f"conf/train.yaml picks no default for {group!r}")

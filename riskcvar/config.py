@@ -1,5 +1,5 @@
-"""Turning Hydra / OmegaConf nodes into the dataclasses that configure each part, and
-composing the configs under ``conf/``.
+"""Turning Hydra / OmegaConf nodes into the dataclasses that configure each part, and where
+the configs under ``conf/`` are (``CONF_DIR``; ``riskcvar.conf_schemas`` composes them).
 
 Every part of the pipeline is configured by a dataclass (``MappingConfig``, ``CostConfig``,
 ...), the one source of its defaults: the YAML under ``conf/`` holds only what differs, and
@@ -11,7 +11,6 @@ types fail loudly there too (a file read without Hydra, a checkpoint's or a data
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -19,8 +18,18 @@ from omegaconf import DictConfig, OmegaConf
 
 T = TypeVar("T")
 
-#: the Hydra config tree, shipped inside the package (found wherever riskcvar is installed)
-CONF_DIR = Path(__file__).resolve().parent / "conf"
+
+def _conf_dir() -> Path:
+    """The Hydra config tree: the checkout's top-level ``conf/`` (a source tree, an editable
+    install), or the copy a wheel carries inside the package (``setup.py`` maps ``conf/`` to
+    ``riskcvar/conf``), so an installed package finds it from any directory."""
+    here = Path(__file__).resolve().parent
+    packaged = here / "conf"
+    return packaged if packaged.is_dir() else here.parent / "conf"
+
+
+#: the one source of the Hydra configs (``conf/``)
+CONF_DIR = _conf_dir()
 
 
 def to_dataclass(cls: type[T], node: Any = None) -> T:
@@ -58,46 +67,6 @@ def _writable(node: DictConfig) -> None:
 def to_dict(obj: Any) -> dict[str, Any]:
     """Plain-dict form of a config dataclass (for saving with a dataset or a checkpoint)."""
     return OmegaConf.to_container(OmegaConf.structured(obj), resolve=True)
-
-
-def compose_config(
-    name: str, overrides: Sequence[str] = (), return_hydra_config: bool = False
-) -> DictConfig:
-    """``riskcvar/conf/<name>.yaml`` (``train`` or ``generate``) composed with ``overrides`` as
-    the entry point composes it, without running it: for tests, benchmarks and notebooks."""
-    from hydra import compose, initialize_config_dir
-
-    from riskcvar.conf_schemas import register
-
-    register()
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return compose(name, overrides=list(overrides), return_hydra_config=return_hydra_config)
-
-
-def compose_yaml(path: str | Path) -> DictConfig:
-    """The config of one YAML file of a Hydra group (``riskcvar/conf/model/pconv_unet_paper.yaml``),
-    its ``defaults`` list resolved within the file's directory -- what ``OmegaConf.load`` alone
-    does not do (it keeps ``defaults`` as a key) -- and the schemas (``/loss/CVaRLoss``) from
-    ``riskcvar.conf_schemas``."""
-    from hydra import compose, initialize_config_dir
-
-    from riskcvar.conf_schemas import register
-
-    path = Path(path).resolve()
-    if not path.is_file():
-        raise FileNotFoundError(f"no config file {path}")
-    register()
-    with initialize_config_dir(config_dir=str(path.parent), version_base=None):
-        return compose(config_name=path.stem)
-
-
-def default_choice(group: str) -> str:
-    """The option of ``group`` that ``riskcvar/conf/train.yaml``'s defaults list picks (``model`` ->
-    ``pconv_unet_lite``): benchmarks time what ``make train`` trains."""
-    for entry in OmegaConf.load(CONF_DIR / "train.yaml").get("defaults", []):
-        if isinstance(entry, DictConfig) and group in entry:
-            return str(entry[group])
-    raise KeyError(f"riskcvar/conf/train.yaml picks no default for {group!r}")
 
 
 def differences(a: Any, b: Any, ignore: tuple[str, ...] = ()) -> dict[str, tuple[Any, Any]]:

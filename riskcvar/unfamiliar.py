@@ -18,14 +18,14 @@ costs beside unfamiliar geometry (README "Calibrated where it has never been"). 
 density still loads and scores as before; the per-cell score (``cell_relative``, an
 experiment's option) reads the bottleneck's cells.
 
-The density travels with the model: ``python -m riskcvar.train`` fits it on the training
-split's vectors after the fit (``training_density``) with a threshold, the
-``THRESHOLD_QUANTILE`` of the validation split's scores (ID samples it was not fitted on), and
-stores it in the checkpoints (``attach_density``; key ``CHECKPOINT_KEY``, covered by the
-weights checksum) and, through ``riskcvar-export``, in the ONNX metadata (``ONNX_KEY``). Why
-not fit it on load from the dataset: a robot has the model, not the training data. Bottleneck
-vectors are read at a constant ``SCORE_ALPHA`` (alpha is an input channel: the bottleneck
-changes with it), so a bottleneck score costs one more pass of the network.
+The density travels with the model: ``riskcvar-train`` fits it on the training split's vectors after
+the fit (``training_density``) with a threshold, the ``THRESHOLD_QUANTILE`` of the validation
+split's scores (ID samples it was not fitted on), and stores it in the checkpoints
+(``attach_density``; key ``CKPT_DENSITY`` of ``riskcvar.models.metadata``, covered by the weights
+checksum) and, through ``riskcvar-export``, in the ONNX metadata (``ONNX_DENSITY``). Why not fit it
+on load from the dataset: a robot has the model, not the training data. Bottleneck vectors are read
+at a constant ``SCORE_ALPHA`` (alpha is an input channel: the bottleneck changes with it), so a
+bottleneck score costs one more pass of the network.
 """
 
 from __future__ import annotations
@@ -47,8 +47,8 @@ from tqdm import tqdm
 from riskcvar.channels import KNOWN, N_FEATURES, handcrafted_components, with_handcrafted
 from riskcvar.models import CostmapNet
 from riskcvar.models.bottleneck import bottleneck_stats, capture_bottleneck
-from riskcvar.models.checksum import DENSITY_KEY as CHECKPOINT_KEY
 from riskcvar.models.checksum import attach_to_checkpoint
+from riskcvar.models.metadata import CKPT_DENSITY
 
 log = logging.getLogger("riskcvar.unfamiliar")
 
@@ -59,8 +59,6 @@ SHRINKAGE = 0.1
 THRESHOLD_QUANTILE = 0.95
 #: The constant alpha the network is run at to read its bottleneck.
 SCORE_ALPHA = 0.5
-#: Where ``riskcvar-export`` records the density in an ONNX file's metadata (JSON).
-ONNX_KEY = "riskcvar.feature_density"
 #: What a density's vectors summarise: the BEV input features, or the U-Net bottleneck.
 INPUTS, BOTTLENECK = "inputs", "bottleneck"
 FEATURE_KINDS = (INPUTS, BOTTLENECK)
@@ -306,12 +304,12 @@ def attach_density(
 ) -> Path:
     """Store ``density`` in the checkpoint at ``path`` (or a copy at ``out``), the weights
     checksum recomputed over it (``riskcvar.models.checksum``)."""
-    return attach_to_checkpoint(path, {CHECKPOINT_KEY: density.to_dict()}, out)
+    return attach_to_checkpoint(path, {CKPT_DENSITY: density.to_dict()}, out)
 
 
 def checkpoint_density(ckpt: dict[str, Any], where: str) -> FeatureDensity | None:
     """The density a loaded checkpoint dict carries, None when it has none."""
-    d = ckpt.get(CHECKPOINT_KEY)
+    d = ckpt.get(CKPT_DENSITY)
     return None if d is None else FeatureDensity.from_dict(d, where)
 
 
@@ -322,55 +320,3 @@ def auroc(positive: np.ndarray, negative: np.ndarray) -> float:
         return float("nan")
     u = mannwhitneyu(positive, negative, alternative="two-sided").statistic
     return float(u / (positive.size * negative.size))
-
-
-def run_density(run: str | Path) -> FeatureDensity:
-    """The density ``riskcvar.train`` stores, for a run trained before it did: the run's
-    dataset, split (``data.holdout``, ``seed``) and ``checkpoints/last.ckpt`` network."""
-    from omegaconf import OmegaConf  # here: deploy.predictor imports this module
-
-    from riskcvar.data.datamodule import SampleSet, holdout_env, split_rows
-    from riskcvar.data.store import Dataset
-    from riskcvar.deploy.predictor import load_checkpoint
-
-    run = Path(run)
-    cfg_path = run / ".hydra" / "config.yaml"
-    if not cfg_path.is_file():
-        raise FileNotFoundError(f"no run config at {cfg_path}")
-    cfg = OmegaConf.load(cfg_path)
-    data = Dataset(Path(OmegaConf.select(cfg, "data.root")), verify=False)
-    man = data.manifest
-    held = man["heldout_world"].to_numpy(bool) if "heldout_world" in man else None
-    holdout = holdout_env(OmegaConf.select(cfg, "data.holdout"))
-    seed = int(OmegaConf.select(cfg, "seed", default=0))
-    splits = split_rows(man["environment"].to_numpy(), holdout, seed, heldout_world=held)
-    net = load_checkpoint(run / "checkpoints" / "last.ckpt").net
-    return training_density(net, SampleSet(data, splits["train"]), SampleSet(data, splits["val"]))
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m riskcvar.unfamiliar RUN_DIR [-o OUT.ckpt]``: store the training feature
-    density in a run's ``last.ckpt`` (or a copy at OUT) as training now does."""
-    import argparse
-
-    from riskcvar.cli import check_output, run_command
-
-    p = argparse.ArgumentParser(prog="python -m riskcvar.unfamiliar", description=main.__doc__)
-    p.add_argument("run", type=Path, help="a run directory of python -m riskcvar.train")
-    p.add_argument("-o", "--out", type=Path, help="write a copy here (default: in place)")
-    args = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format=f"{p.prog}: %(message)s")
-
-    def work() -> None:
-        last = args.run / "checkpoints" / "last.ckpt"
-        out = last if args.out is None else check_output(args.out, ".ckpt", [last])
-        density = run_density(args.run)
-        attach_density(last, density, out)
-        log.info("wrote %s: density of %d training samples, unfamiliar above %.1f", out,
-                 density.n_fit, density.threshold)  # fmt: skip
-
-    return run_command(p.prog, work, [args.run])
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

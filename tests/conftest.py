@@ -2,24 +2,27 @@
 ``tiny_train_config`` (data=tiny, the tiny U-Net), and session fixtures built lazily once --
 data=tiny generated (``tiny_dataset``), and for the deployment tests (tests/test_deploy_*.py) a
 simulated robot log written as a ROS2 bag, that bag imported as a dataset, and a tiny model
-trained on it for one epoch through ``riskcvar.train.run`` (so its checkpoint records the
+trained on it for one epoch through ``riskcvar.job.run`` (so its checkpoint records the
 data's mapping config, as every training checkpoint does): ~10 s."""
 
 from __future__ import annotations
 
 import os
+
+# idle OpenMP threads sleep, as under the commands (riskcvar.commands) and `make`: set before
+# torch loads, or the suite's many short passes spin-wait on a shared machine
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import settings
 
-from riskcvar.conf_schemas import register
-from riskcvar.config import compose_config
-from riskcvar.data.generate import data_config
-from tests.tiny_models import TINY_MODEL
+from riskcvar.conf_schemas import compose_config, register
+from riskcvar.data.config import data_config
+from tests.helpers.tiny_models import TINY_MODEL
 
-# the schemas of riskcvar/conf (Hydra's ConfigStore), for the tests that compose with Hydra's own
+# the schemas of conf (Hydra's ConfigStore), for the tests that compose with Hydra's own
 # compose API as well as for compose_config
 register()
 
@@ -59,7 +62,7 @@ def tiny_dataset(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def sim_log():
-    from tests.sim_bag import simulated_log
+    from tests.helpers.sim_bag import simulated_log
 
     return simulated_log()
 
@@ -68,7 +71,7 @@ def sim_log():
 def sim_bag(sim_log, tmp_path_factory) -> Path:
     """ROS2 (sqlite3) bag: 41 VLP-16 scans (1 .. 5 s of a traverse), 5 NaN points in each,
     odometry at every scan, the mount on /tf_static."""
-    from tests.sim_bag import write_bag
+    from tests.helpers.sim_bag import write_bag
 
     return write_bag(tmp_path_factory.mktemp("bags") / "run", sim_log, nan_points=5)
 
@@ -93,7 +96,7 @@ def bag_dataset(sim_bag, tiny_mapping, tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def bag_run(bag_dataset, tmp_path_factory):
     """One epoch of the tiny U-Net on the imported bag, tested: (test rows, run directory)."""
-    from riskcvar.train import run
+    from riskcvar.job import run
 
     out = tmp_path_factory.mktemp("run")
     once = ("data.generate_if_missing=false", "run_name=bag", "trainer.max_epochs=1", "logger=none")

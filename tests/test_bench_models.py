@@ -2,12 +2,12 @@
 
 import pytest
 
-from tests.experiment_scripts import load_experiment
+from benchmarks import models as bench_models
 
 
 @pytest.mark.slow
 def test_bench_models_prints_every_stage(capsys):
-    bench = load_experiment("bench_models")
+    bench = bench_models
     bench.main(["--repeats", "2", "--size", "160"])
     out = capsys.readouterr().out
     for stage in ("matmul", "pconv_unet eager", "pconv_unet onnxruntime", "linknet_voxel eager"):

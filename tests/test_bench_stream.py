@@ -1,11 +1,11 @@
 """experiments/bench_stream.py runs end to end on a small grid and prints the rate beside the
 stage times for both runtimes."""
 
-from tests.experiment_scripts import load_experiment
+from benchmarks import stream as bench_stream
 
 
 def test_bench_stream_prints_rate_and_stages(capsys):
-    bench = load_experiment("bench_stream")
+    bench = bench_stream
     bench.main(["--n", "5", "--grid-size", "64", "--resolution", "0.25", "--npz", "--baseline"])
     out = capsys.readouterr().out
     for row in ("rate (Hz, steady state, wall)", "segmentation (ms)", "network (ms)",
@@ -17,7 +17,7 @@ def test_bench_stream_prints_rate_and_stages(capsys):
 
 
 def test_bench_stream_compares_alphas_mapped_once_with_a_pass_each(capsys):
-    bench = load_experiment("bench_stream")
+    bench = bench_stream
     bench.main(["--n", "4", "--grid-size", "64", "--resolution", "0.25", "--alphas", "0.1", "0.9",
                 "--density", "--runtimes", "onnxruntime"])  # fmt: skip
     out = capsys.readouterr().out

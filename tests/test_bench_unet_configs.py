@@ -2,12 +2,12 @@
 
 import pytest
 
-from tests.experiment_scripts import load_experiment
+from benchmarks import unet_configs as bench_unet_configs
 
 
 @pytest.mark.slow
 def test_bench_unet_configs_prints_the_table(capsys):
-    bench = load_experiment("bench_unet_configs")
-    bench.main(["pconv_unet_half", "--repeats", "1"])
+    bench = bench_unet_configs
+    bench.main(["ablation/pconv_unet_half", "--repeats", "1"])
     out = capsys.readouterr().out
     assert "pconv_unet_half" in out and "onnxruntime ms" in out and "20,722" in out

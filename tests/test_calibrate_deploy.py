@@ -9,14 +9,15 @@ import numpy as np
 import pytest
 
 from riskcvar.calibrate import Calibration
-from riskcvar.deploy.costmap import main as costmap_main
-from riskcvar.deploy.export import main as export_main
-from riskcvar.deploy.predictor import load_predictor, load_section
+from riskcvar.commands.costmap import main as costmap_main
+from riskcvar.commands.export import main as export_main
+from riskcvar.deploy.predictor import load_predictor
 from riskcvar.deploy.sources import SensorPose, cloud_from_file
 from riskcvar.mapping import MappingConfig, build_map
+from riskcvar.models.metadata import load_section
 
-KITTI = Path(__file__).parent / "data" / "kitti" / "000000.bin"
-MAPPING = "riskcvar/conf/mapping/default.yaml"
+KITTI = Path(__file__).parent / "fixtures" / "kitti" / "000000.bin"
+MAPPING = "conf/mapping/default.yaml"
 CAL = Calibration((0.3, 0.9), (0.1, 0.5), n_samples=5, source="test")
 
 

@@ -1,4 +1,4 @@
-"""The configs under riskcvar/conf: the dataclasses are their schemas and hold every default,
+"""The configs under conf: the dataclasses are their schemas and hold every default,
 the YAML files only what differs; a misspelt key in any group fails at compose, naming it."""
 
 from __future__ import annotations
@@ -12,19 +12,12 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from riskcvar.alpha import EVAL_ALPHAS
-from riskcvar.conf_schemas import DataNode, check_train_config
-from riskcvar.config import (
-    CONF_DIR,
-    compose_config,
-    compose_yaml,
-    structured_node,
-    to_dataclass,
-    to_dict,
-)
+from riskcvar.conf_schemas import DataNode, check_train_config, compose_config, compose_yaml
+from riskcvar.config import CONF_DIR, structured_node, to_dataclass, to_dict
 from riskcvar.cost import CostConfig
 from riskcvar.data.augment import AugmentConfig
 from riskcvar.data.bag_import import BagImportConfig
-from riskcvar.data.generate import DataConfig, HeldoutWorlds, data_config
+from riskcvar.data.config import DataConfig, HeldoutWorlds, data_config
 from riskcvar.grid import GridSpec
 from riskcvar.losses import CVaRLoss, EmpiricalRiskLoss, GaussianNLLLoss, L1Loss
 from riskcvar.mapping import MappingConfig
@@ -69,7 +62,7 @@ def test_a_misspelt_override_fails_naming_it(override):
 @pytest.mark.parametrize("key", ["sed", "module.optimizer_lr", "data.grid.sise", "model.hed"])
 def test_a_key_added_with_plus_fails_at_start_naming_it(key):
     """``+key=value`` adds a key past the schema on purpose: the run refuses it before it
-    starts (``riskcvar.train.build``)."""
+    starts (``riskcvar.job.build``)."""
     cfg = compose_config("train", [f"+{key}=1"])
     with pytest.raises(ValueError, match=rf"unknown key\(s\) {key} "):
         check_train_config(cfg)
@@ -135,10 +128,16 @@ def test_loss_files_start_from_their_class(loss, built, head):
     assert instantiate(cfg.loss) == built and cfg.model.head == head
 
 
-@pytest.mark.parametrize("path", sorted((CONF_DIR / "model").glob("*.yaml")), ids=lambda p: p.stem)
+def _option(path: Path) -> str:
+    """A model file's option name (``pconv_unet_lite``, ``ablation/pconv_unet_lite_hc``)."""
+    return path.relative_to(CONF_DIR / "model").with_suffix("").as_posix()
+
+
+@pytest.mark.parametrize("path", sorted((CONF_DIR / "model").rglob("*.yaml")), ids=_option)
 def test_every_model_file_builds_the_same_alone_and_in_train(path: Path):
     alone = to_dataclass(ModelConfig, compose_yaml(path))
-    assert alone == to_dataclass(ModelConfig, compose_config("train", [f"model={path.stem}"]).model)
+    option = _option(path)
+    assert alone == to_dataclass(ModelConfig, compose_config("train", [f"model={option}"]).model)
     assert alone.support == [0.0, 1.0] and alone.atom_snap == 0.06
 
 
@@ -168,8 +167,9 @@ def _leaves(node: dict, prefix: str = ""):
 
 def _base(group: str, parents: list[str]) -> dict:
     """What a file of ``group`` starts from: its parent file's config, or its dataclass's."""
-    if group == "model":
-        node = compose_yaml(CONF_DIR / "model" / f"{parents[0]}.yaml") if parents else None
+    if group in ("model", "ablation"):
+        parent = parents[0].removeprefix("/model/").split("@")[0] if parents else None
+        node = compose_yaml(CONF_DIR / "model" / f"{parent}.yaml") if parents else None
         return to_dict(to_dataclass(ModelConfig, node))
     if group == "data":
         if parents:
@@ -185,7 +185,7 @@ SCHEMA_GROUPS = ("data", "model", "mapping", "cost", "deploy")
 
 @pytest.mark.parametrize(
     "path",
-    sorted(p for g in SCHEMA_GROUPS for p in (CONF_DIR / g).glob("*.yaml")),
+    sorted(p for g in SCHEMA_GROUPS for p in (CONF_DIR / g).rglob("*.yaml")),
     ids=lambda p: f"{p.parent.name}/{p.stem}",
 )
 def test_config_files_hold_only_what_differs(path: Path):

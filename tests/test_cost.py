@@ -5,7 +5,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from mapping_scenes import box, cloud, floor, lattice, surface
 
 from riskcvar.config import to_dataclass
 from riskcvar.cost import COMPONENTS, CostConfig, RobotSpec, costmap
@@ -14,6 +13,7 @@ from riskcvar.grid import GridSpec
 from riskcvar.io.pointcloud import PointCloud
 from riskcvar.mapping import ElevationMap, MappingConfig, ObstaclePoints, build_map
 from riskcvar.risk import gaussian_cvar
+from tests.helpers.mapping_scenes import box, cloud, floor, lattice, surface
 
 GRID = GridSpec(64, 0.25)
 MCFG = MappingConfig(grid=GRID, pose_sigma=0.0)  # the scenes add their own noise; no pose error

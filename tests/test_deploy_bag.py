@@ -12,17 +12,18 @@ import pytest
 from omegaconf import OmegaConf
 from rosbags.typesys import Stores, get_typestore
 
-from riskcvar.config import compose_config, to_dataclass
+from riskcvar.commands import costmap as costmap_cmd
+from riskcvar.commands.import_bag import main as import_main
+from riskcvar.conf_schemas import compose_config
+from riskcvar.config import CONF_DIR, to_dataclass
 from riskcvar.cost import CostConfig, costmap
 from riskcvar.data.bag_import import BagImportConfig, import_bag, nominal_interaction
-from riskcvar.data.bag_import import main as import_main
+from riskcvar.data.config import data_config
 from riskcvar.data.datamodule import CostmapDataModule
-from riskcvar.data.generate import data_config
 from riskcvar.data.store import Dataset, DatasetError
 from riskcvar.data.writer import SAMPLE_ARRAYS
-from riskcvar.deploy import costmap as costmap_cmd
-from riskcvar.deploy.costmap import risk_costmap
 from riskcvar.deploy.predictor import load_predictor
+from riskcvar.deploy.risk_maps import risk_costmap
 from riskcvar.frames import pose_from_rpy, robot_frame
 from riskcvar.io.odometry import Odometry
 from riskcvar.io.pointcloud import PointCloud, aggregate
@@ -30,9 +31,8 @@ from riskcvar.io.ros_messages import BagError, decode_pointcloud2
 from riskcvar.io.rosbag import BagConfig, BagLog
 from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.sim.sensors import LidarConfig
-from riskcvar.train import CONF_DIR
 from tests.conftest import BAG_DRAWS
-from tests.sim_bag import T0, empty_bag, write_bag
+from tests.helpers.sim_bag import T0, empty_bag, write_bag
 
 REPO_CONF = f"{CONF_DIR}/deploy/import_bag.yaml"
 

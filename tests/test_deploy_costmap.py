@@ -1,5 +1,5 @@
 """``riskcvar-costmap`` and ``riskcvar-export`` on point cloud files: the real KITTI scans
-(tests/data/kitti, the Velodyne 1.73 m above the road), ONNX against the checkpoint, the
+(tests/fixtures/kitti, the Velodyne 1.73 m above the road), ONNX against the checkpoint, the
 gaussian head through ONNX, sensor poses, and bad input."""
 
 from __future__ import annotations
@@ -13,25 +13,21 @@ import torch
 
 from riskcvar.alpha import alpha_image, parse_alpha
 from riskcvar.channels import VoxelSpec
+from riskcvar.commands.costmap import main as costmap_main
+from riskcvar.commands.export import main as export_main
 from riskcvar.config import CONF_DIR
 from riskcvar.cost import CostConfig
-from riskcvar.deploy.costmap import main as costmap_main
-from riskcvar.deploy.export import export_checkpoint
-from riskcvar.deploy.export import main as export_main
-from riskcvar.deploy.predictor import (
-    ModelFileError,
-    load_checkpoint,
-    load_predictor,
-    load_section,
-)
+from riskcvar.deploy.onnx_file import export_checkpoint
+from riskcvar.deploy.predictor import load_checkpoint, load_predictor
 from riskcvar.deploy.sources import SensorPose, cloud_from_file
 from riskcvar.grid import GridSpec
 from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, read_points, to_robot_frame
 from riskcvar.mapping import MappingConfig, build_map
-from tests.tiny_models import saved_checkpoint
+from riskcvar.models.metadata import ModelFileError, load_section
+from tests.helpers.tiny_models import saved_checkpoint
 
-KITTI = Path(__file__).parent / "data" / "kitti"
-MAPPING = "riskcvar/conf/mapping/default.yaml"  # 160 x 160 at 0.25 m: the tiny model's cells, 40 m
+KITTI = Path(__file__).parent / "fixtures" / "kitti"
+MAPPING = "conf/mapping/default.yaml"  # 160 x 160 at 0.25 m: the tiny model's cells, 40 m
 GRID = GridSpec(160, 0.25)
 ROAD_AHEAD = (4.0, 6.5, -1.5, 1.5)  # boxes of tests/test_kitti.py (x0, x1, y0, y1)
 CAR = (7.0, 10.5, -3.8, -1.8)

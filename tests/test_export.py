@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from riskcvar.models.export import (
+from riskcvar.models.onnx import (
     example_inputs,
     export_onnx,
     export_torchscript,
@@ -13,7 +13,7 @@ from riskcvar.models.export import (
     onnx_session,
     run_onnx,
 )
-from tests.tiny_models import tiny
+from tests.helpers.tiny_models import tiny
 
 CASES = [("pconv_unet", (37, 48), None), ("linknet_voxel", (40, 40), (8, 8))]
 

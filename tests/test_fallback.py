@@ -1,6 +1,7 @@
 """The fallback blend: the model's pair at weight 0, the handcrafted one at 1, CVaR >= VaR in
 between; a monotone rule that recovers a known switch; Hedge online, which learns what the
-rule cannot; ``experiments/fallback.py`` on a tiny two-run sweep."""
+rule cannot; the fallback study (``riskcvar.studies.fallback_blend``) and ``riskcvar-fallback``
+on a tiny two-run sweep."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from riskcvar.commands.fallback import main as fallback_main
 from riskcvar.fallback import (
     HEDGE_PRIOR,
     HEDGE_RATES,
@@ -24,7 +26,7 @@ from riskcvar.fallback import (
     rule_error,
     weight_errors,
 )
-from tests.experiment_scripts import load_experiment
+from riskcvar.studies import fallback_blend as study
 
 
 def _pair(rng, shape):
@@ -168,9 +170,8 @@ def test_fallback_study_on_two_runs(checkpoint, tiny_dataset, tmp_path, per_cell
     the worse of) the model's and the handcrafted map's, sample by sample."""
     _sweep(tmp_path, checkpoint, tiny_dataset, ["LC", "SA"])
     out = tmp_path / "out"
-    study = load_experiment("fallback")
-    options = ["--per-cell"] if per_cell else ["--hedge-draws", "2"]  # Hedge on 2 of the draws
-    assert study.main([str(tmp_path / "sweep"), "--out", str(out), *options]) == 0
+    hedge_draws = None if per_cell else 2  # Hedge on 2 of the draws
+    study.study(tmp_path / "sweep", out, per_cell=per_cell, hedge_draws=hedge_draws)
     for name in ("summary.md", "rule_LC.json", "rule_SA.json", "rule_all.json"):
         assert (out / name).is_file(), name
     assert load_rule(out / "rule_LC.json").source == "runs SA"
@@ -186,5 +187,8 @@ def test_fallback_study_on_two_runs(checkpoint, tiny_dataset, tmp_path, per_cell
     assert len(per) and (per["blend"] <= worse).all() and (per["online"] <= worse).all()
     text = (out / "summary.md").read_text()
     assert "held out test samples" in text and ("per-cell" in text) == per_cell
-    with pytest.raises(SystemExit):  # one draw has no CVaR
-        study.main([str(tmp_path / "sweep"), "--out", str(out), "--hedge-draws", "1"])
+    with pytest.raises(ValueError, match="2 draws"):  # one draw has no CVaR
+        study.study(tmp_path / "sweep", out, hedge_draws=1)
+    if not per_cell:  # riskcvar-fallback fits the deployed rule alone: rule_all's
+        assert fallback_main([str(tmp_path / "sweep"), "-o", str(tmp_path / "rule"), "-q"]) == 0
+        assert load_rule(tmp_path / "rule.json") == load_rule(out / "rule_all.json")

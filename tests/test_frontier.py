@@ -5,13 +5,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tests.experiment_scripts import load_experiment
+from experiments import mu_floor
+from riskcvar.commands.report import main as report_main
+from riskcvar.report import frontier
 
 
 def test_frontier_table_and_figure(bag_run, tmp_path):
-    frontier = load_experiment("frontier")
     _, run_dir = bag_run
-    frontier.main([str(run_dir), "--repeats", "2", "--out", str(tmp_path)])
+    report_main(["--frontier", str(run_dir), "--repeats", "2", "--out", str(tmp_path)])
     table = pd.read_csv(tmp_path / "frontier.csv")
     assert list(table["method"]) == [run_dir.name, "handcrafted"]
     model = table.iloc[0]
@@ -27,13 +28,13 @@ def test_frontier_table_and_figure(bag_run, tmp_path):
     assert alphas["VaR error model"].mean() == pytest.approx(model["id/var_oracle_mae"])
     assert f"{run_dir.name}, id:" in (tmp_path / "per_alpha.md").read_text()
     quick = tmp_path / "quick"  # no timing: the same accuracy, no latency columns
-    frontier.main([str(run_dir), "--accuracy-only", "--out", str(quick)])
+    frontier.write_frontier([run_dir], quick, None)
     again = pd.read_csv(quick / "frontier.csv")
     assert "onnx_ms" not in again and again.iloc[0]["id/fz_skill"] == model["id/fz_skill"]
 
 
 def test_mu_floor_is_twice_the_pinball_at_one_half(tmp_path):
-    floor = load_experiment("mu_floor")
+    floor = mu_floor
     rows = pd.DataFrame({"method": ["model", "model", "handcrafted"], "split": ["id"] * 3,
                          "alpha": [0.5, 0.9, 0.5], "var_r2_num": [3.0, 9.0, 0.0],
                          "n_known": [100.0, 100.0, 100.0]})  # fmt: skip

@@ -2,7 +2,8 @@
 a 60 s timeout, counted per outcome; the acceptance bar is 0 crashes, hangs, tracebacks,
 out-of-range outputs and accepted files whose points differ from the file's content.
 
-* Reader inputs (``tests/malformed.py``, every class): ``python -m tests.malformed FILE OUT``
+* Reader inputs (``tests/helpers/malformed.py``, every class):
+  ``python -m tests.helpers.malformed FILE OUT``
   reads a file as ``riskcvar-costmap`` does (read, NaN dropped, physical bounds) under the
   commands' error contract and stores the points, which are compared with the file's.
 * Pipeline inputs: ``riskcvar-costmap`` end to end on generated clouds (valid, partly out of
@@ -29,7 +30,14 @@ import numpy as np
 import pytest
 import torch
 
-from tests.malformed import CLASSES, OUTCOMES, Case, judge_accepted, judge_error, random_case
+from tests.helpers.malformed import (
+    CLASSES,
+    OUTCOMES,
+    Case,
+    judge_accepted,
+    judge_error,
+    random_case,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 TIMEOUT = 60
@@ -62,7 +70,7 @@ def _failure(rc: int | None, err: str) -> str | None:
 def reader_outcome(case: Case, folder: Path, i: int) -> tuple[str, str]:
     path = case.write(folder, f"r{i:05d}_{case.name}")
     out = folder / f"r{i:05d}.out.npz"
-    rc, err = _run([sys.executable, "-m", "tests.malformed", str(path), str(out)])
+    rc, err = _run([sys.executable, "-m", "tests.helpers.malformed", str(path), str(out)])
     failed = _failure(rc, err)
     if failed:
         return failed, err[-300:]
@@ -82,8 +90,9 @@ def _models(checkpoint: Path, folder: Path, rng: np.random.Generator) -> list[tu
     """The tiny model, byte-corrupted copies, NaN weights, and a foreign ONNX file."""
     import onnx
 
-    from riskcvar.deploy.export import export_checkpoint
-    from riskcvar.models.checksum import CHECKPOINT_KEY, checkpoint_sha256
+    from riskcvar.deploy.onnx_file import export_checkpoint
+    from riskcvar.models.checksum import checkpoint_sha256
+    from riskcvar.models.metadata import CKPT_CHECKSUM
 
     models = [("good", checkpoint)]
     raw = checkpoint.read_bytes()
@@ -97,13 +106,13 @@ def _models(checkpoint: Path, folder: Path, rng: np.random.Generator) -> list[tu
     ckpt = torch.load(checkpoint, map_location="cpu", weights_only=True)
     name = next(k for k, v in ckpt["state_dict"].items() if v.is_floating_point())
     ckpt["state_dict"][name].view(-1)[0] = float("nan")
-    ckpt[CHECKPOINT_KEY] = checkpoint_sha256(ckpt)
+    ckpt[CKPT_CHECKSUM] = checkpoint_sha256(ckpt)
     torch.save(ckpt, folder / "nan.ckpt")
     models.append(("nan", folder / "nan.ckpt"))
     good, _ = export_checkpoint(checkpoint, folder / "good.onnx", check=False)
     props = {p.key: p.value for p in onnx.load(str(good)).metadata_props}
     ckpt["state_dict"][name].view(-1)[0] = 40.0
-    ckpt[CHECKPOINT_KEY] = checkpoint_sha256(ckpt)
+    ckpt[CKPT_CHECKSUM] = checkpoint_sha256(ckpt)
     torch.save(ckpt, folder / "other.ckpt")
     foreign, _ = export_checkpoint(folder / "other.ckpt", folder / "foreign.onnx", check=False)
     model = onnx.load(str(foreign))
@@ -117,7 +126,7 @@ def pipeline_outcome(case: Case, model: tuple[str, Path], folder: Path, i: int) 
     kind, path = model
     cloud = case.write(folder, f"p{i:05d}_{case.name}")
     out = folder / f"p{i:05d}_map"
-    cmd = [sys.executable, "-m", "riskcvar.deploy.costmap", str(cloud), "--model", str(path),
+    cmd = [sys.executable, "-m", "riskcvar.commands.costmap", str(cloud), "--model", str(path),
            "-o", str(out), "--no-png", "-q"]  # fmt: skip
     rc, err = _run(cmd)
     failed = _failure(rc, err)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from riskcvar.channels import HANDCRAFTED_COMPONENTS, KNOWN, N_FEATURES
-from riskcvar.config import compose_config
+from riskcvar.conf_schemas import compose_config
 from riskcvar.data.generate import data_config, generate, per_environment
 from riskcvar.data.store import JOURNAL, ChecksumError, Dataset, DatasetError, completed
 from riskcvar.data.writer import SAMPLE_ARRAYS
@@ -145,7 +145,7 @@ def test_configs_compose(name, size, counts):
 def test_killed_generator_process_resumes(full, tmp_path):
     """The entry point itself, killed with SIGKILL mid-run, then run again."""
     _, manifest, _ = full
-    cmd = [sys.executable, "-m", "riskcvar.data.generate", "data=tiny", f"data.root={tmp_path}",
+    cmd = [sys.executable, "-m", "riskcvar.commands.generate", "data=tiny", f"data.root={tmp_path}",
            f"hydra.run.dir={tmp_path / 'hydra'}"]  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 import riskcvar
+from riskcvar.commands.costmap import main as costmap_main
+from riskcvar.commands.costmap import parser
+from riskcvar.commands.inputs import cost_from_args
 from riskcvar.cost import CostConfig, RobotSpec
-from riskcvar.deploy.command_inputs import cost_from_args
-from riskcvar.deploy.costmap import main as costmap_main
-from riskcvar.deploy.costmap import parser
 from riskcvar.deploy.ground import fit_ground, level_angles, sensor_level
 from riskcvar.deploy.sources import DROP_REASONS, SelfBox, SensorPose, parse_self_box
 from riskcvar.frames import rotation
@@ -26,7 +26,7 @@ from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, read_points
 from riskcvar.lidar import LIDARS, VLP32C
 from riskcvar.risk import gaussian_cvar
 
-KITTI = Path(__file__).parent / "data" / "kitti"
+KITTI = Path(__file__).parent / "fixtures" / "kitti"
 SCANS = ("000000", "000001")
 #: roll, pitch (deg) of the sensor mounts tried on the real scans
 TILTS = [(5.0, -3.0), (-12.0, 8.0), (25.0, 10.0)]

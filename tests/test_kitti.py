@@ -1,4 +1,4 @@
-"""The pipeline on real scans: KITTI Velodyne (tests/data/kitti, see SOURCE.md for the licence).
+"""The pipeline on real scans: KITTI Velodyne (tests/fixtures/kitti, see SOURCE.md for the licence).
 
 The regions were read off outputs/kitti/*.png (``python experiments/figure_kitti.py``): the road
 ahead and to the left of the car, the parked car whose corner is at (7, -2.2) m, the one whose
@@ -16,7 +16,7 @@ from riskcvar.grid import GridSpec
 from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, read_points, to_robot_frame
 from riskcvar.mapping import GROUND, OBSTACLE, MappingConfig, build_map
 
-DATA = Path(__file__).parent / "data" / "kitti"
+DATA = Path(__file__).parent / "fixtures" / "kitti"
 GRID = GridSpec(400, 0.1)
 ROBOT = with_kitti_sensor()
 ROAD = {"ahead": (4.0, 6.5, -1.5, 1.5), "left": (-2.0, 2.0, 4.0, 8.0)}

@@ -6,10 +6,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from experiments import atom_snap, error_buckets
 from riskcvar.evaluate import pooled
-from riskcvar.train import run
+from riskcvar.job import run
 from tests.conftest import tiny_train_config
-from tests.experiment_scripts import load_experiment
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +24,7 @@ def tiny_run(tiny_dataset, tmp_path_factory):
 
 def test_the_buckets_add_up_to_the_runs_pooled_errors(tiny_run, tiny_dataset):
     ckpt, p = tiny_run
-    sums = load_experiment("error_buckets").bucket_errors(str(ckpt), str(tiny_dataset), 0.1,
+    sums = error_buckets.bucket_errors(str(ckpt), str(tiny_dataset), 0.1,
                                                       "test_worlds")  # fmt: skip
     total = sum(sums.values())
     assert total[0] > 0
@@ -35,7 +35,7 @@ def test_the_buckets_add_up_to_the_runs_pooled_errors(tiny_run, tiny_dataset):
                                rtol=1e-5)  # fmt: skip
     np.testing.assert_allclose(total[4] / total[0], p.loc[("model", 0.1), "cvar_oracle_mae"],
                                rtol=1e-5)  # fmt: skip
-    buckets = load_experiment("error_buckets").bucket_errors
+    buckets = error_buckets.bucket_errors
     split = buckets(str(ckpt), str(tiny_dataset), 0.1, "test_worlds", by_component=True)
     assert len(split) == 6 and any(k.endswith("lethal by collision") for k in split)
     np.testing.assert_allclose(sum(split.values()), total, rtol=1e-9)  # a split, nothing lost
@@ -43,7 +43,7 @@ def test_the_buckets_add_up_to_the_runs_pooled_errors(tiny_run, tiny_dataset):
 
 def test_the_snap_table_at_the_models_snap_is_the_runs_test(tiny_run, tiny_dataset):
     ckpt, p = tiny_run
-    rows = load_experiment("atom_snap").snap_table(str(ckpt), str(tiny_dataset), "test_worlds")
+    rows = atom_snap.snap_table(str(ckpt), str(tiny_dataset), "test_worlds")
     _, implied, var_err, _ = next(r for r in rows if r[0] == 0.06)  # the model's own snap
     m = p[p.method == "model"].set_index("alpha")
     np.testing.assert_allclose(var_err[0], m.loc[0.1, "var_oracle_mae"], rtol=1e-5)

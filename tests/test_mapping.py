@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 import pytest
-from mapping_scenes import box, cloud, floor, lattice, surface
 
 from riskcvar.channels import FEATURE_CHANNELS, N_FEATURES, VoxelSpec
 from riskcvar.config import to_dataclass
@@ -20,6 +19,7 @@ from riskcvar.mapping import (
     build_map,
 )
 from riskcvar.mapping.elevation import fuse_ground
+from tests.helpers.mapping_scenes import box, cloud, floor, lattice, surface
 
 GRID = GridSpec(64, 0.25)
 CFG = MappingConfig(grid=GRID, voxels=VoxelSpec(voxel_size=0.5))

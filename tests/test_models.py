@@ -7,6 +7,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from riskcvar.channels import FEATURE_CHANNELS, N_FEATURES
+from riskcvar.conf_schemas import compose_yaml
 from riskcvar.config import CONF_DIR, to_dataclass
 from riskcvar.losses import CVaRLoss, GaussianNLLLoss, L1Loss
 from riskcvar.models import (
@@ -23,8 +24,8 @@ from riskcvar.models import (
 from riskcvar.models.layers import PointwiseConv2d
 from riskcvar.models.linknet import vgg19_features
 from riskcvar.risk import gaussian_cvar, gaussian_var
-from tests.pconv_reference import reference
-from tests.tiny_models import TINY_LINKNET, TINY_UNET, VOXELS, inputs, tiny
+from tests.helpers.pconv_reference import reference
+from tests.helpers.tiny_models import TINY_LINKNET, TINY_UNET, VOXELS, inputs, tiny
 
 CONF = CONF_DIR
 LOSSES = {"cvar": CVaRLoss(), "point": L1Loss(), "gaussian": GaussianNLLLoss()}
@@ -260,15 +261,15 @@ def test_configs_build_with_the_documented_sizes():
     assert sizes["linknet_voxel"] < 2e6 < 1.5e7 < sizes["linknet_voxel_paper"]
 
 
-FAST_UNETS = {"pconv_unet_fast": 63_232, "pconv_unet_lite": 20_928, "pconv_unet_min": 10_688,
-              "pconv_unet_lite5": 48_768, "pconv_unet_half": 20_722}  # fmt: skip
+FAST_UNETS = {"ablation/pconv_unet_fast": 63_232, "pconv_unet_lite": 20_928,
+              "ablation/pconv_unet_min": 10_688, "ablation/pconv_unet_lite5": 48_768,
+              "ablation/pconv_unet_half": 20_722}  # fmt: skip
 
 
 @pytest.mark.parametrize(("name", "n_params"), FAST_UNETS.items())
 def test_fast_unet_candidates_build(name, n_params):
     """The speed candidates compose with their defaults, build, and run on an odd grid."""
-    with initialize_config_dir(config_dir=str(CONF / "model"), version_base="1.3"):
-        cfg = to_dataclass(ModelConfig, compose(config_name=name))
+    cfg = to_dataclass(ModelConfig, compose_yaml(CONF / "model" / f"{name}.yaml"))
     torch.manual_seed(0)
     model = build_model(cfg).eval()
     assert n_parameters(model) == n_params

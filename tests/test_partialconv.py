@@ -12,7 +12,7 @@ from riskcvar.models.partialconv import (
     window_sum,
     zero_holes,
 )
-from tests.pconv_reference import reference
+from tests.helpers.pconv_reference import reference
 
 
 def test_hand_computed_values():

@@ -9,19 +9,19 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from riskcvar.config import compose_config
+from riskcvar.commands.plan import main as plan_main
+from riskcvar.commands.report import main as report_main
+from riskcvar.conf_schemas import compose_config
 from riskcvar.data.generate import generate
 from riskcvar.data.store import DatasetError
 from riskcvar.grid import GridSpec
+from riskcvar.job import run
 from riskcvar.plan import PlanConfig, lethal_zone, path_length, plan, plan_costs, score_path
 from riskcvar.plan.goals import select_goals
 from riskcvar.plan.planner import dilate
-from riskcvar.plan.report import planning_section
-from riskcvar.plan.run import main as plan_main
 from riskcvar.plan.run import plan_run, plan_sample
-from riskcvar.report import main as report_main
-from riskcvar.train import run
-from tests.tiny_models import TINY_MODEL
+from riskcvar.report.planning import planning_section
+from tests.helpers.tiny_models import TINY_MODEL
 
 RES = 0.25
 START, GOAL = (5, 3), (5, 26)
@@ -169,15 +169,16 @@ def test_plan_run_end_to_end(tiny_run, tmp_path):
         assert path.stat().st_size > 500, path
     assert {"oracle", "handcrafted", "CVaR model (l1 fit)"} <= set(table["method"])
     assert "Planned with one PlanConfig" in (tmp_path / "report" / "planning.md").read_text()
-    # riskcvar.report draws the planning section beside the paper's figures
+    # riskcvar.report.runs draws the planning section beside the paper's figures
     report_main([str(tiny_run), "--out", str(tmp_path / "full")])
     assert (tmp_path / "full" / "planning_tradeoff.png").stat().st_size > 500
     assert set(table.loc[table["method"] == "handcrafted", "alpha"]) == {"0.1", "0.5", "0.9",
                                                                          "radial"}  # fmt: skip
     # the command line gives the same plans
-    again = plan_main([str(tiny_run), "--out", str(tmp_path / "cli"), "--no-progress",
-                       "--data-root", str(root), "--min-goal-distance", "1",
-                       "--lateral-offsets=-1,1", "--start-clearance", "2.5"])  # fmt: skip
+    assert plan_main([str(tiny_run), "--out", str(tmp_path / "cli"), "--no-progress",
+                      "--data-root", str(root), "--min-goal-distance", "1",
+                      "--lateral-offsets=-1,1", "--start-clearance", "2.5"]) == 0  # fmt: skip
+    again = pd.read_parquet(tiny_run / "planning.parquet")
     pd.testing.assert_frame_equal(again.drop(columns=["path_rows", "path_cols"]),
                                   rows.drop(columns=["path_rows", "path_cols"]))  # fmt: skip
 
@@ -190,5 +191,6 @@ def test_planning_needs_the_truth(tmp_path):
         plan_sample(arrays, np.zeros((0, 2)), grid, PlanConfig(), iter(()))
     with pytest.raises(ValueError, match="eps"):
         PlanConfig(eps=0.0)
-    with pytest.raises(FileNotFoundError, match="no run"):
+    with pytest.raises(SystemExit) as exit_:  # one line naming the directory, exit 2
         plan_main([str(tmp_path / "no-runs")])
+    assert exit_.value.code == 2

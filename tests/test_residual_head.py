@@ -4,15 +4,15 @@ CVaR >= VaR, and exports to ONNX."""
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 from riskcvar.channels import N_FEATURES
+from riskcvar.conf_schemas import compose_yaml
 from riskcvar.config import CONF_DIR, to_dataclass
 from riskcvar.losses import CVaRLoss
 from riskcvar.models import ModelConfig, build_model
-from riskcvar.models.export import export_onnx, onnx_parity
+from riskcvar.models.onnx import export_onnx, onnx_parity
 from riskcvar.risk import handcrafted_var_cvar
-from tests.tiny_models import inputs, tiny
+from tests.helpers.tiny_models import inputs, tiny
 
 SUPPORT = (0.0, 1.0)
 
@@ -93,8 +93,8 @@ def test_onnx_parity(tmp_path):
 
 
 def test_the_config_composes():
-    with initialize_config_dir(config_dir=str(CONF_DIR / "model"), version_base="1.3"):
-        cfg = to_dataclass(ModelConfig, compose(config_name="pconv_unet_lite_res"))
+    path = CONF_DIR / "model" / "ablation" / "pconv_unet_lite_res.yaml"
+    cfg = to_dataclass(ModelConfig, compose_yaml(path))
     assert cfg.head == "cvar_residual" and cfg.handcrafted_inputs and list(cfg.support) == [0, 1]
     model = build_model(cfg).eval()
     f, m, a = _hc_inputs(1, 40, 40)

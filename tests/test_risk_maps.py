@@ -10,19 +10,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from riskcvar.commands.costmap import main as costmap_main
+from riskcvar.commands.costmap import npz_names
+from riskcvar.commands.stream import main as stream_main
 from riskcvar.cost import CostConfig
 from riskcvar.deploy import risk_maps
-from riskcvar.deploy.costmap import main as costmap_main
-from riskcvar.deploy.costmap import npz_names
 from riskcvar.deploy.predictor import load_predictor
 from riskcvar.deploy.risk_maps import risk_costmap, risk_costmaps
 from riskcvar.deploy.sources import SensorPose, cloud_from_file
 from riskcvar.deploy.stream import CostmapStream
-from riskcvar.deploy.stream_command import main as stream_main
 from riskcvar.io.pointcloud import KITTI_BEAM_SPACING_DEG, read_points
 from tests.conftest import assert_same_arrays
 
-KITTI = Path(__file__).parent / "data" / "kitti"
+KITTI = Path(__file__).parent / "fixtures" / "kitti"
 ALPHAS = (0.1, "radial", 0.9)
 
 

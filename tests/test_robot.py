@@ -13,24 +13,24 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
+from experiments import compare_robots
+from riskcvar.commands.costmap import main as costmap_main
+from riskcvar.commands.costmap import parser
+from riskcvar.commands.export import main as export_main
+from riskcvar.commands.inputs import sensor_from_args
 from riskcvar.config import differences, to_dataclass, to_dict
 from riskcvar.cost import CostConfig
 from riskcvar.data.generate import data_config, generate
 from riskcvar.data.sample import COST_PARAMETERS, ROBOT_PARAMETERS
-from riskcvar.deploy.command_inputs import sensor_from_args
-from riskcvar.deploy.costmap import main as costmap_main
-from riskcvar.deploy.costmap import parser
-from riskcvar.deploy.export import main as export_main
 from riskcvar.deploy.predictor import load_predictor
 from riskcvar.deploy.robot import COST_DIR, baseline_cost, cost_source, shipped_robots
 from riskcvar.grid import GridSpec
+from riskcvar.job import run
 from riskcvar.mapping import MappingConfig
-from riskcvar.train import run
 from tests.conftest import tiny_data_config, tiny_train_config
-from tests.experiment_scripts import load_experiment
-from tests.tiny_models import saved_checkpoint
+from tests.helpers.tiny_models import saved_checkpoint
 
-KITTI = Path(__file__).parent / "data" / "kitti" / "000000.bin"
+KITTI = Path(__file__).parent / "fixtures" / "kitti" / "000000.bin"
 HUSKY = to_dataclass(CostConfig, OmegaConf.load(COST_DIR / "husky.yaml"))
 MAPPING = MappingConfig(grid=GridSpec(64, 0.25))
 #: a tiny U-Net whose outputs lie in [0, 1] (an untrained one would be refused on output)
@@ -90,9 +90,9 @@ def test_robot_group_writes_its_own_dataset_root():
     assert with_root.root == "unused"  # data.root given: it wins
     from hydra import compose, initialize_config_dir
 
-    from riskcvar.train import CONF_DIR
+    from riskcvar.config import CONF_DIR
 
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         composed = compose("generate", overrides=["data=small", "+robot=husky"]).data
     assert data_config(composed).root == "data/small_husky"  # not Spot's data/small
 
@@ -112,7 +112,7 @@ def test_husky_trains_and_its_checkpoint_records_the_robot(tmp_path, caplog):
     cfg = tiny_train_config(root, tmp_path / "run", envs, "run_name=husky",
                             "trainer.max_epochs=1", "logger=none", "test=false",
                             "data.generate_if_missing=false")  # fmt: skip
-    with caplog.at_level(logging.WARNING, logger="riskcvar.train"):
+    with caplog.at_level(logging.WARNING, logger="riskcvar.job"):
         run(cfg)
     said = [r.getMessage() for r in caplog.records if "another cost config" in r.getMessage()]
     assert said and "robot.max_step 0.3 -> 0.12" in said[0]
@@ -199,7 +199,7 @@ def test_compare_robots_script(models, tmp_path, capsys):
     """experiments/compare_robots.py on the KITTI scan: one row per model, each with its own
     robot's baseline (the Husky's stricter), the table and the side-by-side figure written."""
     husky, _, old, _ = models
-    script = load_experiment("compare_robots")
+    script = compare_robots
     assert script.main([f"spot={old}", f"husky={husky}", "--scan", str(KITTI),
                         "-o", str(tmp_path)]) == 0  # fmt: skip
     df = pd.read_csv(tmp_path / "robots.csv", index_col="model")

@@ -11,27 +11,25 @@ import numpy as np
 import pytest
 import torch
 
-from riskcvar.calibrate import ONNX_KEY as CALIBRATION_KEY
 from riskcvar.calibrate import Calibration
 from riskcvar.checks import check_costmap
 from riskcvar.cli import check_output, check_output_dir
+from riskcvar.commands.costmap import main as costmap_main
+from riskcvar.commands.export import main as export_main
 from riskcvar.data.datamodule import CostmapDataModule
 from riskcvar.data.store import MANIFEST, Dataset, DatasetError, rebuild_manifest
-from riskcvar.deploy.costmap import main as costmap_main
-from riskcvar.deploy.export import export_checkpoint
-from riskcvar.deploy.export import main as export_main
-from riskcvar.deploy.predictor import ModelFileError, load_predictor
+from riskcvar.deploy.onnx_file import export_checkpoint
+from riskcvar.deploy.predictor import load_predictor
 from riskcvar.losses import CVaRLoss
 from riskcvar.models.checksum import (
-    CHECKPOINT_KEY,
-    ONNX_KEY,
     WeightsChecksumError,
     checkpoint_sha256,
     onnx_graph_sha256,
     verify_checkpoint,
 )
+from riskcvar.models.metadata import CKPT_CHECKSUM, ONNX_CALIBRATION, ONNX_CHECKSUM, ModelFileError
 from tests.conftest import tiny_train_config
-from tests.onnx_metadata import onnx_props, with_onnx_props
+from tests.helpers.onnx_metadata import onnx_props, with_onnx_props
 
 SCAN = np.random.default_rng(0).uniform(-6, 6, (4000, 3)).astype(np.float32)
 SCAN[:, 2] = np.abs(SCAN[:, 2]) * 0.05 - 0.6  # a floor 0.6 m below the sensor
@@ -59,7 +57,7 @@ def _edit_checkpoint(src, dst, edit, rehash: bool) -> None:
     ckpt = torch.load(src, map_location="cpu", weights_only=True)
     edit(ckpt["state_dict"])
     if rehash:
-        ckpt[CHECKPOINT_KEY] = checkpoint_sha256(ckpt)
+        ckpt[CKPT_CHECKSUM] = checkpoint_sha256(ckpt)
     torch.save(ckpt, dst)
 
 
@@ -69,7 +67,7 @@ def _first_weight(state):
 
 def test_checkpoint_checksum_catches_a_flipped_bit(checkpoint, tmp_path):
     ckpt = torch.load(checkpoint, map_location="cpu", weights_only=True)
-    assert ckpt[CHECKPOINT_KEY] == checkpoint_sha256(ckpt)  # written at save
+    assert ckpt[CKPT_CHECKSUM] == checkpoint_sha256(ckpt)  # written at save
     verify_checkpoint(checkpoint, ckpt)
 
     def flip(state):  # one exponent bit of one weight
@@ -97,7 +95,7 @@ def test_onnx_checksum_catches_copied_metadata(checkpoint, tmp_path):
 
     good, _ = export_checkpoint(checkpoint, tmp_path / "good.onnx", check=False)
     props = {p.key: p.value for p in onnx.load(str(good)).metadata_props}
-    assert ONNX_KEY in props
+    assert ONNX_CHECKSUM in props
     load_predictor(good)  # verifies
 
     other = tmp_path / "other.ckpt"
@@ -125,12 +123,12 @@ def test_onnx_checksum_covers_the_metadata(checkpoint, tmp_path):
     cal = export_checkpoint(checkpoint, tmp_path / "cal.onnx", check=False, calibration=CAL)[0]
     assert _loads_quietly(cal).calibration == CAL  # unedited: verified, no warning
     props = onnx_props(cal)
-    assert CALIBRATION_KEY in json.loads(props[ONNX_KEY])["metadata"]
+    assert ONNX_CALIBRATION in json.loads(props[ONNX_CHECKSUM])["metadata"]
 
-    edited = json.loads(props[CALIBRATION_KEY])
+    edited = json.loads(props[ONNX_CALIBRATION])
     edited["model_alphas"] = [0.2, 0.6]  # still a valid calibration: it would load silently
-    edited = {**props, CALIBRATION_KEY: json.dumps(edited)}
-    unchecked = with_onnx_props(cal, {k: v for k, v in edited.items() if k != ONNX_KEY},
+    edited = {**props, ONNX_CALIBRATION: json.dumps(edited)}
+    unchecked = with_onnx_props(cal, {k: v for k, v in edited.items() if k != ONNX_CHECKSUM},
                                 tmp_path / "unchecked.onnx")  # fmt: skip
     with pytest.warns(UserWarning, match=r"unchecked\.onnx: no weights checksum"):
         assert load_predictor(unchecked).calibration.model_alphas == (0.2, 0.6)
@@ -144,23 +142,23 @@ def test_onnx_checksum_covers_the_metadata(checkpoint, tmp_path):
     _edit_checkpoint(checkpoint, other, lambda s: s[_first_weight(s)].mul_(4), rehash=True)
     theirs = onnx_props(export_checkpoint(other, tmp_path / "o.onnx", check=False,
                         calibration=Calibration((0.5,), (0.2,), source="other"))[0])  # fmt: skip
-    assert theirs[CALIBRATION_KEY] != props[CALIBRATION_KEY]
-    for key in (CALIBRATION_KEY, "riskcvar.checkpoint"):
+    assert theirs[ONNX_CALIBRATION] != props[ONNX_CALIBRATION]
+    for key in (ONNX_CALIBRATION, "riskcvar.checkpoint"):
         copied = with_onnx_props(cal, {**props, key: theirs[key]}, tmp_path / "copied.onnx")
         with pytest.raises(WeightsChecksumError, match=rf"copied\.onnx: .* entry {key} \(edited"):
             load_predictor(copied)
     plain = export_checkpoint(checkpoint, tmp_path / "plain.onnx", check=False)[0]
     mine = onnx_props(plain)
-    added = with_onnx_props(plain, {**mine, CALIBRATION_KEY: theirs[CALIBRATION_KEY]},
+    added = with_onnx_props(plain, {**mine, ONNX_CALIBRATION: theirs[ONNX_CALIBRATION]},
                             tmp_path / "added.onnx")  # fmt: skip
     with pytest.raises(WeightsChecksumError, match=r"added\.onnx: .* riskcvar\.calibration "
                        r"\(added after export\)"):  # fmt: skip
         load_predictor(added)
-    removed = with_onnx_props(cal, {k: v for k, v in props.items() if k != CALIBRATION_KEY},
+    removed = with_onnx_props(cal, {k: v for k, v in props.items() if k != ONNX_CALIBRATION},
                               tmp_path / "removed.onnx")  # fmt: skip
     with pytest.raises(WeightsChecksumError, match=r"riskcvar\.calibration \(removed after"):
         load_predictor(removed)
-    bad = with_onnx_props(cal, {**props, ONNX_KEY: '{"graph": 1}'}, tmp_path / "bad.onnx")
+    bad = with_onnx_props(cal, {**props, ONNX_CHECKSUM: '{"graph": 1}'}, tmp_path / "bad.onnx")
     with pytest.raises(WeightsChecksumError, match=r"bad\.onnx: .* is not a riskcvar checksum"):
         load_predictor(bad)
 
@@ -171,7 +169,9 @@ def test_onnx_graph_only_checksum_still_loads_with_a_warning(checkpoint, tmp_pat
 
     cal = export_checkpoint(checkpoint, tmp_path / "cal.onnx", check=False, calibration=CAL)[0]
     graph_only = onnx_graph_sha256(onnx.load(str(cal)))
-    old = with_onnx_props(cal, {**onnx_props(cal), ONNX_KEY: graph_only}, tmp_path / "old.onnx")
+    old = with_onnx_props(
+        cal, {**onnx_props(cal), ONNX_CHECKSUM: graph_only}, tmp_path / "old.onnx"
+    )
     with pytest.warns(UserWarning, match=r"old\.onnx: its checksum covers the graph only"):
         assert load_predictor(old).calibration == CAL
     other = tmp_path / "other.ckpt"  # its graph is still verified
@@ -235,7 +235,7 @@ def test_a_command_in_a_subprocess_prints_no_traceback(checkpoint, tmp_path):
     bad = tmp_path / "bad.pcd"
     bad.write_text("VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT -1 1 1\nPOINTS 1\n"
                    "DATA ascii\n1 2 3\n")  # fmt: skip
-    cmd = [sys.executable, "-m", "riskcvar.deploy.costmap", str(bad), "--model", str(checkpoint)]
+    cmd = [sys.executable, "-m", "riskcvar.commands.costmap", str(bad), "--model", str(checkpoint)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and "Traceback" not in done.stderr
     assert done.stderr.strip().splitlines()[-1].startswith(f"riskcvar-costmap: error: {bad}:")
@@ -263,7 +263,7 @@ def test_config_values_checked_before_generation(tmp_path):
         CostmapDataModule(batch_size=0, root=str(tmp_path / "d"))
     with pytest.raises(ValueError, match=r"holdout='XX' is not among .*\['SA'\]"):
         CostmapDataModule(holdout="XX", root=str(tmp_path / "d"), environments={"SA": 1, "LC": 0})
-    from riskcvar.train import run
+    from riskcvar.job import run
 
     root = tmp_path / "never"
     cfg = tiny_train_config(

@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from riskcvar.io.pointcloud import read_points
-from tests.malformed import (
+from tests.helpers.malformed import (
     CLASSES,
     Case,
     pcd_valid,

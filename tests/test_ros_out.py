@@ -1,4 +1,4 @@
-"""``riskcvar.io.ros_out``: costmaps written as OccupancyGrid and GridMap messages, read back
+"""``riskcvar.deploy.ros_out``: costmaps written as OccupancyGrid and GridMap messages, read back
 with rosbags and compared value by value, with their headers and grid geometry."""
 
 from __future__ import annotations
@@ -8,9 +8,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from riskcvar.deploy.result import RiskCostmap
-from riskcvar.frames import invert, pose_from_quaternion, pose_from_rpy
-from riskcvar.grid import GridSpec
-from riskcvar.io.ros_out import (
+from riskcvar.deploy.ros_out import (
     CostmapBagWriter,
     alpha_tag,
     from_grid_map_data,
@@ -18,6 +16,8 @@ from riskcvar.io.ros_out import (
     occupancy_values,
     typestore,
 )
+from riskcvar.frames import invert, pose_from_quaternion, pose_from_rpy
+from riskcvar.grid import GridSpec
 
 GRID = GridSpec(8, 0.5)
 

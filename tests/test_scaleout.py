@@ -12,7 +12,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from riskcvar.config import compose_config
+from riskcvar.conf_schemas import compose_config
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
@@ -22,7 +22,8 @@ def test_two_process_ddp_spawn_on_cpu_trains_one_epoch(tmp_path):
     out = tmp_path / "run"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     done = subprocess.run(
-        [sys.executable, "-m", "riskcvar.train", "data=tiny", f"data.root={tmp_path / 'tiny'}",
+        [sys.executable, "-m", "riskcvar.commands.train", "data=tiny",
+         f"data.root={tmp_path / 'tiny'}",
          "trainer.max_epochs=1", "trainer.devices=2", "+trainer.strategy=ddp_spawn",
          "trainer.enable_progress_bar=false", "~callbacks.progress_bar", f"hydra.run.dir={out}"],
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900,

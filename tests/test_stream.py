@@ -13,19 +13,19 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
+from riskcvar.commands.stream import main
 from riskcvar.cost import CostConfig
-from riskcvar.deploy.costmap import risk_costmap
 from riskcvar.deploy.predictor import load_predictor
+from riskcvar.deploy.risk_maps import risk_costmap
+from riskcvar.deploy.ros_out import from_grid_map_data, stamp_parts, typestore
 from riskcvar.deploy.sources import DROP_REASONS, SelfBox, SensorPose, cloud_from_file
 from riskcvar.deploy.stream import STAGES, CostmapStream, StageTimer
-from riskcvar.deploy.stream_command import main
 from riskcvar.deploy.stream_inputs import Sample, levelled, prefetched
 from riskcvar.io.pointcloud import KITTI_BEAM_SPACING_DEG, read_points
-from riskcvar.io.ros_out import from_grid_map_data, stamp_parts, typestore
 from riskcvar.io.rosbag import BagLog
 from riskcvar.lidar import lidar
 
-KITTI = Path(__file__).parent / "data" / "kitti"
+KITTI = Path(__file__).parent / "fixtures" / "kitti"
 
 
 def _kitti_cost(table: bool = False) -> CostConfig:

@@ -3,12 +3,11 @@ default U-Net at 400 x 400)."""
 
 import pytest
 
-from tests.experiment_scripts import load_experiment
+from benchmarks import timing
 
 
 @pytest.mark.slow
 def test_timing_prints_the_papers_table(capsys):
-    timing = load_experiment("timing")
     timing.main(["--n", "2", "--clouds", "1", "--kitti"])
     out = capsys.readouterr().out
     for row in ("Ground Segmentation", "Elevation Mapping", "Handcrafted Costmap",

@@ -4,9 +4,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from experiments import toy_1d
 from riskcvar import toy
 from riskcvar.risk import empirical_cvar
-from tests.experiment_scripts import load_experiment
 
 
 @pytest.mark.parametrize("x0", [-2.0, 0.0, 2.5])
@@ -32,7 +32,7 @@ def test_short_fit_tracks_alpha_and_mean_fit_is_less_biased():
 
 
 def test_experiment_script_writes_figure_and_table(tmp_path):
-    mod = load_experiment("toy_1d")
+    mod = toy_1d
     mod.main(["--steps", "20", "--out", str(tmp_path)])
     assert (tmp_path / "toy_cvar.png").stat().st_size > 10_000
     table = pd.read_csv(tmp_path / "toy_table.csv")

@@ -16,14 +16,14 @@ import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from riskcvar.channels import handcrafted_components
+from riskcvar.commands.report import main as report_main
 from riskcvar.data.datamodule import CostmapDataModule, split_rows
 from riskcvar.data.generate import generate
 from riskcvar.evaluate import METRIC_COLUMNS
-from riskcvar.report import main as report_main
-from riskcvar.report import report
-from riskcvar.train import run
+from riskcvar.job import run
+from riskcvar.report.runs import report
 from tests.conftest import tiny_data_config, tiny_train_config
-from tests.tiny_models import TINY_MODEL
+from tests.helpers.tiny_models import TINY_MODEL
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -126,7 +126,8 @@ def test_resume_from_last_checkpoint_matches_an_uninterrupted_run(tiny_root, tmp
 
 
 def test_two_job_multirun_through_a_subprocess(tiny_root, tmp_path):
-    cmd = [sys.executable, "-m", "riskcvar.train", "-m", "data=tiny", f"data.root={tiny_root}",
+    cmd = [sys.executable, "-m", "riskcvar.commands.train", "-m", "data=tiny",
+           f"data.root={tiny_root}",
            f"paths.log_dir={tmp_path}", "trainer.max_epochs=1", "logger=none", "test=false",
            "trainer.enable_progress_bar=false", "~callbacks.progress_bar", *TINY_MODEL,
            "seed=0,1"]  # fmt: skip
@@ -198,8 +199,8 @@ def test_handcrafted_inputs_model_trains_and_tests(tiny_root, tmp_path, componen
 
 
 def test_the_empirical_risk_loss_trains_and_tests(tiny_root, tmp_path):
-    rows = run(_cfg(tiny_root, tmp_path, "model=pconv_unet_lite_res", "loss=empirical_risk",
-                    "trainer.max_epochs=1", "logger=none"))  # fmt: skip
+    rows = run(_cfg(tiny_root, tmp_path, "model=ablation/pconv_unet_lite_res",
+                    "loss=empirical_risk", "trainer.max_epochs=1", "logger=none"))  # fmt: skip
     model = rows[rows["method"] == "model"]
     assert len(model) and np.isfinite(model["var_oracle_mae"]).all()
     assert set(rows["loss_name"]) == {"empirical_risk"}
@@ -247,41 +248,20 @@ def test_evaluating_a_finished_run_with_a_calibration(tiny_root, tiny_run, tmp_p
         assert bool((spread.max() - spread.min() < 1e-9).all()) == constant, method
 
 
-def test_storing_the_density_afterwards_gives_the_trainings(tiny_root, tiny_run, tmp_path):
-    """``python -m riskcvar.unfamiliar RUN -o OUT`` on a finished run (its Hydra config as
-    ``@hydra.main`` writes it, its last.ckpt): the density training stored."""
-    from omegaconf import OmegaConf
-
-    from riskcvar.deploy.predictor import load_checkpoint
-    from riskcvar.unfamiliar import main
-
-    out, _ = tiny_run
-    run_dir = tmp_path / "run"
-    (run_dir / ".hydra").mkdir(parents=True)
-    OmegaConf.save(_cfg(tiny_root, out, "data.holdout=LC"), run_dir / ".hydra" / "config.yaml")
-    (run_dir / "checkpoints").mkdir()
-    (run_dir / "checkpoints" / "last.ckpt").symlink_to(out / "checkpoints" / "last.ckpt")
-    assert main([str(run_dir), "-o", str(tmp_path / "again.ckpt")]) == 0
-    a = load_checkpoint(out / "checkpoints" / "last.ckpt").density
-    b = load_checkpoint(tmp_path / "again.ckpt").density
-    np.testing.assert_allclose(b.precision, a.precision, rtol=1e-6)
-    assert b.threshold == pytest.approx(a.threshold, rel=1e-6) and b.n_fit == a.n_fit
-
-
 def test_a_dataset_without_heldout_worlds_is_warned_about(tmp_path, caplog):
     """A run that asks for held-out worlds on a dataset generated without them (an older
     dataset.yaml) warns that its 'worlds' test is empty; one with them, or none asked, does not."""
     import logging
 
     from riskcvar.data.store import read_config
-    from riskcvar.train import check_heldout_worlds
+    from riskcvar.job import check_heldout_worlds
 
     (tmp_path / "dataset.yaml").write_text("name: old\nlabel_draws: 8\n")
-    with caplog.at_level(logging.WARNING, logger="riskcvar.train"):
+    with caplog.at_level(logging.WARNING, logger="riskcvar.job"):
         check_heldout_worlds(tmp_path, read_config(tmp_path), {"worlds": 2})
     assert any("no held-out-world samples" in r.message for r in caplog.records)
     caplog.clear()
-    with caplog.at_level(logging.WARNING, logger="riskcvar.train"):
+    with caplog.at_level(logging.WARNING, logger="riskcvar.job"):
         check_heldout_worlds(tmp_path, read_config(tmp_path), {"worlds": 0})
         (tmp_path / "dataset.yaml").write_text("heldout_worlds: {worlds: 2}\n")
         check_heldout_worlds(tmp_path, read_config(tmp_path), {"worlds": 2})

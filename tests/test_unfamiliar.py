@@ -16,7 +16,7 @@ from riskcvar.unfamiliar import (
     bottleneck_features,
     input_features,
 )
-from tests.tiny_models import inputs, tiny
+from tests.helpers.tiny_models import inputs, tiny
 
 
 def test_bottleneck_features_shape_and_mask():

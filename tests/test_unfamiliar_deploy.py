@@ -12,38 +12,37 @@ import numpy as np
 import pytest
 import torch
 
+from riskcvar.commands.costmap import main as costmap_main
+from riskcvar.commands.export import main as export_main
 from riskcvar.cost import CostConfig, with_kitti_sensor
 from riskcvar.data.datamodule import SampleSet
 from riskcvar.data.store import Dataset
-from riskcvar.deploy.costmap import main as costmap_main
-from riskcvar.deploy.costmap import risk_costmap
-from riskcvar.deploy.export import export_checkpoint
-from riskcvar.deploy.export import main as export_main
-from riskcvar.deploy.predictor import (
-    ModelFileError,
-    load_checkpoint,
-    load_predictor,
-    load_section,
-)
+from riskcvar.deploy.onnx_file import export_checkpoint
+from riskcvar.deploy.predictor import load_checkpoint, load_predictor
+from riskcvar.deploy.risk_maps import risk_costmap
 from riskcvar.deploy.sources import SensorPose, cloud_from_file
 from riskcvar.fallback import FallbackRule
 from riskcvar.mapping import MappingConfig, build_map
-from riskcvar.models.checksum import CHECKPOINT_KEY as CHECKSUM_KEY
 from riskcvar.models.checksum import WeightsChecksumError, checkpoint_sha256
+from riskcvar.models.metadata import (
+    CKPT_CHECKSUM,
+    CKPT_DENSITY,
+    ONNX_DENSITY,
+    ModelFileError,
+    load_section,
+)
 from riskcvar.unfamiliar import (
     BOTTLENECK,
-    CHECKPOINT_KEY,
     INPUTS,
     FeatureDensity,
     attach_density,
     sample_vectors,
 )
-from riskcvar.unfamiliar import ONNX_KEY as ONNX_DENSITY_KEY
 from tests.conftest import assert_same_arrays
-from tests.onnx_metadata import onnx_props, with_onnx_props
+from tests.helpers.onnx_metadata import onnx_props, with_onnx_props
 
-KITTI = Path(__file__).parent / "data" / "kitti" / "000000.bin"
-MAPPING = "riskcvar/conf/mapping/default.yaml"
+KITTI = Path(__file__).parent / "fixtures" / "kitti" / "000000.bin"
+MAPPING = "conf/mapping/default.yaml"
 
 
 def _density(
@@ -69,12 +68,12 @@ def test_the_density_loads_and_the_checksum_covers_it(with_density, tmp_path):
     np.testing.assert_array_equal(loaded.precision, d.precision)
     assert loaded.threshold == d.threshold
     ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    ckpt[CHECKPOINT_KEY]["threshold"] = 1e9  # silence the warning by hand: refused
+    ckpt[CKPT_DENSITY]["threshold"] = 1e9  # silence the warning by hand: refused
     torch.save(ckpt, tmp_path / "edited.ckpt")
     with pytest.raises(WeightsChecksumError, match=r"edited\.ckpt"):
         load_checkpoint(tmp_path / "edited.ckpt")
-    ckpt[CHECKPOINT_KEY] = {"mean": [0.0], "precision": [[1.0, 2.0]]}
-    ckpt[CHECKSUM_KEY] = checkpoint_sha256(ckpt)  # a valid checksum over a malformed density
+    ckpt[CKPT_DENSITY] = {"mean": [0.0], "precision": [[1.0, 2.0]]}
+    ckpt[CKPT_CHECKSUM] = checkpoint_sha256(ckpt)  # a valid checksum over a malformed density
     torch.save(ckpt, tmp_path / "malformed.ckpt")
     with pytest.raises(ModelFileError, match=r"malformed\.ckpt.*do not fit"):
         load_checkpoint(tmp_path / "malformed.ckpt")
@@ -85,9 +84,9 @@ def test_the_onnx_checksum_covers_the_density(with_density, tmp_path):
     onnx = export_checkpoint(path, tmp_path / "m.onnx", check=False)[0]
     assert load_predictor(onnx).density.threshold == d.threshold
     props = onnx_props(onnx)
-    raised = json.loads(props[ONNX_DENSITY_KEY])
+    raised = json.loads(props[ONNX_DENSITY])
     raised["threshold"] = 1e9  # silence the unfamiliar-terrain warning by hand: refused
-    edited = with_onnx_props(onnx, {**props, ONNX_DENSITY_KEY: json.dumps(raised)},
+    edited = with_onnx_props(onnx, {**props, ONNX_DENSITY: json.dumps(raised)},
                              tmp_path / "edited.onnx")  # fmt: skip
     with pytest.raises(WeightsChecksumError, match=r"edited\.onnx: .* the metadata entry "
                        r"riskcvar\.feature_density \(edited, or copied"):  # fmt: skip
@@ -184,17 +183,6 @@ def test_costmap_fallback_blend(with_density, checkpoint, tmp_path, capsys):
             [*common, "--fallback", str(tmp_path / "none.json"), "-o", str(tmp_path / "y.npz")]
         )
     assert err.value.code == 2 and "none.json" in capsys.readouterr().err
-
-
-def test_storing_the_density_needs_the_runs_config(bag_run, tmp_path, capsys):
-    """``python -m riskcvar.unfamiliar RUN``: a folder without the run's Hydra config is one
-    line naming it, and nothing is written."""
-    from riskcvar.unfamiliar import main
-
-    with pytest.raises(SystemExit) as err:
-        main([str(bag_run[1]), "-o", str(tmp_path / "d.ckpt")])
-    assert err.value.code == 2 and ".hydra" in capsys.readouterr().err
-    assert not (tmp_path / "d.ckpt").exists()
 
 
 def test_stream_blends_like_the_costmap(with_density, tmp_path):

@@ -11,17 +11,14 @@ import pytest
 import torch
 
 from riskcvar.calibrate import CALIBRATION_GRID, load_calibration, randomized_terms
+from riskcvar.commands.export import main as export_main
 from riskcvar.data.datamodule import CostmapDataModule, SampleSet
-from riskcvar.deploy.export import main as export_main
 from riskcvar.deploy.predictor import load_checkpoint, load_predictor
 from riskcvar.evaluate import TIE_TOLERANCE
-from riskcvar.models.checksum import (
-    CALIBRATION_KEY,
-    WeightsChecksumError,
-    attach_to_checkpoint,
-)
-from riskcvar.train import run
-from riskcvar.training.calibration import sample_var, validation_calibration
+from riskcvar.job import run
+from riskcvar.models.checksum import WeightsChecksumError, attach_to_checkpoint
+from riskcvar.models.metadata import CKPT_CALIBRATION
+from riskcvar.training.val_calibration import sample_var, validation_calibration
 from tests.conftest import tiny_train_config
 
 TARGETS = np.round(np.arange(0.1, 0.91, 0.1), 2)
@@ -106,7 +103,9 @@ def test_onnx_export_records_the_checkpoints_calibration(calibrated_run, tmp_pat
 def test_the_checksum_covers_the_calibration(calibrated_run, tmp_path):
     path = calibrated_run / "checkpoints" / "last.ckpt"
     ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    ckpt[CALIBRATION_KEY]["model_alphas"] = [0.5 * a for a in ckpt[CALIBRATION_KEY]["model_alphas"]]
+    ckpt[CKPT_CALIBRATION]["model_alphas"] = [
+        0.5 * a for a in ckpt[CKPT_CALIBRATION]["model_alphas"]
+    ]
     torch.save(ckpt, tmp_path / "tampered.ckpt")
     with pytest.raises(WeightsChecksumError):
         load_checkpoint(tmp_path / "tampered.ckpt")

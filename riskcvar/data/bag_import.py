@@ -1,4 +1,4 @@
-"""``riskcvar-import-bag``: a robot's bag -> dataset samples in the simulator's format.
+"""A robot's bag -> dataset samples in the simulator's format (``riskcvar-import-bag``).
 
     riskcvar-import-bag run.bag data/myrobot --cloud-topic /points --odom-topic /odom
     riskcvar-import-bag run_ros2/ data/myrobot --label-draws 8 --period 2 --mapping model.ckpt
@@ -9,7 +9,7 @@ written with ``riskcvar.data.store`` exactly as ``riskcvar.data.generate`` write
 samples (the arrays, dtypes and shapes of ``riskcvar.data.writer.SAMPLE_ARRAYS``, a
 checksummed manifest, a ``dataset.yaml`` with the mapping, cost and label settings), so
 ``Dataset`` and the training DataModule read it: ``riskcvar-train data=bag
-data.root=data/myrobot`` (riskcvar/conf/data/bag.yaml: the default mapping's 160 x 160 grid,
+data.root=data/myrobot`` (conf/data/bag.yaml: the default mapping's 160 x 160 grid,
 nothing generated; its grid must be the import's). An interrupted import run again does only
 what is missing.
 
@@ -33,11 +33,9 @@ odometry pose, the same as ``believed_pose``.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import logging
 import re
-import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -46,7 +44,6 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from riskcvar.cli import check_output_dir, run_command
 from riskcvar.config import to_dict
 from riskcvar.cost import CostConfig, costmap
 from riskcvar.data.sample import (
@@ -58,10 +55,6 @@ from riskcvar.data.sample import (
 )
 from riskcvar.data.store import append_journal, sample_path, write_manifest
 from riskcvar.data.writer import open_dataset, write_entry
-from riskcvar.deploy.bag_options import add_arguments as add_bag_arguments
-from riskcvar.deploy.bag_options import config_from_args as bag_config
-from riskcvar.deploy.costmap import configure_logging
-from riskcvar.deploy.predictor import load_section
 from riskcvar.io.rosbag import BagConfig, BagLog
 from riskcvar.io.windows import ScanWindow
 from riskcvar.mapping import MappingConfig, build_map
@@ -72,7 +65,7 @@ log = logging.getLogger("riskcvar.data")
 
 @dataclass
 class BagImportConfig:
-    """How a bag becomes samples (module docstring); ``riskcvar/conf/deploy/import_bag.yaml``
+    """How a bag becomes samples (module docstring); ``conf/deploy/import_bag.yaml``
     documents it (a file holds only what differs). ``environment``: the samples' environment
     name (the DataModule's holdout id); ``start_s``: the first window's end, seconds after the
     first scan (None: ``history_s``, the first full window)."""
@@ -218,90 +211,3 @@ def import_bag(
         cfg.label_draws,
     )
     return manifest
-
-
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="riskcvar-import-bag", description="Import a ROS bag as riskcvar dataset samples."
-    )
-    p.add_argument("bag", type=Path, help="a .bag file or a ROS2 bag directory")
-    p.add_argument("root", type=Path, help="the dataset directory to write (data/<name>)")
-    p.add_argument(
-        "--config",
-        type=Path,
-        help="a BagImportConfig YAML (riskcvar/conf/deploy/import_bag.yaml); the options below "
-        "override it",
-    )
-    p.add_argument(
-        "--mapping",
-        type=Path,
-        help="mapping config: riskcvar/conf/mapping/*.yaml, a "
-        "dataset.yaml or a .ckpt (map as its training data; default "
-        "riskcvar/conf/mapping/default.yaml)",
-    )
-    p.add_argument(
-        "--cost",
-        type=Path,
-        help="cost config: riskcvar/conf/cost/*.yaml or a dataset.yaml (default "
-        "riskcvar/conf/cost/spot.yaml)",
-    )
-    add_bag_arguments(p)
-    p.add_argument("--period", type=float, help="seconds between samples (default 2)")
-    p.add_argument("--label-draws", type=int, help="K (default 1: the paper's label, mu)")
-    p.add_argument("--environment", help="the samples' environment name (default 'bag')")
-    p.add_argument("--seed", type=int)
-    p.add_argument(
-        "--overwrite", action="store_true", help="replace a dataset made with other settings"
-    )
-    p.add_argument("-q", "--quiet", action="store_true")
-    return p
-
-
-def config_from_args(args: argparse.Namespace) -> BagImportConfig:
-    """The import config: ``--config`` (or the defaults) with the options given on top."""
-    cfg = load_section(BagImportConfig, args.config, "import") if args.config else None
-    cfg = cfg or BagImportConfig()
-    top = {
-        k: v
-        for k, v in (
-            ("period_s", args.period),
-            ("label_draws", args.label_draws),
-            ("environment", args.environment),
-            ("seed", args.seed),
-        )
-        if v is not None
-    }
-    return replace(cfg, bag=bag_config(args, cfg.bag), **top)
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = parser()
-    args = p.parse_args(argv)
-    configure_logging(args.quiet, p.prog)
-
-    def work() -> None:
-        check_output_dir(args.root, [args.bag], what="dataset")
-        cfg = config_from_args(args)
-        mapping = load_section(MappingConfig, args.mapping, "mapping") if args.mapping else None
-        cost = load_section(CostConfig, args.cost, "cost") if args.cost else None
-        manifest = import_bag(
-            args.bag,
-            args.root,
-            cfg,
-            mapping,
-            cost,
-            overwrite=args.overwrite,
-            progress=not args.quiet,
-        )
-        if not args.quiet:
-            print(
-                f"{len(manifest)} samples in {args.root}: known {manifest['known'].mean():.0%}, "
-                f"mean cost {manifest['mu_mean'].mean():.3f}, label spread share "
-                f"{manifest['label_spread'].mean():.3f}"
-            )
-
-    return run_command(p.prog, work, [args.bag, args.config, args.mapping, args.cost])
-
-
-if __name__ == "__main__":
-    sys.exit(main())

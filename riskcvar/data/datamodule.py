@@ -31,7 +31,7 @@ import torch
 from torch.utils.data import DataLoader, Sampler
 from torch.utils.data import Dataset as TorchDataset
 
-from riskcvar.data.loading import LoadingConfig
+from riskcvar.data.loading import LoadingConfig, holdout_env
 from riskcvar.data.store import Dataset, DatasetError
 from riskcvar.evaluate import RiskReference
 
@@ -128,18 +128,12 @@ def _collate(items: list[dict[str, Any]]) -> dict[str, Any]:
 _LOADING = LoadingConfig()
 
 
-def holdout_env(holdout: Any) -> str | None:
-    """The held-out environment of a ``data.holdout`` value, None for the random split (also
-    for the strings a command line gives for null)."""
-    return None if holdout in (None, "", "None", "null") else str(holdout)
-
-
 class CostmapDataModule(L.LightningDataModule):
     """Loads (and first generates, when missing) the dataset a ``data`` config describes.
 
     Its arguments are the data config's loading keys; every other key (``root``, ``grid``,
     ``environments``, ``sim``, ``mapping``, ...) is the generation config
-    (``riskcvar.data.generate.DataConfig``), so one ``riskcvar/conf/data/*.yaml`` builds both.
+    (``riskcvar.data.generate.DataConfig``), so one ``conf/data/*.yaml`` builds both.
     """
 
     def __init__(

@@ -1,5 +1,5 @@
 """The part of a ``data`` config that the training DataModule takes, not the dataset: one
-``riskcvar/conf/data/*.yaml`` configures both (``riskcvar.conf_schemas.DataNode`` is the two
+``conf/data/*.yaml`` configures both (``riskcvar.conf_schemas.DataNode`` is the two
 dataclasses together), and ``riskcvar.data.generate.data_config`` refuses any key that is
 neither (a misspelt one). A light module, so generation need not import the DataModule (which
 imports generation); a test holds it to ``CostmapDataModule``'s arguments, whose defaults come
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Any
 
 
 @dataclass
@@ -31,3 +32,9 @@ class LoadingConfig:
 #: The DataModule's arguments: LoadingConfig's fields and ``split_seed``, which training sets to
 #: the run's seed (a data config does not hold it).
 LOADING_KEYS: tuple[str, ...] = (*(f.name for f in dataclasses.fields(LoadingConfig)), "split_seed")
+
+
+def holdout_env(holdout: Any) -> str | None:
+    """The held-out environment of a ``data.holdout`` value, None for the random split (also
+    for the strings a command line gives for null)."""
+    return None if holdout in (None, "", "None", "null") else str(holdout)

@@ -251,8 +251,7 @@ def read_manifest(root: str | Path) -> pd.DataFrame:
     path = Path(root) / MANIFEST
     if not path.is_file():
         raise DatasetError(
-            f"{path} not found: generate the data first "
-            f"(python -m riskcvar.data.generate root={Path(root)})"
+            f"{path} not found: generate the data first (riskcvar-generate root={Path(root)})"
         )
     try:
         df = pd.read_csv(path, dtype={"environment": str, "file": str, "sha256": str})

@@ -25,6 +25,7 @@ import logging
 import math
 import threading
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -268,3 +269,14 @@ def check_level(
     else:
         log.info("ground near the robot: sensor %s, as given", ground)
     return LevelCheck(given, ground, plane, disagrees)
+
+
+def ground_or_fail(check: LevelCheck, source: Path) -> LevelCheck:
+    """``check`` if it found a ground the sensor is above; else the error of ``--level auto``."""
+    if check.ground is None:
+        raise ValueError(f"{source}: --level auto found no ground near the robot to level "
+                         "with: give the sensor pose (--sensor-pose), --level check")  # fmt: skip
+    if check.ground.height <= 0:
+        raise ValueError(f"{source}: --level auto: the ground found lies above the sensor "
+                         f"({check.ground.height:.2f} m): give the sensor pose")  # fmt: skip
+    return check

@@ -6,7 +6,7 @@ are mapped the same way, and the ``CostConfig`` its labels were made with (``cos
 model's robot, None for a model trained before it was recorded), so the handcrafted baseline
 is the same robot's. A checkpoint holds them in its hyperparameters (``mapping``, ``cost``,
 with ``model`` and ``voxels``: plain dicts, loaded with ``weights_only=True``); an ONNX file
-written by ``riskcvar-export`` holds them in its metadata (``METADATA_KEYS``). The gaussian head's
+written by ``riskcvar-export`` holds them in its metadata (``ONNX_CONFIGS``). The gaussian head's
 VaR / CVaR need Phi^-1, which ONNX lacks: its file returns the head's maps (mu, log_var) and
 the head's own ``var_cvar`` (``riskcvar.risk``) runs on them here.
 
@@ -16,14 +16,13 @@ or ``--calibration FILE``, which replaces it) feeds the network alpha' = calibra
 for the alpha image it is asked for.
 
 A predictor whose file carries the training feature density (``riskcvar.unfamiliar``: a
-checkpoint of ``riskcvar.train``) has ``density`` and gives ``unfamiliar_score``, the squared
+checkpoint of ``riskcvar.job``) has ``density`` and gives ``unfamiliar_score``, the squared
 Mahalanobis distance of the scan's input-feature vector (for a density stored before, of its
 bottleneck features: one more pass at a constant alpha).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 from dataclasses import dataclass, replace
@@ -32,16 +31,22 @@ from typing import Any
 
 import numpy as np
 import torch
-from omegaconf import OmegaConf
 
-from riskcvar.calibrate import ONNX_KEY, Calibration, CalibrationFileError
+from riskcvar.calibrate import Calibration, CalibrationFileError
 from riskcvar.channels import VoxelSpec, with_handcrafted
 from riskcvar.config import to_dataclass, to_dict
 from riskcvar.cost import CostConfig
 from riskcvar.mapping import MappingConfig
 from riskcvar.models import HEADS, CostmapNet, ModelConfig, build_head, build_model
-from riskcvar.models.checksum import CALIBRATION_KEY, verify_checkpoint, verify_onnx
-from riskcvar.models.export import onnx_session, run_onnx
+from riskcvar.models.checksum import verify_checkpoint, verify_onnx
+from riskcvar.models.metadata import (
+    CKPT_CALIBRATION,
+    ONNX_CALIBRATION,
+    ONNX_CONFIGS,
+    ONNX_DENSITY,
+    ModelFileError,
+)
+from riskcvar.models.onnx import onnx_session, run_onnx
 from riskcvar.risk import project_onto_support
 from riskcvar.unfamiliar import (
     INPUTS,
@@ -50,25 +55,10 @@ from riskcvar.unfamiliar import (
     checkpoint_density,
     input_features,
 )
-from riskcvar.unfamiliar import ONNX_KEY as DENSITY_KEY
 
 log = logging.getLogger("riskcvar.deploy")
 
-#: ONNX metadata written by ``riskcvar-export``: JSON of the configs, and what the graph returns.
-METADATA_KEYS = (
-    "riskcvar.mapping",
-    "riskcvar.model",
-    "riskcvar.voxels",
-    "riskcvar.outputs",
-    "riskcvar.head",
-    "riskcvar.checkpoint",
-    "riskcvar.cost",
-)
 MODEL_SUFFIXES = (".ckpt", ".onnx")
-
-
-class ModelFileError(ValueError):
-    """A model file that cannot be used; the message names the file."""
 
 
 @dataclass
@@ -143,7 +133,7 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         raise ModelFileError(f"{path}: weights do not fit its model config: {err}") from err
     try:
         density = checkpoint_density(ckpt, str(path))
-        stored = ckpt.get(CALIBRATION_KEY)
+        stored = ckpt.get(CKPT_CALIBRATION)
         calibration = None if stored is None else Calibration.from_dict(stored, str(path))
     except ValueError as err:
         raise ModelFileError(str(err)) from None
@@ -311,16 +301,20 @@ class OnnxPredictor(Predictor):
         self.mapping = mapping
         if "riskcvar.cost" in meta:
             self.cost = to_dataclass(CostConfig, json.loads(meta["riskcvar.cost"]))
-        if ONNX_KEY in meta:
+        if ONNX_CALIBRATION in meta:
             try:
-                self.calibration = Calibration.from_dict(json.loads(meta[ONNX_KEY]), str(path))
+                self.calibration = Calibration.from_dict(
+                    json.loads(meta[ONNX_CALIBRATION]), str(path)
+                )
             except json.JSONDecodeError as err:
-                raise CalibrationFileError(f"{path}: its {ONNX_KEY} is not JSON ({err})") from None
-        if DENSITY_KEY in meta:
+                raise CalibrationFileError(
+                    f"{path}: its {ONNX_CALIBRATION} is not JSON ({err})"
+                ) from None
+        if ONNX_DENSITY in meta:
             try:
-                density = FeatureDensity.from_dict(json.loads(meta[DENSITY_KEY]), str(path))
+                density = FeatureDensity.from_dict(json.loads(meta[ONNX_DENSITY]), str(path))
             except ValueError as err:  # JSONDecodeError is one
-                raise ModelFileError(f"{path}: its {DENSITY_KEY}: {err}") from None
+                raise ModelFileError(f"{path}: its {ONNX_DENSITY}: {err}") from None
             if density.features == INPUTS or self.scored:  # else: no features to score
                 self.density = density
         h, w = self.session.get_inputs()[0].shape[2:]
@@ -382,7 +376,7 @@ def load_predictor(
 
 
 def onnx_metadata(ckpt: Checkpoint, mapping: MappingConfig, outputs: str) -> dict[str, str]:
-    """The metadata ``riskcvar-export`` writes into an ONNX file (``METADATA_KEYS``; no
+    """The metadata ``riskcvar-export`` writes into an ONNX file (``ONNX_CONFIGS``; no
     ``riskcvar.cost`` for a checkpoint that records no robot)."""
     values = (
         to_dict(mapping),
@@ -395,30 +389,6 @@ def onnx_metadata(ckpt: Checkpoint, mapping: MappingConfig, outputs: str) -> dic
     )
     return {
         k: v if isinstance(v, str) else json.dumps(v)
-        for k, v in zip(METADATA_KEYS, values, strict=True)
+        for k, v in zip(ONNX_CONFIGS, values, strict=True)
         if v is not None
     }
-
-
-def load_section(cls: type, path: str | Path, section: str) -> Any:
-    """A config dataclass from a YAML file: the file itself (``riskcvar/conf/mapping/*.yaml``),
-    its ``section`` (a dataset's ``dataset.yaml``), or, for a ``.ckpt``, the checkpoint's
-    recorded ``section`` (its training data's mapping)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no config file at {path}")
-    if path.suffix.lower() == ".ckpt":
-        try:
-            hp = torch.load(path, map_location="cpu", weights_only=True)["hyper_parameters"]
-        except Exception as err:  # pickle / zip errors, or no hyperparameters
-            raise ModelFileError(f"{path}: not a readable checkpoint ({err!r})") from err
-        if not isinstance(hp, dict) or not hp.get(section):
-            raise ValueError(f"{path}: the checkpoint records no {section!r} config")
-        return to_dataclass(cls, hp[section])
-    try:
-        node = OmegaConf.load(path)
-        if section in node and section not in {f.name for f in dataclasses.fields(cls)}:
-            node = node[section]
-        return to_dataclass(cls, node)
-    except Exception as err:  # omegaconf's validation errors name the key
-        raise ValueError(f"{path}: not a {cls.__name__} config ({err})") from err

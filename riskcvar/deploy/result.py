@@ -15,7 +15,7 @@ class RiskCostmap:
     the handcrafted baseline (None with ``baseline=False``), the elevation, and where it is:
     ``map_frame`` (world_T_map of the grid's frame; the identity for a single file), ``time``
     (relative bag time of the newest scan, NaN for a file); ``inputs`` what the input checks
-    found (``riskcvar.deploy.costmap.run``: points dropped per reason, the sensor's level as
+    found (``riskcvar.commands.costmap.run``: points dropped per reason, the sensor's level as
     given and from the ground, how the pose was set), saved with the arrays; the
     unfamiliar-terrain score (``riskcvar.unfamiliar``: NaN when the model carries no training
     feature density) with the threshold above which the scan counts as unfamiliar; with a

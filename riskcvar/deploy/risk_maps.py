@@ -4,7 +4,7 @@ Only the network's VaR / CVaR pass, the handcrafted baseline's Gaussian VaR / CV
 alpha image and the fallback blend depend on alpha; the mapping (``build_map``), the
 handcrafted costmap (``costmap``, the slowest stage) and the unfamiliar-terrain score do not,
 so ``risk_costmaps`` runs them once for all its alphas. ``riskcvar-costmap``
-(``riskcvar.deploy.costmap``) and the stream (``riskcvar.deploy.stream``) call it.
+(``riskcvar.commands.costmap``) and the stream (``riskcvar.deploy.stream``) call it.
 """
 
 from __future__ import annotations

@@ -14,7 +14,8 @@ from pathlib import Path
 
 from riskcvar.config import CONF_DIR, differences
 from riskcvar.cost import CostConfig
-from riskcvar.deploy.predictor import Predictor, load_section
+from riskcvar.deploy.predictor import Predictor
+from riskcvar.models.metadata import load_section
 
 log = logging.getLogger("riskcvar.deploy")
 
@@ -30,13 +31,13 @@ SENSOR_FIELDS = (
 
 
 def shipped_robots() -> list[str]:
-    """Names of the cost configs under ``riskcvar/conf/cost/`` (``spot``, ``husky``, ...)."""
+    """Names of the cost configs under ``conf/cost/`` (``spot``, ``husky``, ...)."""
     return sorted(p.stem for p in COST_DIR.glob("*.yaml"))
 
 
 def cost_source(name: str | Path) -> Path:
     """A cost config's file: ``name`` itself when it exists, else a shipped robot's name
-    (``husky`` -> ``riskcvar/conf/cost/husky.yaml``); an error naming both otherwise."""
+    (``husky`` -> ``conf/cost/husky.yaml``); an error naming both otherwise."""
     path = Path(name)
     if path.is_file():
         return path
@@ -44,7 +45,7 @@ def cost_source(name: str | Path) -> Path:
     if path.suffix == "" and path.parent == Path(".") and shipped.is_file():
         return shipped
     raise FileNotFoundError(
-        f"no cost config {name}: give a file (riskcvar/conf/cost/*.yaml, a dataset.yaml, a "
+        f"no cost config {name}: give a file (conf/cost/*.yaml, a dataset.yaml, a "
         f".ckpt) or a shipped robot ({', '.join(shipped_robots())})"
     )
 

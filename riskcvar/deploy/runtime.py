@@ -13,8 +13,6 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import logging
-import os
-import sys
 
 log = logging.getLogger("riskcvar.deploy")
 
@@ -43,16 +41,6 @@ def keep_freed_memory() -> bool:
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
     ok = bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD))
     return bool(mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD)) and ok
-
-
-def sleeping_openmp_threads() -> None:
-    """Run this process with ``OMP_WAIT_POLICY=PASSIVE`` (re-executing it once when the
-    variable is unset): idle OpenMP threads then sleep instead of spinning, which on a shared
-    machine made the eager pass ~15x and training ~6x faster. The runtime reads the variable
-    only when it starts, before any ``__main__`` block runs, hence the re-exec."""
-    if "OMP_WAIT_POLICY" not in os.environ:
-        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
-        os.execv(sys.executable, [sys.executable, *sys.argv])
 
 
 def single_threaded_blas() -> bool:

@@ -14,7 +14,7 @@ every call, a stream pays them once)::
     print(stream.timer.report())  # steady-state rate and per-stage times
 
 The command over a directory of scans or a bag's whole time range is ``riskcvar-stream``
-(``riskcvar.deploy.stream_command``; its inputs in ``riskcvar.deploy.stream_inputs``).
+(``riskcvar.commands.stream``; its inputs in ``riskcvar.deploy.stream_inputs``).
 """
 
 from __future__ import annotations

@@ -17,8 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from riskcvar.deploy.command_inputs import ground_or_fail
-from riskcvar.deploy.ground import check_level
+from riskcvar.deploy.ground import check_level, ground_or_fail
 from riskcvar.deploy.sources import (
     SelfBox,
     SensorPose,

@@ -31,7 +31,7 @@ from riskcvar.mapping.segmentation import (
 
 @dataclass(frozen=True)
 class MappingConfig:
-    """Everything the mapping does, by part; ``riskcvar/conf/mapping/*.yaml`` hold what differs.
+    """Everything the mapping does, by part; ``conf/mapping/*.yaml`` hold what differs.
 
     The default grid is 160 x 160 cells of 0.25 m (40 m); the paper's is 400 x 400 at 0.1 m
     (``grid: {size: 400, resolution: 0.1}``), the same 40 m.

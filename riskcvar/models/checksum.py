@@ -1,13 +1,13 @@
 """Checksums of a model's weights, written when a checkpoint or ONNX file is saved and
 verified when it is loaded: one flipped bit in a weight changes a costmap silently otherwise.
 
-* Checkpoints: ``CHECKPOINT_KEY`` holds ``checkpoint_sha256(checkpoint)``: the names, dtypes,
+* Checkpoints: ``CKPT_CHECKSUM`` holds ``checkpoint_sha256(checkpoint)``: the names, dtypes,
   shapes and bytes of every tensor of the state dict, in name order, and the hyperparameters
   (the model and mapping configs that rebuild the network), and the training feature density
-  (``DENSITY_KEY``, ``riskcvar.unfamiliar``) and the validation split's alpha recalibration
-  (``CALIBRATION_KEY``, ``riskcvar.calibrate``) when the checkpoint has them;
+  (``CKPT_DENSITY``, ``riskcvar.unfamiliar``) and the validation split's alpha recalibration
+  (``CKPT_CALIBRATION``, ``riskcvar.calibrate``) when the checkpoint has them;
   ``CostmapModule.on_save_checkpoint`` writes it.
-* ONNX: metadata ``ONNX_KEY`` holds ``onnx_checksum(model, props)``, a JSON object of the
+* ONNX: metadata ``ONNX_CHECKSUM`` holds ``onnx_checksum(model, props)``, a JSON object of the
   SHA-256 of the serialized graph (its weights are the graph's initializers) and of every other
   metadata entry, by key, in key order. The metadata changes what the deployed model outputs
   (the alpha recalibration, the unfamiliar-terrain density and threshold, the mapping / model /
@@ -33,15 +33,11 @@ from typing import Any
 
 import torch
 
-CHECKPOINT_KEY = "riskcvar_weights_sha256"
-ONNX_KEY = "riskcvar.weights_sha256"
-#: The checkpoint's training feature density (``riskcvar.unfamiliar.attach_density``).
-DENSITY_KEY = "riskcvar_feature_density"
-#: The checkpoint's alpha recalibration from its validation split (``riskcvar.calibrate``).
-CALIBRATION_KEY = "riskcvar_calibration"
+from riskcvar.models.metadata import CKPT_CALIBRATION, CKPT_CHECKSUM, CKPT_DENSITY, ONNX_CHECKSUM
+
 #: Entries besides the weights and hyperparameters that the checksum covers when present, in
 #: this order (a checkpoint without them hashes as before they were stored).
-COVERED_KEYS = (DENSITY_KEY, CALIBRATION_KEY)
+COVERED_KEYS = (CKPT_DENSITY, CKPT_CALIBRATION)
 
 
 class WeightsChecksumError(ValueError):
@@ -84,7 +80,7 @@ def attach_to_checkpoint(
     path = Path(path)
     ckpt = torch.load(path, map_location="cpu", weights_only=True)
     ckpt.update(entries)
-    ckpt[CHECKPOINT_KEY] = checkpoint_sha256(ckpt)
+    ckpt[CKPT_CHECKSUM] = checkpoint_sha256(ckpt)
     out = Path(out) if out is not None else path
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.save(ckpt, out)
@@ -93,7 +89,7 @@ def attach_to_checkpoint(
 
 def verify_checkpoint(path: str | Path, checkpoint: Mapping[str, Any]) -> None:
     """Refuse a checkpoint whose ``state_dict`` does not match its stored checksum."""
-    stored = checkpoint.get(CHECKPOINT_KEY)
+    stored = checkpoint.get(CKPT_CHECKSUM)
     if stored is None:
         warnings.warn(f"{path}: no weights checksum (written before checksums)", stacklevel=2)
         return
@@ -113,7 +109,9 @@ def onnx_graph_sha256(model: Any) -> str:
 def _entry_digests(props: Mapping[str, str]) -> dict[str, str]:
     """SHA-256 of each metadata entry's value but the checksum's own, in key order."""
     return {
-        k: hashlib.sha256(props[k].encode()).hexdigest() for k in sorted(props) if k != ONNX_KEY
+        k: hashlib.sha256(props[k].encode()).hexdigest()
+        for k in sorted(props)
+        if k != ONNX_CHECKSUM
     }
 
 
@@ -123,8 +121,8 @@ def _digests(model: Any, props: Mapping[str, str]) -> dict[str, Any]:
 
 
 def onnx_checksum(model: Any, props: Mapping[str, str]) -> str:
-    """The ``ONNX_KEY`` value for ``model`` carrying the metadata ``props``: the digests of its
-    graph and of every entry of ``props`` (``ONNX_KEY`` itself excepted), as JSON."""
+    """The ``ONNX_CHECKSUM`` value for ``model`` carrying the metadata ``props``: the digests of its
+    graph and of every entry of ``props`` (``ONNX_CHECKSUM`` itself excepted), as JSON."""
     return json.dumps(_digests(model, props))
 
 
@@ -136,14 +134,14 @@ def _stored_digests(path: str | Path, stored: str) -> dict[str, Any] | None:
     try:
         digests = json.loads(stored)
     except json.JSONDecodeError as err:
-        raise WeightsChecksumError(f"{path}: its {ONNX_KEY} is not JSON ({err})") from None
+        raise WeightsChecksumError(f"{path}: its {ONNX_CHECKSUM} is not JSON ({err})") from None
     if (
         not isinstance(digests, dict)
         or not isinstance(digests.get("graph"), str)
         or not isinstance(digests.get("metadata"), dict)
     ):
         raise WeightsChecksumError(
-            f"{path}: its {ONNX_KEY} is not a riskcvar checksum (wants an object of a "
+            f"{path}: its {ONNX_CHECKSUM} is not a riskcvar checksum (wants an object of a "
             '"graph" digest and "metadata" digests by key)'
         )
     return digests
@@ -169,7 +167,7 @@ def verify_onnx(path: str | Path, metadata: Mapping[str, str]) -> None:
     """Refuse an ONNX file whose graph or ``metadata`` (every entry, as the loader reads it)
     does not match the checksum stored in it; warn for a file whose checksum predates the
     metadata's coverage or which has none."""
-    stored = metadata.get(ONNX_KEY)
+    stored = metadata.get(ONNX_CHECKSUM)
     if stored is None:
         warnings.warn(f"{path}: no weights checksum in its metadata", stacklevel=2)
         return
@@ -195,5 +193,5 @@ def verify_onnx(path: str | Path, metadata: Mapping[str, str]) -> None:
     wrong = "; ".join(_mismatches(digests, _digests(model, metadata)))
     if wrong:
         raise WeightsChecksumError(
-            f"{path}: the checksum in its metadata ({ONNX_KEY}) does not match {wrong}"
+            f"{path}: the checksum in its metadata ({ONNX_CHECKSUM}) does not match {wrong}"
         )

@@ -37,7 +37,7 @@ class ModelConfig:
     #: only bring a prediction closer to any cost in it (VaR / CVaR R2 rise) -- but it piles
     #: predictions onto the atoms at 0 and 1, where the paper's implied alpha counts every
     #: tie as "below"; ``implied_alpha_rand`` breaks those ties at random and scores them
-    #: fairly. The configs under riskcvar/conf/model set [0, 1]; ``None`` leaves outputs unbounded.
+    #: fairly. The configs under conf/model set [0, 1]; ``None`` leaves outputs unbounded.
     support: list[float] | None = None
     #: ``var_cvar`` puts a VaR within this of the support's ends (the costs' atoms at 0 and 1)
     #: on them, CVaR kept >= VaR (``riskcvar.risk.project_onto_support``); 0: off. The test

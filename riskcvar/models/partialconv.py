@@ -75,7 +75,7 @@ def zero_holes(x: Tensor, known: Tensor, inplace: bool = False) -> Tensor:
 
     An ONNX graph keeps only the product: its IsNaN + Where form took 2 of the ~12 ms of a
     small U-Net at 400 x 400 in onnxruntime. Its inputs must be finite in the holes, which
-    ``riskcvar.models.export.run_onnx`` ensures with one cheap check."""
+    ``riskcvar.models.onnx.run_onnx`` ensures with one cheap check."""
     y = x.mul_(known.to(x.dtype)) if inplace else x * known.to(x.dtype)
     if torch.onnx.is_in_onnx_export():
         return y

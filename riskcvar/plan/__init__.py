@@ -1,4 +1,4 @@
-"""Planning on the costmaps, judged by the truth: ``python -m riskcvar.plan DIR``."""
+"""Planning on the costmaps, judged by the truth: ``riskcvar-plan DIR``."""
 
 from riskcvar.plan.config import PlanConfig
 from riskcvar.plan.planner import path_length, plan, plan_costs

@@ -1,5 +1,5 @@
 """What a planning check needs to know, in one place: the planner's cell costs, the goals, the
-scoring, and the risk levels planned at. ``python -m riskcvar.plan`` takes its options'
+scoring, and the risk levels planned at. ``riskcvar-plan`` takes its options'
 defaults from here."""
 
 from __future__ import annotations

@@ -42,7 +42,8 @@ from riskcvar.data.augment import AugmentConfig, random_affine, warp
 from riskcvar.evaluate import RiskReference, oracle_risk, sample_metrics, sample_terms
 from riskcvar.metrics import r2_from_terms, safe_ratio
 from riskcvar.models import ModelConfig, build_model
-from riskcvar.models.checksum import CHECKPOINT_KEY, checkpoint_sha256, verify_checkpoint
+from riskcvar.models.checksum import checkpoint_sha256, verify_checkpoint
+from riskcvar.models.metadata import CKPT_CHECKSUM
 from riskcvar.risk import handcrafted_var_cvar
 
 #: Maps warped together by the augmentation (those present in the batch).
@@ -201,7 +202,7 @@ class CostmapModule(L.LightningModule):
                 self._val_terms[key] = self._val_terms[key] + value
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        checkpoint[CHECKPOINT_KEY] = checkpoint_sha256(checkpoint)
+        checkpoint[CKPT_CHECKSUM] = checkpoint_sha256(checkpoint)
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:  # resuming: verify first
         verify_checkpoint("the resumed checkpoint", checkpoint)

@@ -1,3 +1,0 @@
-from riskcvar.plan.run import main
-
-main()
