@@ -6,11 +6,13 @@ defaults:
   - train_schema
   - _self_
   - data: small
-  - model: pconv_unet_lite   # fast enough for the paper's ratio; pconv_unet: wider (0.56 M)
-  - loss: cvar
+  - model: pconv_unet_lite_res_components   # the residual head on the handcrafted costmap
+  - loss: cvar_mean         # the CVaR loss with the unbiased tail-mean fit (loss=cvar: the paper's)
   - trainer: cpu
   - logger: tensorboard
   - callbacks: default
   - paths: default
   - hydra: default
   - experiment: null
+
+threads: 1   # one torch thread fits faster than two on a 2-core machine (threads=null: torch's)

@@ -36,6 +36,7 @@ from riskcvar.cost import CostConfig
 from riskcvar.data.datamodule import CostmapDataModule, SampleSet
 from riskcvar.data.loading import holdout_env
 from riskcvar.data.store import read_config
+from riskcvar.judge import judge_table
 from riskcvar.mapping import MappingConfig
 from riskcvar.models.checksum import attach_to_checkpoint, verify_checkpoint
 from riskcvar.models.metadata import CKPT_CALIBRATION
@@ -196,7 +197,7 @@ def run(cfg: DictConfig) -> pd.DataFrame | None:
         timing["test_seconds"] = time.perf_counter() - start
     (out_dir / "run.json").write_text(json.dumps({**run_info(cfg), **timing}, indent=2))
     if report.table is not None:
-        print_summary(report.table, out_dir)
+        print_summary(report, out_dir)
     return report.rows
 
 
@@ -216,14 +217,17 @@ def load_weights(module: CostmapModule, path: str | None) -> str:
 
 
 def own_checkpoints(trainer: L.Trainer) -> set[str]:
-    """The run's last and best checkpoints written by this run (never a resumed run's files);
-    none on processes other than the first, so that one process writes the files."""
-    ckpt = trainer.checkpoint_callback
+    """The checkpoints this run wrote (the best epoch's and ``last.ckpt``; never a resumed
+    run's files); none on processes other than the first, so that one process writes them."""
     if not trainer.is_global_zero:
         return set()
-    here = Path(getattr(ckpt, "dirpath", None) or "").resolve()
-    return {p for p in (getattr(ckpt, "last_model_path", ""), getattr(ckpt, "best_model_path", ""))
-            if p and Path(p).is_file() and Path(p).resolve().parent == here}  # fmt: skip
+    out = set()
+    for ckpt in trainer.checkpoint_callbacks:
+        here = Path(getattr(ckpt, "dirpath", None) or "").resolve()
+        for p in (getattr(ckpt, "last_model_path", ""), getattr(ckpt, "best_model_path", "")):
+            if p and Path(p).is_file() and Path(p).resolve().parent == here:
+                out.add(p)
+    return out
 
 
 def store_calibration(
@@ -272,33 +276,18 @@ def store_density(datamodule: CostmapDataModule, trainer: L.Trainer) -> None:
              density.quantile, density.n_threshold)  # fmt: skip
 
 
-#: The pooled columns ``print_summary`` shows, model beside the handcrafted baseline.
-SUMMARY_COLUMNS = (
-    "implied_alpha_rand",
-    "var_oracle_mae",
-    "cvar_oracle_mae",
-    "fz_skill",
-    "var_r2",
-    "cvar_r2",
-)
-
-
-def print_summary(table: pd.DataFrame, out_dir: Path) -> None:
-    """The pooled ``table`` (by split, method and alpha) per split: model against the
-    handcrafted baseline."""
-    for split, part in table.groupby("split"):
-        wide = part.pivot(
-            index="alpha",
-            columns="method",
-            values=list(SUMMARY_COLUMNS),
-        )
-        wide.columns = [f"{m}[{meth}]" for m, meth in wide.columns]
-        noise = part[part["method"] == "model"].set_index("alpha").reindex(wide.index)
-        wide["oracle_noise[var|cvar]"] = [
-            f"{v:.3f}|{c:.3f}" for v, c in zip(noise["var_oracle_noise"],
-                                               noise["cvar_oracle_noise"], strict=True)
-        ]  # fmt: skip
+def print_summary(report: TestReport, out_dir: Path) -> None:
+    """Per split, the judge's table: model against the handcrafted baseline at every alpha
+    (``riskcvar.judge.judge_table``), and the difference pooled over alpha 0.1..0.9."""
+    for split, part in report.table.groupby("split"):
         print(f"\n{split} test ({int(part['n_samples'].max())} samples), pooled:")
-        print(wide.to_markdown(floatfmt=".3f"))
+        print(judge_table(report.judge, report.table, split).to_markdown(index=False))
+        over = report.judge_pooled
+        row = over[(over["split"] == split) & (over["method"] == "model")]
+        if len(row):
+            r = row.iloc[0]
+            print(f"joint skill pooled over alpha 0.1..0.9: model {r['skill']:.3f}, handcrafted "
+                  f"{r['baseline_skill']:.3f}, difference {r['difference']:+.3f} "
+                  f"[{r['lo']:+.3f}, {r['hi']:+.3f}] (paired bootstrap over samples)")  # fmt: skip
     print(f"\nrun directory: {out_dir}")
     print(f"TensorBoard:   tensorboard --logdir {out_dir.parent}")

@@ -18,7 +18,7 @@ PACKAGE = REPO / "riskcvar"
 LAYERS = (
     ("grid", "frames", "lidar", "channels", "config", "risk", "cli", "plots"),
     ("io", "sim", "metrics", "alpha", "losses"),
-    ("checks", "mapping", "evaluate", "calibrate", "fallback", "toy"),
+    ("checks", "mapping", "evaluate", "judge", "calibrate", "fallback", "toy"),
     ("cost", "models"),
     ("data", "unfamiliar"),
     ("training",),

@@ -99,3 +99,21 @@ def test_a_dataset_yaml_from_before_pose_sigma_moved_reads_as_today(tmp_path):
     prepare_root(tmp_path, today)  # no "generated with other settings"
     with pytest.raises(ValueError, match="mapping"):
         prepare_root(tmp_path, {**today, "mapping": {"grid": {"size": 8}, "pose_sigma": 0.3}})
+
+
+def test_the_sample_cache_returns_the_files_arrays_read_only_within_its_bound(tiny_dataset):
+    from riskcvar.data.store import Dataset
+
+    plain = Dataset(tiny_dataset, verify=False)
+    size = sum(a.nbytes for a in plain[0].values())
+    cached = Dataset(tiny_dataset, verify=False, cache_bytes=2 * size + 1)
+    for i in (0, 1, 2, 0, 1):  # three samples through room for two: the oldest goes first
+        got, want = cached[i], plain[i]
+        assert sorted(got) == sorted(want)
+        for name in want:
+            np.testing.assert_array_equal(got[name], want[name])
+            assert not got[name].flags.writeable
+        assert cached._cached <= cached.cache_bytes
+    assert list(cached._cache) == [0, 1]
+    with pytest.raises(ValueError, match="read-only"):
+        cached[0]["labels"][...] = 0

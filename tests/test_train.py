@@ -119,6 +119,10 @@ def test_resume_from_last_checkpoint_matches_an_uninterrupted_run(tiny_root, tmp
     last = tmp_path / "split" / "checkpoints" / "last.ckpt"
     assert torch.load(last, weights_only=False)["epoch"] == 0  # it stopped after one epoch
     run(_cfg(tiny_root, tmp_path / "split", *common, "ckpt_path=last"))
+    # last.ckpt is the final state, also where the last epoch was not the best (residual head)
+    for run_dir in ("full", "split"):
+        last = torch.load(tmp_path / run_dir / "checkpoints" / "last.ckpt", weights_only=False)
+        assert last["epoch"] == 1, run_dir
     full, resumed = _weights(tmp_path / "full"), _weights(tmp_path / "split")
     assert full.keys() == resumed.keys()
     for k in full:
@@ -149,7 +153,7 @@ def test_report_collects_runs_and_renders_the_figures(tiny_run, tmp_path, capsys
                  "baselines_worlds.png"):  # fmt: skip
         assert (out / name).stat().st_size > 500, name
     summary = (out / "summary.md").read_text()
-    assert "CVaR model (l1 fit), ood test" in summary and "handcrafted, id test" in summary
+    assert "CVaR model (mean fit), ood test" in summary and "handcrafted, id test" in summary
     with pytest.raises(FileNotFoundError, match=r"no metrics\.parquet"):
         report(tmp_path / "empty")
     capsys.readouterr()

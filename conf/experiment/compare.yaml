@@ -1,10 +1,10 @@
 # @package _global_
-# `make compare`: the CVaR model against the L1 and Gaussian NLL baselines on one split
-# (the handcrafted baseline is in every run). Two jobs at a time (joblib).
+# `make compare`: make train's network and inputs trained with the CVaR loss, the L1 loss and the
+# Gaussian NLL (each loss sets its head), as the paper compares them, on the random split (the
+# handcrafted baseline is in every run). Two jobs at a time (joblib).
 # riskcvar-train -m experiment=compare ; riskcvar-report logs/sweeps/compare
 defaults:
   - override /hydra/launcher: joblib
-threads: 1
 trainer:
   max_epochs: 20     # two jobs share the two cores: shorter runs
 hydra:
@@ -13,6 +13,6 @@ hydra:
     subdir: ${hydra.job.num}_${run_name}
   sweeper:
     params:
-      loss: cvar,l1,gaussian_nll
+      loss: cvar_mean,l1,gaussian_nll
   launcher:
     n_jobs: 2

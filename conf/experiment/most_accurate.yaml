@@ -1,12 +1,7 @@
 # @package _global_
-# The most accurate recipe of the README's ablation (not the fast one: it reads the handcrafted
-# costmap, so it pays its time): data=medium, the residual head that keeps the certain cells and
-# reads the five component costs, the unbiased CVaR fit, one torch thread (faster than two on a
-# 2-core machine, measured).
-# riskcvar-train experiment=most_accurate   (`make train-full`)
+# `make train-full`: make train's recipe (the component-cost residual head, loss=cvar_mean, one
+# torch thread) on data=medium, 4x the samples of 96 worlds: the most accurate recipe.
+# riskcvar-train experiment=most_accurate
 defaults:
   - override /data: medium
-  - override /model: pconv_unet_lite_res_components
-  - override /loss: cvar_mean
-threads: 1
 run_name: most_accurate

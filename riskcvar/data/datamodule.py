@@ -56,7 +56,7 @@ class SampleSet(TorchDataset):
         out: dict[str, Any] = {}
         for name, key, add_channel in ARRAYS:
             if name in arrays:
-                a = torch.from_numpy(np.asarray(arrays[name], dtype=np.float32))
+                a = torch.from_numpy(np.array(arrays[name], dtype=np.float32))  # a copy
                 out[key] = a[None] if add_channel else a
         out["env"] = str(self.data.manifest["environment"].iloc[row])
         out["sample"] = row
@@ -144,6 +144,7 @@ class CostmapDataModule(L.LightningDataModule):
         fractions: tuple[float, float, float] = tuple(_LOADING.fractions),
         generate_if_missing: bool = _LOADING.generate_if_missing,
         reference_values: int = _LOADING.reference_values,
+        cache_mb: int = _LOADING.cache_mb,
         split_seed: int = 0,
         name: str | None = _LOADING.name,
         **generation: Any,
@@ -156,6 +157,7 @@ class CostmapDataModule(L.LightningDataModule):
         self.fractions = tuple(float(f) for f in fractions)
         self.generate_if_missing = generate_if_missing
         self.reference_values = int(reference_values)
+        self.cache_bytes = int(cache_mb) << 20
         self.seed, self.name = int(split_seed), name
         self._check_config()
         self.data: Dataset | None = None
@@ -200,7 +202,7 @@ class CostmapDataModule(L.LightningDataModule):
     def setup(self, stage: str | None = None) -> None:
         if self.data is not None:
             return
-        self.data = Dataset(self.root, verify=True)
+        self.data = Dataset(self.root, verify=True, cache_bytes=self.cache_bytes)
         bad = self.data.check()
         if bad:
             raise DatasetError(f"{len(bad)} sample file(s) of {self.root} fail their checksum, "

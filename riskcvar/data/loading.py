@@ -18,6 +18,7 @@ class LoadingConfig:
     leave-one-environment-out test (None: the random split), ``fractions`` train / val / test,
     ``generate_if_missing`` whether training first generates a missing dataset,
     ``reference_values`` how many training label values the constant-risk reference pools,
+    ``cache_mb`` how many MB of decoded samples stay in memory between epochs (0: none),
     ``name`` a label for reports."""
 
     holdout: str | None = None
@@ -26,6 +27,7 @@ class LoadingConfig:
     fractions: list[float] = field(default_factory=lambda: [0.9, 0.05, 0.05])
     generate_if_missing: bool = True
     reference_values: int = 2_000_000
+    cache_mb: int = 4096
     name: str | None = None
 
 

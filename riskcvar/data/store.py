@@ -22,6 +22,7 @@ import io
 import json
 import os
 import zipfile
+from collections import OrderedDict
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -294,19 +295,41 @@ def rebuild_manifest(root: str | Path) -> pd.DataFrame:
 
 class Dataset:
     """A generated dataset: ``manifest`` (DataFrame, one row per sample), ``config`` (the
-    dict it was generated with, from ``dataset.yaml``), and checksum-verified samples."""
+    dict it was generated with, from ``dataset.yaml``), and checksum-verified samples.
 
-    def __init__(self, root: str | Path, verify: bool = True) -> None:
+    ``cache_bytes`` > 0 keeps up to that many bytes of decoded samples in memory (least
+    recently used out first): training reads every sample once per epoch, and inflating and
+    hashing its file again cost ~1/7 of a step. Cached arrays are read-only, so no reader can
+    change what the next one gets."""
+
+    def __init__(self, root: str | Path, verify: bool = True, cache_bytes: int = 0) -> None:
         self.root = Path(root)
         self.verify = verify
         self.manifest = read_manifest(self.root)
         self.config: dict[str, Any] = read_config(self.root)
+        self.cache_bytes = int(cache_bytes)
+        self._cache: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
+        self._cached = 0
 
     def __len__(self) -> int:
         return len(self.manifest)
 
     def __getitem__(self, i: int) -> dict[str, np.ndarray]:
-        return load_sample(self.root, self.manifest.iloc[i], self.verify)
+        if i in self._cache:
+            self._cache.move_to_end(i)
+            return dict(self._cache[i])
+        arrays = load_sample(self.root, self.manifest.iloc[i], self.verify)
+        size = sum(a.nbytes for a in arrays.values())
+        if 0 < size <= self.cache_bytes:
+            for a in arrays.values():
+                a.setflags(write=False)
+            while self._cached + size > self.cache_bytes:
+                _, old = self._cache.popitem(last=False)
+                self._cached -= sum(a.nbytes for a in old.values())
+            self._cache[i] = arrays
+            self._cached += size
+            return dict(arrays)
+        return arrays
 
     def check(self) -> list[str]:
         """Files that are missing or fail their checksum (empty: the dataset is intact)."""

@@ -14,6 +14,7 @@ from lightning.pytorch.loggers import TensorBoardLogger
 
 from riskcvar import plots
 from riskcvar.evaluate import pooled
+from riskcvar.judge import BAR_RANGE, skill_differences
 
 #: Pooled metrics logged as TensorBoard scalars per split, method and alpha.
 TB_METRICS = (
@@ -29,12 +30,17 @@ TB_METRICS = (
 )
 
 
-def summary_metrics(table: pd.DataFrame) -> dict[str, float]:
+def summary_metrics(
+    table: pd.DataFrame, judge: pd.DataFrame | None = None, over: pd.DataFrame | None = None
+) -> dict[str, float]:
     """The run-level numbers of TensorBoard's HPARAMS tab from the pooled ``table`` (by split,
-    method and alpha), per split and method: mean |implied alpha - alpha| (both forms) and
-    the means over alpha of the pooled VaR / CVaR pseudo-R2, the joint score's skill and the
-    oracle errors (alpha in 0.1..0.9, where the paper's claims are made)."""
-    table = table[(table["alpha"] >= 0.1 - 1e-9) & (table["alpha"] <= 0.9 + 1e-9)]
+    method and alpha), per split and method: mean |implied alpha - alpha| (both forms), the
+    largest |randomized implied alpha - alpha| and the means over alpha of the pooled VaR /
+    CVaR pseudo-R2, the joint score's skill and the oracle errors (alpha in 0.1..0.9, where
+    the paper's claims are made); from the judge (``riskcvar.judge``), per model, the skill
+    difference to the handcrafted map pooled over alpha with its bootstrap interval
+    (``over``) and the lowest 5th percentile over the alphas (``judge``)."""
+    table = table[table["alpha"].between(*BAR_RANGE)]
     out = {}
     for (split, method), part in table.groupby(["split", "method"]):
         out[f"hp/{split}/{method}/implied_alpha_mae"] = float(
@@ -43,8 +49,19 @@ def summary_metrics(table: pd.DataFrame) -> dict[str, float]:
         out[f"hp/{split}/{method}/implied_alpha_rand_mae"] = float(
             np.abs(part["implied_alpha_rand"] - part["alpha"]).mean()
         )
+        out[f"hp/{split}/{method}/calibration_error"] = float(
+            np.abs(part["implied_alpha_rand"] - part["alpha"]).max()
+        )
         for metric in ("var_r2", "cvar_r2", "fz_skill", "var_oracle_mae", "cvar_oracle_mae"):
             out[f"hp/{split}/{method}/{metric}_mean"] = float(part[metric].mean())
+    if judge is not None and len(judge):
+        judge = judge[judge["alpha"].between(*BAR_RANGE)]
+        for (split, method), part in judge.groupby(["split", "method"]):
+            out[f"hp/{split}/{method}/fz_skill_diff_lo_min"] = float(part["lo"].min())
+    if over is not None:
+        for r in over.to_dict("records"):
+            key = f"hp/{r['split']}/{r['method']}/fz_skill_diff"
+            out[key], out[f"{key}_lo"], out[f"{key}_hi"] = r["difference"], r["lo"], r["hi"]
     return out
 
 
@@ -67,6 +84,9 @@ class TestReport(L.Callback):
         self.rows: pd.DataFrame | None = None
         #: ``rows`` pooled by split, method and alpha (figures, TensorBoard, the summary)
         self.table: pd.DataFrame | None = None
+        #: the judge per split and alpha, and pooled over alpha (``riskcvar.judge``)
+        self.judge: pd.DataFrame | None = None
+        self.judge_pooled: pd.DataFrame | None = None
 
     def on_test_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if not pl_module.test_rows:
@@ -74,14 +94,18 @@ class TestReport(L.Callback):
         rows = pd.DataFrame(pl_module.test_rows).assign(**self.run_info)
         self.rows = rows
         self.table = pooled(rows, ["split", "method", "alpha"])
+        self.judge = skill_differences(rows, ["split", "alpha"])
+        self.judge_pooled = skill_differences(rows, ["split"])
         self.run_dir.mkdir(parents=True, exist_ok=True)
         rows.to_parquet(self.run_dir / "metrics.parquet", index=False)
+        judge = pd.concat([self.judge, self.judge_pooled.assign(alpha=np.nan)])
+        judge.to_parquet(self.run_dir / "judge.parquet", index=False)
         figures = self._figures(rows, self.table, pl_module.test_previews)
         for name, fig in figures.items():
             fig.savefig(self.run_dir / f"{name}.png", dpi=110)
         tb = next((lg for lg in trainer.loggers if isinstance(lg, TensorBoardLogger)), None)
         if tb is not None:
-            self._log_tensorboard(tb, self.table, figures)
+            self._log_tensorboard(tb, figures)
         for fig in figures.values():
             plt.close(fig)
 
@@ -104,20 +128,24 @@ class TestReport(L.Callback):
                 figs[f"network_outputs_{split}"] = plots.network_outputs(shown)
         return figs
 
-    def _log_tensorboard(
-        self, tb: TensorBoardLogger, table: pd.DataFrame, figures: dict[str, plt.Figure]
-    ) -> None:
+    def _log_tensorboard(self, tb: TensorBoardLogger, figures: dict[str, plt.Figure]) -> None:
         writer = tb.experiment
-        for rec in table.to_dict("records"):
+        for rec in self.table.to_dict("records"):
             step = round(100 * rec["alpha"])  # x axis of these curves: alpha in percent
             for metric in TB_METRICS:
                 value = rec[metric]
                 if np.isfinite(value):
                     writer.add_scalar(f"test/{rec['split']}/{rec['method']}/{metric}", value, step)
+        for rec in self.judge.to_dict("records"):  # the skill difference to the handcrafted
+            step, tag = round(100 * rec["alpha"]), f"test/{rec['split']}/{rec['method']}"
+            for key, name in (("difference", ""), ("lo", "_lo"), ("hi", "_hi")):
+                if np.isfinite(rec[key]):
+                    writer.add_scalar(f"{tag}/fz_skill_diff{name}", rec[key], step)
         for name, fig in figures.items():
             writer.add_figure(f"figures/{name}", fig, close=False)
         # also writes the metrics as scalars under the same tags, as the HPARAMS tab needs
-        tb.log_hyperparams(self.hparams, metrics=summary_metrics(table))
+        metrics = summary_metrics(self.table, self.judge, self.judge_pooled)
+        tb.log_hyperparams(self.hparams, metrics=metrics)
         writer.flush()
 
 
