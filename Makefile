@@ -12,14 +12,18 @@ ARGS ?=
 export OMP_WAIT_POLICY ?= PASSIVE
 
 .PHONY: help venv train train-full toy test test-slow lint format tensorboard clean figure-kitti bench-mapping \
-	bench-models bench-stream data figure-dataset bench-sim sweep compare report plan timing frontier
+	bench-models bench-stream data figure-dataset bench-sim sweep compare report plan timing frontier \
+	results docs-results eval
 
 help:
-	@echo "make train        main job: small data, PartialConv U-Net CVaR model, ID test vs handcrafted"
-	@echo "make train-full   the most accurate recipe: medium data, residual head + component costs (~45 min)"
+	@echo "make train        main job: data/small, the component-cost residual head, judged vs handcrafted"
+	@echo "make train-full   the most accurate recipe: make train's on data/medium"
 	@echo "make data         generate the synthetic dataset (ARGS=\"data=tiny|paper\")"
 	@echo "make sweep        leave-one-environment-out holdouts (all six), then the report"
-	@echo "make compare      loss=cvar,l1,gaussian_nll on the random split, then the report"
+	@echo "make compare      make train's network with loss=cvar_mean,l1,gaussian_nll, then the report"
+	@echo "make results      3 seeds of make train's recipe, L1, NLL and train-full: the headline table"
+	@echo "make docs-results fill the results tables of README.md and docs/ from the reports"
+	@echo "make eval         test a checkpoint: ARGS=\"ckpt_path=<run>/checkpoints/last.ckpt\""
 	@echo "make report       figures + summary of every run under DIR (default logs)"
 	@echo "make plan         plan on every run's costmaps under DIR, judged by the truth"
 	@echo "make figure-dataset  the paper's Figure dataset from data/small"
@@ -54,13 +58,12 @@ system-deps:
 	  { $$SUDO apt-get update -q >/dev/null && $$SUDO apt-get install -y -q libusb-1.0-0 >/dev/null; } || \
 	  { echo "error: open3d needs the system library libusb-1.0 (Debian/Ubuntu: apt-get install libusb-1.0-0)"; exit 1; }
 
-# The main job: data=small (generated first if missing), the PartialConv U-Net CVaR model,
-# ID test against the handcrafted baseline, TensorBoard logs under logs/.
+# The main job: data=small (generated first if missing), the component-cost residual head,
+# tested against the handcrafted baseline, TensorBoard logs under logs/.
 train: $(STAMP)
 	$(BIN)/riskcvar-train $(ARGS)
 
-# The most accurate recipe (README "Beating the handcrafted costmap"): data=medium (generated
-# first if missing), the residual head reading the component costs; about 45 min on 2 cores.
+# The most accurate recipe: make train's on data=medium (generated first if missing).
 train-full: $(STAMP)
 	$(BIN)/riskcvar-train experiment=most_accurate $(ARGS)
 
@@ -77,11 +80,30 @@ sweep: $(STAMP)
 	$(BIN)/riskcvar-study fallback logs/sweeps/ood --out logs/sweeps/ood/report/fallback
 	$(BIN)/riskcvar-report logs/sweeps/ood
 
+# make train's recipe, its network with the L1 and Gaussian NLL losses, and make train-full's, three
+# seeds each, two jobs at a time; the report writes the headline tables (logs/results/report).
+results: $(STAMP)
+	$(BIN)/riskcvar-generate
+	$(BIN)/riskcvar-generate data=medium
+	$(BIN)/riskcvar-train -m experiment=results $(ARGS)
+	$(BIN)/riskcvar-train -m experiment=results_full $(ARGS)
+	$(BIN)/riskcvar-report logs/results
+
+# The results blocks of README.md and docs/ from the reports of results, compare, sweep, the
+# stream bench and the shipped model (those not run yet are left as they are).
+docs-results: $(STAMP)
+	$(BIN)/riskcvar-report --docs logs/results/report compare=logs/sweeps/compare/report \
+	  sweep=logs/sweeps/ood/report stream=outputs/bench-stream riskcvar/shipped
+
 compare: $(STAMP)
 	$(BIN)/riskcvar-generate
 	$(BIN)/riskcvar-train -m experiment=compare $(ARGS)
 	$(BIN)/riskcvar-plan logs/sweeps/compare
 	$(BIN)/riskcvar-report logs/sweeps/compare
+
+# Test a trained checkpoint: make eval ARGS="ckpt_path=<run>/checkpoints/last.ckpt"
+eval: $(STAMP)
+	$(BIN)/riskcvar-eval $(ARGS)
 
 DIR ?= logs
 report: $(STAMP)

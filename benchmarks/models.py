@@ -13,7 +13,7 @@ shared machine hit them alike and their ratios are fair. To add a stage (e.g. th
 handcrafted costmap), add a function returning a zero-argument callable to ``stages`` below;
 it is timed with the others.
 
-    python experiments/bench_models.py [--repeats 30] [--size 400] [--no-onnx]
+    python -m benchmarks.models [--repeats 30] [--size 400] [--no-onnx]
 """
 
 from __future__ import annotations

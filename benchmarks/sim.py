@@ -1,7 +1,7 @@
 """Time one dataset sample, stage by stage: ``data=paper`` (400 x 400 at 0.1 m, K = 8; target
 <= 2 s on this machine) and ``data=small`` (160 x 160 at 0.25 m, K = 8).
 
-    python experiments/bench_sim.py [--repeats 3] [--envs SA LC TB]
+    python -m benchmarks.sim [--repeats 3] [--envs SA LC TB]
 
 Stages: raycast (the history of VLP-16 scans and camera frames, from the true poses),
 realisations (K + 1 draws of noise, dropouts and drift, aggregated into robot-frame clouds),

@@ -1,7 +1,7 @@
 """The streaming rate: ``riskcvar-stream`` over a directory of clouds at the paper's 400 x 400
 grid of 0.1 m, onnxruntime and eager PyTorch side by side, with the per-stage times.
 
-    python experiments/bench_stream.py [--model last.ckpt] [--n 24] [--grid-size 400]
+    python -m benchmarks.stream [--model last.ckpt] [--n 24] [--grid-size 400]
                                        [--resolution 0.1] [--threads 2] [--npz] [--baseline]
                                        [--density] [--alphas 0.1 0.5 0.9]
 

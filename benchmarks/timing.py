@@ -1,6 +1,6 @@
 """The paper's Table computation_time, measured on this machine.
 
-    python experiments/timing.py [--n 250] [--clouds 6] [--kitti] [--checkpoint model.ckpt]
+    python -m benchmarks.timing [--n 250] [--clouds 6] [--kitti] [--checkpoint model.ckpt]
                                  [--model pconv_unet_lite] [--threads 2]
 
 Inputs (the paper's 400 x 400 grid of 0.1 m): ``--clouds`` aggregated clouds of the simulator

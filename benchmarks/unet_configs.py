@@ -5,10 +5,10 @@ For each configuration -- a conf/model name or YAML path, or a built-in sweep en
 forward pass and the median batch-1 inference time at 400 x 400 in eager PyTorch and in
 onnxruntime. Stages are timed in rounds (a few calls of each configuration per round, as
 ``bench_models.py`` does), so slow spells of a shared machine hit them alike. The handcrafted /
-learned ratio needs the mapping pipeline's real inputs and runs in ``experiments/timing.py
+learned ratio needs the mapping pipeline's real inputs and runs in ``benchmarks/timing.py
 --model <name>``.
 
-    python experiments/bench_unet_configs.py [pconv_unet pconv_unet_fast ...] [--sweep]
+    python -m benchmarks.unet_configs [pconv_unet pconv_unet_fast ...] [--sweep]
                                              [--repeats 30] [--threads 2] [--no-onnx]
 """
 

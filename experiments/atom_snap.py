@@ -2,7 +2,7 @@
 a few distances, and the randomized implied alpha and the VaR / CVaR errors against the K
 draws that result, on one split (the validation split to choose, a test split to check).
 
-    python experiments/atom_snap.py RUN/checkpoints/last.ckpt --data data/small [--split val]
+    python -m experiments.atom_snap RUN/checkpoints/last.ckpt --data data/small [--split val]
 
 The model runs once per sample at alpha 0.1 .. 0.9; each snap is then applied to its outputs
 (``riskcvar.risk.project_onto_support``), so the table costs one pass over the split.

@@ -1,7 +1,7 @@
 """Two robots' models on one real scan: how a model trained for another robot (``+robot=husky``)
 judges the same terrain as Spot's.
 
-    python experiments/compare_robots.py spot=logs/.../last.ckpt husky=logs/.../last.ckpt \
+    python -m experiments.compare_robots spot=logs/.../last.ckpt husky=logs/.../last.ckpt \
         [--scan tests/fixtures/kitti/000000.bin] [--alpha 0.9] [-o outputs/robots]
 
 Each model maps the scan with its own recorded mapping config and gets the handcrafted

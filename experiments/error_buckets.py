@@ -4,7 +4,7 @@ mostly lethal cells) and by whether the draws agree; ``--by-component`` splits t
 cells by the component that makes them lethal (the collision component, whose obstacle position
 the Gaussian's sigma does not carry, or the terrain's).
 
-    python experiments/error_buckets.py RUN/checkpoints/last.ckpt --data data/small [--alpha 0.1]
+    python -m experiments.error_buckets RUN/checkpoints/last.ckpt --data data/small [--alpha 0.1]
         [--split test_worlds] [--by-component]
 
 Prints each bucket's share of the cells, its contribution to the pooled errors of both

@@ -5,8 +5,8 @@ the sample's 40 m window; the elevation map with the non-ground points; the hand
 map (white <= 0.1, yellow to red, black > 0.9; grey: unknown); the spread (max - min) of the
 K label draws.
 
-    python experiments/figure_dataset.py                      # default data=small settings
-    python experiments/figure_dataset.py --root data/small    # a generated dataset's samples
+    python -m experiments.figure_dataset                      # default data=small settings
+    python -m experiments.figure_dataset --root data/small    # a generated dataset's samples
 
 With ``--root`` the sample is rebuilt from the dataset's config and seeds, and its labels are
 checked against the stored file (the generator is deterministic).

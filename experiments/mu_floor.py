@@ -7,7 +7,7 @@ inputs and that network allow -- missing information or missing fit -- before an
 Train, then point this script at the runs:
 
     riskcvar-train loss=l1 module.label_source=mu hydra.run.dir=logs/diag/mu_lite
-    python experiments/mu_floor.py logs/diag/*
+    python -m experiments.mu_floor logs/diag/*
 
 It prints the pooled mean absolute error against mu on each test split (for the point head,
 VaR = CVaR = the prediction, and the pinball loss at alpha 0.5 is half the absolute error).

@@ -8,7 +8,7 @@ and writes to ``--out`` (default ``outputs/toy_1d``):
 * ``toy_table.csv`` / ``toy_table.md``: per alpha and fit, implied alpha and the mean absolute
   VaR and CVaR errors against the exact values.
 
-Usage: ``python experiments/toy_1d.py [--steps 3000] [--out DIR]`` (about 30 s on 2 cores).
+Usage: ``python -m experiments.toy_1d [--steps 3000] [--out DIR]`` (about 30 s on 2 cores).
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ one sample share one map belief and one drift), and a conformal guarantee on a p
 statistic would need many samples; with the 5-20 samples a new place gives, isotonic
 recalibration uses every cell of every draw and is consistent as the samples grow. It has no
 finite-sample guarantee; its error on new samples of the place is measured
-(``experiments/calibration.py``).
+(``riskcvar-study calibration``, ``riskcvar-calibrate``).
 
 Where ties span a range of alphas (a VaR on an atom), the randomized PIT spreads R uniformly
 over the *asked* alphas of the range, so the calibrated model's implied alpha is not the model's

@@ -19,6 +19,8 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from riskcvar.io.files import OutputError
+
 #: Exit status of a failure that bad input explains, of an unexpected one, of Ctrl-C.
 EXIT_INPUT, EXIT_BUG, EXIT_INTERRUPT = 2, 1, 130
 TRACEBACK_ENV = "RISKCVAR_TRACEBACK"
@@ -27,12 +29,13 @@ LOGGERS = ("riskcvar.deploy", "riskcvar.io", "riskcvar.data")
 
 
 def one_line(err: BaseException, inputs: Sequence[str | Path] = ()) -> str:
-    """The message of ``err`` on one line, prefixed with ``inputs[0]`` if it names none."""
+    """The message of ``err`` on one line, prefixed with ``inputs[0]`` if it names none (an
+    ``OutputError`` names the file it could not write, not an input)."""
     text = " ".join(str(err).split()) or type(err).__name__
     if isinstance(err, OSError) and err.filename is not None and str(err.filename) not in text:
         text = f"{err.filename}: {text}"
     names = [str(p) for p in inputs if p is not None]
-    if names and not any(n in text for n in names):
+    if names and not isinstance(err, OutputError) and not any(n in text for n in names):
         text = f"{names[0]}: {text}"
     return text
 

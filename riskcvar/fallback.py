@@ -11,7 +11,7 @@ per alpha: ``w = sigmoid(a(alpha) + b(alpha) log r)`` with ``b >= 0``, so w neve
 score rises; a and b are interpolated in alpha, so a spatial alpha image (radial) gets a
 weight per cell. ``fit_rule`` chooses (a, b) per alpha by grid search, minimising the oracle
 CVaR error (predicted against the per-cell empirical CVaR of the K label draws) over labelled
-samples from *other* places than those the rule is judged on (``experiments/fallback.py``:
+samples from *other* places than those the rule is judged on (``riskcvar-study fallback``:
 leave one held-out environment out). The error of a blend is convex in w; each sample's
 error is measured on ``WEIGHT_GRID`` (``weight_errors``) and interpolated.
 

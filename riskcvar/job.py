@@ -36,6 +36,7 @@ from riskcvar.cost import CostConfig
 from riskcvar.data.datamodule import CostmapDataModule, SampleSet
 from riskcvar.data.loading import holdout_env
 from riskcvar.data.store import read_config
+from riskcvar.io.files import atomic_write_text
 from riskcvar.judge import judge_table
 from riskcvar.mapping import MappingConfig
 from riskcvar.models.checksum import attach_to_checkpoint, verify_checkpoint
@@ -75,6 +76,7 @@ def run_info(cfg: DictConfig) -> dict[str, Any]:
         "loss_name": loss_name(cfg.loss),
         "holdout": holdout_env(cfg.data.get("holdout")) or "",
         "seed": int(cfg.seed),
+        "data_name": str(cfg.data.get("name") or ""),
     }
     if cfg.get("calibration"):
         info["calibration"] = str(cfg.calibration)
@@ -195,7 +197,7 @@ def run(cfg: DictConfig) -> pd.DataFrame | None:
         start = time.perf_counter()
         trainer.test(module, datamodule=datamodule)
         timing["test_seconds"] = time.perf_counter() - start
-    (out_dir / "run.json").write_text(json.dumps({**run_info(cfg), **timing}, indent=2))
+    atomic_write_text(out_dir / "run.json", json.dumps({**run_info(cfg), **timing}, indent=2))
     if report.table is not None:
         print_summary(report, out_dir)
     return report.rows

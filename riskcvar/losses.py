@@ -258,7 +258,7 @@ class EmpiricalRiskLoss(_RiskPairLoss):
     alpha, above it at high alpha. The L1 fit to each sample's own empirical VaR is lowest at
     the median of the per-world VaR given the input, which is what the oracle error rewards; the
     price is the pooled calibration at high alpha, where the pooled quantile hedges over the
-    worlds and the median does not (README "Beating the handcrafted costmap"). Needs every draw
+    worlds and the median does not (docs/results.md). Needs every draw
     per step (``needs_all_draws``); cells unknown in any draw are left out, as the oracle does.
     """
 

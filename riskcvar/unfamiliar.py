@@ -14,7 +14,7 @@ Why the inputs and not the network's features: on leave-one-environment-out hold
 U-Net bottleneck (``BOTTLENECK``: the last encoder block's masked mean and std, what
 densities stored before read) told the held-out environment apart no better on any and worse
 on five of six, worst for models that read the handcrafted cost, whose bottleneck sees familiar
-costs beside unfamiliar geometry (README "Calibrated where it has never been"). A bottleneck
+costs beside unfamiliar geometry (docs/calibration-and-fallback.md). A bottleneck
 density still loads and scores as before; the per-cell score (``cell_relative``, an
 experiment's option) reads the bottleneck's cells.
 

@@ -99,9 +99,25 @@ def bag_run(bag_dataset, tmp_path_factory):
     from riskcvar.job import run
 
     out = tmp_path_factory.mktemp("run")
-    once = ("data.generate_if_missing=false", "run_name=bag", "trainer.max_epochs=1", "logger=none")
+    # the ten-channel U-Net: these tests check the deployed network against its own inputs
+    # (the default model, reading the handcrafted costmap, has its own: default_run)
+    once = ("data.generate_if_missing=false", "run_name=bag", "trainer.max_epochs=1", "logger=none",
+            "model=pconv_unet_lite", "loss=cvar")  # fmt: skip
     rows = run(tiny_train_config(bag_dataset, out, *once))
     return rows, out
+
+
+@pytest.fixture(scope="session")
+def default_checkpoint(bag_dataset, tmp_path_factory) -> Path:
+    """One epoch of make train's model (the component-cost residual head, tiny widths) on the
+    imported bag, untested: the default model's path through deployment."""
+    from riskcvar.job import run
+
+    out = tmp_path_factory.mktemp("default_run")
+    once = ("data.generate_if_missing=false", "run_name=default", "trainer.max_epochs=1",
+            "logger=none", "test=false")  # fmt: skip
+    run(tiny_train_config(bag_dataset, out, *once))
+    return out / "checkpoints" / "last.ckpt"
 
 
 @pytest.fixture(scope="session")

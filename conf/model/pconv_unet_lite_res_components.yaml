@@ -1,4 +1,4 @@
-# make train's model (the default; README "Results"): pconv_unet_lite reading the handcrafted
+# make train's model (the default; docs/results.md): pconv_unet_lite reading the handcrafted
 # costmap of the same cloud -- mu, sigma and its five component costs (slope, step, roughness,
 # negative, collision: riskcvar.channels.HANDCRAFTED_COMPONENTS) -- beside the ten BEV channels,
 # with the residual head that starts at the handcrafted Gaussian (VaR, CVaR) and learns only the

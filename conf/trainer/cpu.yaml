@@ -11,3 +11,5 @@ gradient_clip_val: 1.0
 deterministic: ${deterministic}
 enable_progress_bar: true
 num_sanity_val_steps: 0
+plugins:   # checkpoints written to a temporary file, then renamed: never a partial one
+  - _target_: riskcvar.training.checkpoint_io.AtomicCheckpointIO

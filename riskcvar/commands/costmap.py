@@ -28,7 +28,7 @@ cells NaN; the input checks' ``dropped_points`` per ``dropped_reasons``, ``senso
 given / from the ground, ``level``; ``unfamiliar_score`` / ``unfamiliar_threshold``) and a PNG
 next to it. A scan whose unfamiliar-terrain score (``riskcvar.unfamiliar``) is above the
 model's threshold gets a warning: the learned costmap is then extrapolating. ``--fallback RULE``
-(a rule file of ``experiments/fallback.py``, ``riskcvar.fallback``) adds the blend that leans on
+(a rule file of ``riskcvar-fallback``, ``riskcvar.fallback``) adds the blend that leans on
 the handcrafted pair as the score rises (``fallback_var``, ``fallback_cvar``,
 ``fallback_weight``). Several ``--alpha`` give one npz each (``NAME_a<alpha>.npz``) of the
 cloud mapped once (``riskcvar.deploy.risk_maps``): each further alpha costs one network pass.
@@ -139,7 +139,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--fallback",
         type=Path,
-        help="a fallback rule (experiments/fallback.py's rule_all.json): also write the blend "
+        help="a fallback rule (riskcvar-fallback's rule file): also write the blend "
         "of the learned and handcrafted maps, weighted by the unfamiliar-terrain score",
     )
     p.add_argument("--no-png", action="store_true", help="write the npz only")

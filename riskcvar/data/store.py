@@ -31,6 +31,8 @@ import numpy as np
 import pandas as pd
 from omegaconf import OmegaConf
 
+from riskcvar.io.files import atomic_write_bytes
+
 MANIFEST = "manifest.csv"
 JOURNAL = "manifest.journal.jsonl"
 CONFIG = "dataset.yaml"
@@ -86,21 +88,10 @@ def sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` whole or not at all (temporary file, fsync, os.replace)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def write_sample(root: str | Path, rel: str, arrays: Mapping[str, np.ndarray]) -> dict[str, Any]:
     """Atomically write one sample; returns its ``file``, ``sha256`` and ``bytes`` entries."""
     data = encode(arrays)
-    atomic_write(Path(root) / rel, data)
+    atomic_write_bytes(Path(root) / rel, data)
     return {"file": rel, "sha256": sha256(data), "bytes": len(data)}
 
 
@@ -161,7 +152,9 @@ def repair_journal(root: str | Path) -> None:
     path = Path(root) / JOURNAL
     if path.is_file() and not path.read_bytes().endswith(b"\n") and path.stat().st_size:
         rows = read_journal(root)
-        atomic_write(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows).encode())
+        atomic_write_bytes(
+            path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows).encode()
+        )
 
 
 def completed(root: str | Path, verify: bool = True) -> dict[str, dict[str, Any]]:
@@ -230,7 +223,7 @@ def prepare_root(
             f.unlink(missing_ok=True)
         for f in sorted((root / SAMPLES).rglob("*.npz")) if (root / SAMPLES).is_dir() else []:
             f.unlink()
-    atomic_write(path, OmegaConf.to_yaml(OmegaConf.create(mine)).encode())
+    atomic_write_bytes(path, OmegaConf.to_yaml(OmegaConf.create(mine)).encode())
 
 
 def write_manifest(root: str | Path, rows: Iterable[Mapping[str, Any]]) -> pd.DataFrame:
@@ -243,7 +236,7 @@ def write_manifest(root: str | Path, rows: Iterable[Mapping[str, Any]]) -> pd.Da
     df = df.reindex(columns=list(COLUMNS) + [c for c in df.columns if c not in COLUMNS])
     if len(df):
         df = df.sort_values(["environment", "sample"], kind="stable").reset_index(drop=True)
-    atomic_write(Path(root) / MANIFEST, df.to_csv(index=False).encode())
+    atomic_write_bytes(Path(root) / MANIFEST, df.to_csv(index=False).encode())
     return df
 
 

@@ -29,6 +29,7 @@ from pathlib import Path
 from riskcvar.calibrate import Calibration
 from riskcvar.deploy.predictor import load_checkpoint, onnx_metadata
 from riskcvar.grid import GridSpec
+from riskcvar.io.files import atomic_path
 from riskcvar.mapping import MappingConfig
 from riskcvar.mapping.features import voxel_shape
 from riskcvar.models import GaussianHead
@@ -118,4 +119,5 @@ def write_metadata(path: Path, props: dict[str, str]) -> None:
     model = onnx.load(str(path))
     props = {k: v for k, v in props.items() if k != ONNX_CHECKSUM}
     onnx.helper.set_model_props(model, {**props, ONNX_CHECKSUM: onnx_checksum(model, props)})
-    onnx.save(model, str(path))
+    with atomic_path(path) as tmp:
+        onnx.save(model, str(tmp))

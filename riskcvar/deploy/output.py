@@ -9,6 +9,7 @@ import numpy as np
 
 from riskcvar.checks import check_costmap
 from riskcvar.deploy.result import RiskCostmap
+from riskcvar.io.files import atomic_path
 
 
 def save(result: RiskCostmap, npz: str | Path, png: str | Path | None = None) -> None:
@@ -18,12 +19,14 @@ def save(result: RiskCostmap, npz: str | Path, png: str | Path | None = None) ->
     npz = Path(npz)
     check_costmap(result.arrays(), result.known, target=f"{npz} (model {result.model})")
     npz.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(npz, **result.arrays())
+    with atomic_path(npz) as tmp:
+        np.savez_compressed(tmp, **result.arrays())
     if png is not None:
         import matplotlib.pyplot as plt
 
         from riskcvar.deploy.figure import costmap_figure
 
         fig = costmap_figure(result)
-        fig.savefig(png, dpi=110)
+        with atomic_path(png) as tmp:
+            fig.savefig(tmp, dpi=110)
         plt.close(fig)

@@ -40,6 +40,7 @@ definitions are registered from the text of GridMap.msg and GridMapInfo.msg (``t
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -48,6 +49,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from riskcvar.checks import check_costmap
+from riskcvar.io.files import Pending, named
 
 if TYPE_CHECKING:
     from riskcvar.deploy.result import RiskCostmap
@@ -169,29 +171,51 @@ class CostmapBagWriter:
         self.prefix = topic_prefix
         self.store = typestore(self.ros1)
         self.types = self.store.types
+        # written beside under a temporary name, in place at close: no partial bag at path
+        self.pending = Pending(self.path, directory=not self.ros1)
         if self.ros1:
             from rosbags.rosbag1 import Writer
 
-            self.writer, self._serialize = Writer(self.path), self.store.serialize_ros1
+            self.writer, self._serialize = Writer(self.pending.tmp), self.store.serialize_ros1
         else:
             from rosbags.rosbag2 import StoragePlugin, Writer
 
             plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-            self.writer = Writer(self.path, version=9, storage_plugin=plugin)
+            self.writer = Writer(self.pending.tmp, version=9, storage_plugin=plugin)
             self._serialize = self.store.serialize_cdr
-        self.writer.open()
+        try:
+            self.writer.open()
+        except OSError as err:
+            self.pending.discard()
+            raise named(err, self.path) from None
         self._connections: dict[str, Any] = {}
         self._seq = 0
         self.messages = 0
 
     def close(self) -> None:
-        self.writer.close()
+        """Finish the bag (a complete bag of the messages written so far) and put it in place;
+        a failure removes it and names the bag."""
+        try:
+            self.writer.close()
+        except OSError as err:
+            self.pending.discard()
+            raise named(err, self.path) from None
+        self.pending.commit()
+
+    def abort(self) -> None:
+        """Drop the bag: nothing is left at its path or beside it."""
+        with contextlib.suppress(Exception):
+            self.writer.close()
+        self.pending.discard()
 
     def __enter__(self) -> CostmapBagWriter:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        if exc_type is None or exc_type is KeyboardInterrupt:
+            self.close()
+        else:
+            self.abort()
 
     def _connection(self, topic: str, msgtype: str) -> Any:
         if topic not in self._connections:
@@ -202,7 +226,10 @@ class CostmapBagWriter:
 
     def _put(self, topic: str, msg: Any, ns: int) -> None:
         msgtype = msg.__msgtype__
-        self.writer.write(self._connection(topic, msgtype), ns, self._serialize(msg, msgtype))
+        try:
+            self.writer.write(self._connection(topic, msgtype), ns, self._serialize(msg, msgtype))
+        except OSError as err:
+            raise named(err, self.path) from None
         self.messages += 1
 
     def _header(self, stamp: float, frame_id: str) -> Any:

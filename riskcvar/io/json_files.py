@@ -7,13 +7,13 @@ import json
 from pathlib import Path
 from typing import Any
 
+from riskcvar.io.files import atomic_write_text
+
 
 def write_json(path: str | Path, data: Any) -> Path:
-    """``data`` as indented JSON at ``path`` (its folder made); returns the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=1) + "\n")
-    return path
+    """``data`` as indented JSON at ``path`` (its folder made; written atomically, ``riskcvar.io.
+    files``); returns the path."""
+    return atomic_write_text(path, json.dumps(data, indent=1) + "\n")
 
 
 def read_json(path: str | Path, what: str, error: type[Exception] = ValueError) -> Any:

@@ -33,6 +33,7 @@ from typing import Any
 
 import torch
 
+from riskcvar.io.files import atomic_path
 from riskcvar.models.metadata import CKPT_CALIBRATION, CKPT_CHECKSUM, CKPT_DENSITY, ONNX_CHECKSUM
 
 #: Entries besides the weights and hyperparameters that the checksum covers when present, in
@@ -83,7 +84,8 @@ def attach_to_checkpoint(
     ckpt[CKPT_CHECKSUM] = checkpoint_sha256(ckpt)
     out = Path(out) if out is not None else path
     out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(ckpt, out)
+    with atomic_path(out) as tmp:
+        torch.save(ckpt, tmp)
     return out
 
 

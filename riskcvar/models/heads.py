@@ -136,8 +136,8 @@ class CertainResidualCVaRHead(ResidualCVaRHead):
     Why: those cells are almost all the handcrafted costmap's lethal ones, where every label
     draw is 1 too, so the baseline is exact there; a convolutional correction bleeds across
     the boundary from the uncertain cells next to them, and at low alpha the quantile loss
-    barely pushes back (a VaR below a sure label costs alpha per unit). The README's
-    "Where the errors at low alpha come from" measures it."""
+    barely pushes back (a VaR below a sure label costs alpha per unit); docs/results.md has
+    the measurement (``python -m experiments.error_buckets``)."""
 
     #: the handcrafted sigma at or below which a cell counts as certain
     CERTAIN_SIGMA = 1e-6

@@ -30,6 +30,7 @@ import torch
 from torch import Tensor, nn
 
 from riskcvar.channels import VoxelSpec, n_inputs
+from riskcvar.io.files import atomic_path
 from riskcvar.models.bottleneck import bottleneck_stats, capture_bottleneck
 from riskcvar.models.costmap_net import CostmapNet
 from riskcvar.models.heads import GaussianHead
@@ -130,11 +131,10 @@ def export_onnx(
     dynamic); ``bottleneck`` adds that output. Returns the path."""
     _check_onnx_exportable(model, outputs)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     wrapper = RiskMapExport(model, outputs, bottleneck)
     names = list(INPUT_NAMES[: len(inputs)])
     dynamic = {n: {0: "batch"} for n in [*names, *wrapper.output_names]}
-    with _eval_mode(model), torch.no_grad(), warnings.catch_warnings():
+    with _eval_mode(model), torch.no_grad(), warnings.catch_warnings(), atomic_path(path) as tmp:
         # shape checks in forward are Python conditions on fixed shapes: expected in a trace
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
         warnings.simplefilter("ignore", DeprecationWarning)
@@ -144,7 +144,7 @@ def export_onnx(
         torch.onnx.export(
             wrapper,
             tuple(inputs),
-            str(path),
+            str(tmp),
             dynamo=False,
             input_names=names,
             output_names=list(wrapper.output_names),
@@ -224,10 +224,10 @@ def export_torchscript(
 ) -> Path:
     """Trace the export wrapper (eval mode) and save it; load with ``torch.jit.load``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     with _eval_mode(model), torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
         warnings.simplefilter("ignore", DeprecationWarning)
         traced = torch.jit.trace(RiskMapExport(model, outputs), tuple(inputs), check_trace=False)
-        traced.save(str(path))
+        with atomic_path(path) as tmp:
+            traced.save(str(tmp))
     return path

@@ -36,6 +36,7 @@ from riskcvar.alpha import radial_alpha
 from riskcvar.data.store import Dataset, DatasetError
 from riskcvar.deploy.predictor import Predictor, load_predictor
 from riskcvar.grid import GridSpec
+from riskcvar.io.files import atomic_path
 from riskcvar.plan.config import PlanConfig
 from riskcvar.plan.goals import select_goals, traverse_ahead
 from riskcvar.plan.planner import path_length, plan, plan_costs
@@ -185,5 +186,6 @@ def plan_run(
                  for r in found]  # fmt: skip
     out = pd.DataFrame(rows)
     out.attrs["config"] = json.dumps(dataclasses.asdict(cfg))
-    out.to_parquet(run_dir / PLANNING, index=False)
+    with atomic_path(run_dir / PLANNING) as tmp:
+        out.to_parquet(tmp, index=False)
     return out

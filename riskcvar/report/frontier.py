@@ -42,6 +42,7 @@ from riskcvar.deploy.predictor import load_checkpoint
 from riskcvar.deploy.runtime import keep_freed_memory
 from riskcvar.evaluate import pooled
 from riskcvar.grid import GridSpec
+from riskcvar.io.files import atomic_path, atomic_write_text
 from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, read_points, to_robot_frame
 from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.models.onnx import export_onnx, onnx_session, run_onnx
@@ -229,7 +230,8 @@ def figure(table: pd.DataFrame, path: Path) -> None:
         ax.set_ylabel(f"{metric.split('_')[0].upper()} error vs the K draws, mean 0.1..0.9")
         ax.set_title(f"{split} test: {metric}")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 
@@ -245,17 +247,18 @@ def write_frontier(
     keep_freed_memory()
     table = frontier(runs, repeats, scans)
     out.mkdir(parents=True, exist_ok=True)
-    table.to_csv(out / "frontier.csv", index=False)
+    with atomic_path(out / "frontier.csv") as tmp:
+        table.to_csv(tmp, index=False)
     cols = ["method", "parameters", "onnx_ms", "eager_ms", "speed_bar"]
     for split in SPLITS:
         cols += [f"{split}/{m}" for m in ("var_oracle_mae", "var_oracle_mae@0.1",
                  "var_oracle_mae@0.9", "cvar_oracle_mae", "cvar_oracle_mae@0.1",
                  "cvar_oracle_mae@0.9", "fz_skill", "calibration")]  # fmt: skip
     text = table[[c for c in cols if c in table]].to_markdown(index=False, floatfmt=".3f")
-    (out / "frontier.md").write_text(text + "\n")
+    atomic_write_text(out / "frontier.md", text + "\n")
     alphas = "\n\n".join(f"{d.name}, {split}:\n\n" + per_alpha(d, split).to_markdown(
         index=False, floatfmt=".3f") for d in runs for split in _splits(d))  # fmt: skip
-    (out / "per_alpha.md").write_text(alphas + "\n")
+    atomic_write_text(out / "per_alpha.md", alphas + "\n")
     if repeats is None:
         print(text, alphas, f"-> {out}/frontier.md, per_alpha.md", sep="\n\n")
         return table

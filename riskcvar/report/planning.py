@@ -29,6 +29,7 @@ import pandas as pd
 from matplotlib.colors import ListedColormap
 
 from riskcvar.data.store import Dataset
+from riskcvar.io.files import atomic_path
 from riskcvar.plan.run import PLANNING
 from riskcvar.plots import RISK_CMAP
 from riskcvar.report.labels import LOSS_LABELS, method_label
@@ -199,7 +200,8 @@ def planning_section(root: str | Path, out: str | Path) -> tuple[list[Path], pd.
     written = []
     for name, fig in (("planning_tradeoff.png", tradeoff_figure(table)),
                       ("planning_paths.png", paths_figure(rows))):  # fmt: skip
-        fig.savefig(out / name, dpi=110)
+        with atomic_path(out / name) as tmp:
+            fig.savefig(tmp, dpi=110)
         plt.close(fig)
         written.append(out / name)
     configs = rows.attrs.get("configs", [])
@@ -211,5 +213,6 @@ def planning_section(root: str | Path, out: str | Path) -> tuple[list[Path], pd.
         + "\n".join(f"    {c}" for c in configs)
         + "\n"
     )
-    rows.to_parquet(out / PLANNING, index=False)
+    with atomic_path(out / PLANNING) as tmp:
+        rows.to_parquet(tmp, index=False)
     return [*written, out / "planning.md", out / PLANNING], table

@@ -13,7 +13,7 @@
   handcrafted, L1, NLL -- on the ID test and on the held-out worlds;
 * ``network_outputs.png``: the network-output figure of the first run that has one;
 * ``summary.md`` and ``metrics.parquet``: the runs, their times and pooled tables (and the
-  sections of ``experiments/calibration.py`` / ``unfamiliar.py`` / ``fallback.py`` written to
+  sections of ``riskcvar-study calibration`` / ``unfamiliar`` / ``fallback`` written to
   ``OUT/calibration`` / ``OUT/unfamiliar`` / ``OUT/fallback``, as ``make sweep`` does);
 * where runs were planned on (``riskcvar-plan DIR``), the planning section of
   ``riskcvar.report.planning``: ``planning.md``, ``planning_tradeoff.png``, ``planning_paths.png``.
@@ -31,6 +31,9 @@ import pandas as pd
 from riskcvar import plots
 from riskcvar.cli import check_output_dir
 from riskcvar.evaluate import pooled
+from riskcvar.io.files import atomic_path, atomic_write_text
+from riskcvar.judge import BAR_RANGE, skill_differences
+from riskcvar.report.headline import tables
 from riskcvar.report.labels import method_label
 from riskcvar.report.planning import planning_section
 
@@ -77,7 +80,8 @@ def render(rows: pd.DataFrame, out: Path) -> list[Path]:
     written: list[Path] = []
 
     def save(fig: plt.Figure, name: str) -> None:
-        fig.savefig(out / name, dpi=110)
+        with atomic_path(out / name) as tmp:
+            fig.savefig(tmp, dpi=110)
         plt.close(fig)
         written.append(out / name)
 
@@ -124,6 +128,8 @@ def summary_markdown(rows: pd.DataFrame) -> str:
         fit_seconds=("fit_seconds", "first"),
     )
     lines = ["# riskcvar report", "", "## Runs", "", runs.to_markdown(index=False), ""]
+    lines += ["## The judge: joint-score skill, model - handcrafted", "",
+              judge_summary(rows).to_markdown(index=False, floatfmt="+.3f"), ""]  # fmt: skip
     table = pooled(one_handcrafted(rows), ["label", "split", "alpha"])
     for (label, split), part in table.groupby(["label", "split"]):
         lines += [f"## {label}, {split} test (pooled)", "",
@@ -134,18 +140,39 @@ def summary_markdown(rows: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+def judge_summary(rows: pd.DataFrame) -> pd.DataFrame:
+    """Per run and split: the model's joint-score skill minus the handcrafted map's, pooled
+    over alpha 0.1..0.9 with its paired-bootstrap interval, and how many of the alphas have the
+    interval's 5th percentile above 0 (``riskcvar.judge``)."""
+    out = []
+    for run_dir, run in rows.groupby("run_dir", sort=True):
+        over = skill_differences(run, ["split"])
+        per = skill_differences(run, ["split", "alpha"])
+        per = per[per["alpha"].between(*BAR_RANGE)]
+        for r in over[over["method"] == "model"].to_dict("records"):
+            mine = per[(per["split"] == r["split"]) & (per["method"] == "model")]
+            above = f"{int((mine['lo'] > 0).sum())} of {len(mine)}"
+            out.append({"run": Path(run_dir).name, "split": r["split"],
+                        "difference": r["difference"], "5 %": r["lo"], "95 %": r["hi"],
+                        "alphas above": above})  # fmt: skip
+    return pd.DataFrame(out)
+
+
 def report(runs: Path, out: Path | None = None) -> Path:
     """Collect every run under ``runs`` into ``out`` (default ``runs/report``)."""
     out = check_output_dir(out or runs / "report", what="report")
     rows = collect(runs)
     written = render(rows, out)
     written += planning_section(runs, out)[0]  # runs planned on (riskcvar-plan)
-    rows.to_parquet(out / "metrics.parquet", index=False)
+    with atomic_path(out / "metrics.parquet") as tmp:
+        rows.to_parquet(tmp, index=False)
     text = summary_markdown(rows)
-    for part in ("calibration", "unfamiliar", "fallback"):  # experiments/<part>.py's in OUT
+    for part in ("calibration", "unfamiliar", "fallback"):  # riskcvar-study's, in OUT/<study>
         extra = out / part / "summary.md"
         text += "\n" + extra.read_text() if extra.is_file() else ""
-    (out / "summary.md").write_text(text)
+    atomic_write_text(out / "summary.md", text)
+    for name, table in tables(rows).items():  # the docs' tables (riskcvar.report.docs)
+        written.append(atomic_write_text(out / "tables" / f"{name}.md", table + "\n"))
     print(f"{rows['run_dir'].nunique()} run(s), {len(rows)} rows -> {out}")
     for path in written:
         print(f"  {path}")

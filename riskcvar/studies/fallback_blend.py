@@ -53,6 +53,7 @@ from riskcvar.fallback import (
     mixture_weight,
     weight_errors,
 )
+from riskcvar.io.files import atomic_path, atomic_write_text
 from riskcvar.risk import handcrafted_var_cvar
 from riskcvar.studies.sweep import BAR_ALPHAS, sweep_runs
 from riskcvar.training.val_calibration import sample_var_cvar
@@ -335,7 +336,8 @@ def figure(rows: pd.DataFrame, out: Path, alpha: float = 0.9) -> None:
     axes[0, 0].set_ylabel(f"running mean CVaR error, alpha {alpha:g}")
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out / "online.png", dpi=110)
+    with atomic_path(out / "online.png") as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 
@@ -380,10 +382,13 @@ def study(
         rule.save(out / f"rule_{name}.json")
     rows, weights = evaluate(samples, rules, alphas)
     table = pooled(rows, ["split", "holdout", "method", "alpha"])
-    table.to_parquet(out / "rows.parquet")
-    rows.to_parquet(out / "sample_rows.parquet")
-    weights.to_parquet(out / "samples.parquet")
+    with atomic_path(out / "rows.parquet") as tmp:
+        table.to_parquet(tmp)
+    with atomic_path(out / "sample_rows.parquet") as tmp:
+        rows.to_parquet(tmp)
+    with atomic_path(out / "samples.parquet") as tmp:
+        weights.to_parquet(tmp)
     figure(rows, out)
     text = summary(table, rules, per_cell)
-    (out / "summary.md").write_text(text)
+    atomic_write_text(out / "summary.md", text)
     return text

@@ -44,6 +44,7 @@ from riskcvar.data.datamodule import SampleSet
 from riskcvar.data.store import Dataset
 from riskcvar.deploy.predictor import Checkpoint, load_checkpoint
 from riskcvar.evaluate import TIE_TOLERANCE, RiskReference, pooled, sample_metrics
+from riskcvar.io.files import atomic_path, atomic_write_text
 from riskcvar.studies.sweep import BAR_ALPHAS, sweep_runs
 from riskcvar.training.val_calibration import sample_var, sample_var_cvar
 
@@ -135,7 +136,8 @@ def study_environment(
                 implied_alpha_fine=(fine * known[test, None]).sum(0) / known[test].sum(),
             )  # fmt: skip
             out_rows.append(p)
-    np.savez(out / f"{env}_curves.npz", below=below, known=known, alphas=grid)
+    with atomic_path(out / f"{env}_curves.npz") as tmp:
+        np.savez(tmp, below=below, known=known, alphas=grid)
     return pd.concat(out_rows) if out_rows else pd.DataFrame(), online_curves(
         env, below, known, gamma
     )
@@ -215,7 +217,8 @@ def figures(rows: pd.DataFrame, online: pd.DataFrame, out: Path) -> None:
     axes[0, 0].set_ylabel("implied alpha (ties at random)")
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out / "calibration.png", dpi=110)
+    with atomic_path(out / "calibration.png") as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
     envs = sorted(online["env"].unique())
     fig, axes = plt.subplots(1, len(envs), figsize=(3.2 * len(envs), 3.2), squeeze=False)
@@ -229,7 +232,8 @@ def figures(rows: pd.DataFrame, online: pd.DataFrame, out: Path) -> None:
     axes[0, 0].set_ylabel("running implied alpha")
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out / "online.png", dpi=110)
+    with atomic_path(out / "online.png") as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 
@@ -266,14 +270,18 @@ def study(
                                      tuple(n), refinements,
                                      in_sample_at)  # fmt: skip
             r = r.assign(run_dir=str(run))
-            r.to_parquet(cache[0])
-            o.to_parquet(cache[1])
+            with atomic_path(cache[0]) as tmp:
+                r.to_parquet(tmp)
+            with atomic_path(cache[1]) as tmp:
+                o.to_parquet(tmp)
         rows.append(r)
         online.append(o)
     rows_df, online_df = pd.concat(rows, ignore_index=True), pd.concat(online, ignore_index=True)
-    rows_df.to_parquet(out / "rows.parquet")
-    online_df.to_parquet(out / "online.parquet")
+    with atomic_path(out / "rows.parquet") as tmp:
+        rows_df.to_parquet(tmp)
+    with atomic_path(out / "online.parquet") as tmp:
+        online_df.to_parquet(tmp)
     text = summary(rows_df, online_df)
-    (out / "summary.md").write_text(text)
+    atomic_write_text(out / "summary.md", text)
     figures(rows_df, online_df, out)
     return text

@@ -24,6 +24,7 @@ from tqdm import tqdm
 from riskcvar.data.datamodule import SampleSet, split_rows
 from riskcvar.data.store import Dataset
 from riskcvar.deploy.predictor import load_checkpoint
+from riskcvar.io.files import atomic_path, atomic_write_text
 from riskcvar.models.bottleneck import has_bottleneck
 from riskcvar.studies.sweep import sweep_runs
 from riskcvar.unfamiliar import BOTTLENECK, FEATURE_KINDS, FeatureDensity, auroc, sample_vector
@@ -65,7 +66,8 @@ def study(sweep: Path, out: Path, threads: int = 1) -> str:
     ``out``; returns the summary."""
     runs = sweep_runs(sweep, out, threads)
     scores = pd.concat([run_scores(*r) for r in runs], ignore_index=True)
-    scores.to_parquet(out / "scores.parquet")
+    with atomic_path(out / "scores.parquet") as tmp:
+        scores.to_parquet(tmp)
     table = []
     for env, g in scores.groupby("holdout"):
         ood, idt = g[g["role"] == "held out"], g[g["role"] == "ID test"]
@@ -79,5 +81,5 @@ def study(sweep: Path, out: Path, threads: int = 1) -> str:
     text = ("## Unfamiliar terrain: Mahalanobis score of the input features (and, beside it, of "
             f"the network's {BOTTLENECK})\n\n"
             + pd.DataFrame(table).to_markdown(index=False, floatfmt=".3f") + "\n")  # fmt: skip
-    (out / "summary.md").write_text(text)
+    atomic_write_text(out / "summary.md", text)
     return text

@@ -14,6 +14,7 @@ from lightning.pytorch.loggers import TensorBoardLogger
 
 from riskcvar import plots
 from riskcvar.evaluate import pooled
+from riskcvar.io.files import atomic_path
 from riskcvar.judge import BAR_RANGE, skill_differences
 
 #: Pooled metrics logged as TensorBoard scalars per split, method and alpha.
@@ -97,12 +98,15 @@ class TestReport(L.Callback):
         self.judge = skill_differences(rows, ["split", "alpha"])
         self.judge_pooled = skill_differences(rows, ["split"])
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        rows.to_parquet(self.run_dir / "metrics.parquet", index=False)
+        with atomic_path(self.run_dir / "metrics.parquet") as tmp:
+            rows.to_parquet(tmp, index=False)
         judge = pd.concat([self.judge, self.judge_pooled.assign(alpha=np.nan)])
-        judge.to_parquet(self.run_dir / "judge.parquet", index=False)
+        with atomic_path(self.run_dir / "judge.parquet") as tmp:
+            judge.to_parquet(tmp, index=False)
         figures = self._figures(rows, self.table, pl_module.test_previews)
         for name, fig in figures.items():
-            fig.savefig(self.run_dir / f"{name}.png", dpi=110)
+            with atomic_path(self.run_dir / f"{name}.png") as tmp:
+                fig.savefig(tmp, dpi=110)
         tb = next((lg for lg in trainer.loggers if isinstance(lg, TensorBoardLogger)), None)
         if tb is not None:
             self._log_tensorboard(tb, figures)

@@ -7,7 +7,7 @@ drawn from the training distribution, so an isotonic recalibration fitted there
 deployment applies it by default. A place's own calibration (``calibration=FILE``,
 ``--calibration FILE``) replaces it. It moves alpha for every cell alike, so where the
 miscalibration sits in a few cells (VaR just off an atom) it costs accuracy elsewhere: the
-README's ablation measures both.
+ablation in docs/results.md measures both.
 """
 
 from __future__ import annotations

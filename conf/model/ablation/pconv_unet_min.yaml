@@ -1,4 +1,4 @@
-# The smallest PartialConv U-Net candidate (see README "Speed"): pconv_unet_lite with 1x1
+# The smallest PartialConv U-Net candidate (see docs/models.md): pconv_unet_lite with 1x1
 # decoders on every level -- all spatial context comes from the stride-2 3x3 encoder.
 # 11k parameters, 0.13 GFLOP at 400 x 400.
 defaults:
