@@ -1,6 +1,6 @@
 """Stage times of the mapping and handcrafted cost pipeline, next to the paper's Table.
 
-    python experiments/bench_mapping.py [--runs 30] [--out outputs/bench_mapping]
+    python -m benchmarks.mapping [--runs 30] [--out outputs/bench_mapping]
 
 Inputs: a synthetic aggregated cloud (10 VLP-16-like scans, 16 beams at -15..+15 deg and 1800
 columns each, cast with open3d's RaycastingScene in a 16 m wide hall with a rough floor, boxes,
@@ -13,6 +13,11 @@ costmap = mu and sigma from the elevation map and obstacles), then what the simu
 models need: BEV features + voxels, one full realisation (all of it) and one label
 realisation (no features, voxels or sigma). The machine is shared: timings are noisy, the std
 says how much.
+
+On the KITTI scans at 400 x 400 every round also runs the handcrafted costmap as it was before
+its speed-up (tests/helpers/cost_reference.py, the reference its tests compare to) on the same
+map, right beside the current one and in alternating order, so both see the same load; a
+second table gives before / after / ratio of the two.
 """
 
 from __future__ import annotations
@@ -31,14 +36,10 @@ from tqdm import tqdm
 from riskcvar.cost import CostConfig, costmap, with_kitti_sensor
 from riskcvar.frames import pose_from_rpy
 from riskcvar.grid import GridSpec
-from riskcvar.io.pointcloud import (
-    KITTI_SENSOR_HEIGHT,
-    PointCloud,
-    aggregate,
-    read_points,
-    to_robot_frame,
-)
+from riskcvar.io.pointcloud import PointCloud, aggregate, to_robot_frame
+from riskcvar.io.readers import KITTI_SENSOR_HEIGHT, read_points
 from riskcvar.mapping import MappingConfig, build_map
+from tests.helpers import cost_reference
 
 PAPER_MS = {  # Table computation_time: (mean, std) ms over N = 250 samples
     "ground segmentation": (13.97, 3.88),
@@ -133,34 +134,71 @@ def _now() -> np.ndarray:
     return np.array([time.perf_counter(), time.process_time()])
 
 
-def time_runs(cloud: PointCloud, mcfg: MappingConfig, ccfg: CostConfig, runs: int, label: str):
+HANDCRAFTED = "handcrafted costmap (mu, sigma)"
+BEFORE = "handcrafted costmap before (pre-speed-up reference)"
+
+
+def time_runs(
+    cloud: PointCloud,
+    mcfg: MappingConfig,
+    ccfg: CostConfig,
+    runs: int,
+    label: str,
+    reference: bool = False,
+):
     """Per-stage (wall, CPU) times in ms of ``runs`` repetitions (after a warm-up): two frames,
-    rows = runs, columns = stages."""
+    rows = runs, columns = stages. ``reference``: each round also times the pre-speed-up
+    handcrafted costmap on the same map (column ``BEFORE``), before the current one in even
+    rounds and after it in odd ones."""
     wall, cpu = [], []
     for k in tqdm(range(runs + 1), desc=label, leave=False):
         st: dict[str, float] = {}
         t0 = _now()
         maps = build_map(cloud, mcfg, timings=st)
         t1 = _now()
+        before = _time_reference(maps, ccfg) if reference and k % 2 == 0 else None
+        t1_cost = _now()
         costmap(maps.elevation, maps.obstacles, ccfg)
         t2 = _now()
+        if reference and k % 2 == 1:
+            before = _time_reference(maps, ccfg)
+        t2_label = _now()
         maps = build_map(cloud, mcfg, features=False, voxels=False)
         costmap(maps.elevation, maps.obstacles, ccfg, with_sigma=False)
         t3 = _now()
         if k == 0:
             continue
         for out, sfx, i in ((wall, "", 0), (cpu, "_cpu", 1)):
-            out.append(
-                {
-                    "ground segmentation": st["prepare" + sfx] + st["segmentation" + sfx],
-                    "elevation mapping": st["elevation" + sfx],
-                    "handcrafted costmap (mu, sigma)": t2[i] - t1[i],
-                    "BEV features + voxels": st["features" + sfx] + st["voxels" + sfx],
-                    "full realisation (map + features + voxels + mu, sigma)": t2[i] - t0[i],
-                    "label realisation (map + mu only)": t3[i] - t2[i],
-                }
-            )
+            handcrafted = t2[i] - t1_cost[i]
+            row = {
+                "ground segmentation": st["prepare" + sfx] + st["segmentation" + sfx],
+                "elevation mapping": st["elevation" + sfx],
+                HANDCRAFTED: handcrafted,
+                "BEV features + voxels": st["features" + sfx] + st["voxels" + sfx],
+                "full realisation (map + features + voxels + mu, sigma)": (
+                    t1[i] - t0[i] + handcrafted
+                ),
+                "label realisation (map + mu only)": t3[i] - t2_label[i],
+            }
+            if before is not None:
+                row[BEFORE] = before[i]
+            out.append(row)
     return pd.DataFrame(wall) * 1e3, pd.DataFrame(cpu) * 1e3
+
+
+def _time_reference(maps, ccfg: CostConfig) -> np.ndarray:
+    """(wall, CPU) seconds of the pre-speed-up handcrafted costmap of ``maps``."""
+    t = _now()
+    cost_reference.costmap(maps.elevation, maps.obstacles, ccfg)
+    return _now() - t
+
+
+def _before_after(label: str, wall: pd.DataFrame, cpu: pd.DataFrame) -> list:
+    """A row of the before / after table: mean ms of both, their ratio, wall and CPU."""
+    wb, wa, cb, ca = wall[BEFORE], wall[HANDCRAFTED], cpu[BEFORE], cpu[HANDCRAFTED]
+    paired = (cb / ca).median()
+    return [label, wb.mean(), wa.mean(), wb.mean() / wa.mean(), cb.mean(), ca.mean(),
+            cb.mean() / ca.mean(), paired]  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -189,19 +227,27 @@ def main(argv: list[str] | None = None) -> None:
     ]
     grids = [GridSpec(400, 0.1), GridSpec(160, 0.25)]
 
-    tables, summary = [], []
+    tables, summary, speedups = [], [], []
     for name, cloud, ccfg in cases:
         for grid in grids:
             if grid.size != 400 and not name.startswith("synthetic"):
                 continue
             label = f"{name} @ {grid.size}x{grid.size}, {grid.resolution} m"
-            wall, cpu = time_runs(cloud, MappingConfig(grid=grid), ccfg, args.runs, label)
+            reference = name.startswith("KITTI") and grid.size == 400
+            mcfg = MappingConfig(grid=grid)
+            wall, cpu = time_runs(cloud, mcfg, ccfg, args.runs, label, reference)
             n_in = int(np.sum(np.all(np.abs(cloud.xyz[:, :2]) < grid.extent / 2, axis=1)))
+            if reference:
+                speedups.append(_before_after(label, wall, cpu))
             rows = []
             for stage in wall.columns:
+                if stage == BEFORE:
+                    continue
                 paper = PAPER_MS.get(stage, (None, None))
                 w, c = wall[stage], cpu[stage]
                 rows.append([stage, w.mean(), w.std(), c.mean(), c.std(), *paper])
+            for stage in wall.columns:
+                w, c = wall[stage], cpu[stage]
                 summary.append(
                     {
                         "input": name,
@@ -238,6 +284,29 @@ def main(argv: list[str] | None = None) -> None:
                 ],
                 floatfmt=".2f",
                 missingval="",
+                tablefmt="github",
+            )
+        )
+    if speedups:
+        print(
+            "\nhandcrafted costmap (mu, sigma) before (the pre-speed-up code, "
+            "tests/helpers/cost_reference.py) and after, the same maps in the same rounds; "
+            "ratio: before / after of the means, and the median of the rounds' ratios"
+        )
+        print(
+            tabulate(
+                speedups,
+                headers=[
+                    "input",
+                    "before (ms)",
+                    "after (ms)",
+                    "ratio",
+                    "CPU before (ms)",
+                    "CPU after (ms)",
+                    "CPU ratio",
+                    "median CPU ratio",
+                ],
+                floatfmt=".2f",
                 tablefmt="github",
             )
         )

@@ -17,7 +17,7 @@ OccupancyGrid + GridMap messages (``--ros-out``) for every cloud; ``--npz`` adds
 ``--baseline`` the handcrafted costmap (the learned costmap alone is the default: that is what
 the rate target is about).
 
-It runs the stream as ``riskcvar-stream`` does (``riskcvar.commands.stream.stream_samples``,
+It runs the stream as ``riskcvar-stream`` does (``riskcvar.deploy.stream.stream_samples``,
 the same loop), on a network built here so that a fresh one needs no checkpoint file.
 
 Prints the steady-state rate (after ``WARMUP`` clouds, wall clock, reading and writing
@@ -47,7 +47,6 @@ import torch
 from tabulate import tabulate
 
 from riskcvar.channels import VoxelSpec
-from riskcvar.commands.stream import stream_samples
 from riskcvar.conf_schemas import compose_yaml, default_choice
 from riskcvar.config import CONF_DIR, to_dataclass
 from riskcvar.cost import CostConfig, with_kitti_sensor
@@ -62,10 +61,10 @@ from riskcvar.deploy.predictor import (
 )
 from riskcvar.deploy.ros_out import CostmapBagWriter
 from riskcvar.deploy.sources import SensorPose
-from riskcvar.deploy.stream import STAGES, WARMUP, CostmapStream
+from riskcvar.deploy.stream import STAGES, WARMUP, CostmapStream, stream_samples
 from riskcvar.deploy.stream_inputs import file_samples
 from riskcvar.grid import GridSpec
-from riskcvar.io.pointcloud import read_points
+from riskcvar.io.readers import read_points
 from riskcvar.mapping import MappingConfig
 from riskcvar.models import ModelConfig, build_model
 from riskcvar.models.metadata import ONNX_DENSITY
@@ -159,9 +158,10 @@ def run_stream(
     """The stream over the files as ``riskcvar-stream DIR --kitti --alpha 0.9 --ros-out BAG``
     runs it (``--npz``: ``-o``; no ``--baseline``: ``--no-baseline``; ``alphas``: ``--alpha
     ...``, ``per_alpha`` the old way, a full pass each); returns its timer."""
-    cost = CostConfig(robot=with_kitti_sensor()) if args.baseline else None
+    baseline = args.baseline or pred.handcrafted_inputs  # a model that reads it needs it
+    cost = CostConfig(robot=with_kitti_sensor()) if baseline else None
     kind = PerAlphaStream if per_alpha else CostmapStream
-    stream = kind(pred, alphas[0], cost=cost, baseline=args.baseline)
+    stream = kind(pred, alphas[0], cost=cost, baseline=baseline)
     samples = file_samples(files, SensorPose.kitti())
     with CostmapBagWriter(work / f"bag_{tag}") as writer:
         out = work / f"npz_{tag}" if args.npz else None

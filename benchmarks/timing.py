@@ -56,7 +56,8 @@ from riskcvar.data.generate import Task, WorldContext, data_config, sample_rng, 
 from riskcvar.data.sample import cloud_of
 from riskcvar.deploy.predictor import load_checkpoint
 from riskcvar.deploy.runtime import keep_freed_memory
-from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, PointCloud, read_points, to_robot_frame
+from riskcvar.io.pointcloud import PointCloud, to_robot_frame
+from riskcvar.io.readers import KITTI_SENSOR_HEIGHT, read_points
 from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.models import CostmapNet, ModelConfig, build_model, n_parameters
 from riskcvar.models.onnx import export_onnx, onnx_session, run_onnx

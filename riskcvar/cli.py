@@ -13,6 +13,7 @@ the progress messages of ``LOGGERS`` on stderr.
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import sys
@@ -72,6 +73,16 @@ def run_command(prog: str, work: Callable[[], object], inputs: Sequence[str | Pa
     return 0
 
 
+def _refused(path: Path, code: int, reason: str) -> OutputError:
+    """The output ``path`` cannot be written: one line that names it (not an input)."""
+    return OutputError(code, reason, str(path))
+
+
+def _writable(existing: Path) -> bool:
+    """Whether files can be made in ``existing`` (a read-only mount says no, also to root)."""
+    return os.access(existing, os.W_OK | os.X_OK)
+
+
 def check_output(
     path: str | Path, suffix: str, inputs: Sequence[str | Path] = (), *, what: str = "output"
 ) -> Path:
@@ -79,21 +90,21 @@ def check_output(
     before any work: not one of ``inputs``, not a directory, and its directory creatable and
     writable. Returns the path that will be written, for the log to report truthfully."""
     path = Path(path)
+    if path.is_dir():  # before the suffix: "-o out" names an existing folder, not out.npz
+        raise _refused(path, errno.EISDIR, f"the {what} is a directory: give a file name")
     if path.suffix.lower() != suffix:
         path = path.with_name(path.name + suffix)
     if path.is_dir():
-        raise ValueError(f"{what} {path} is a directory")
+        raise _refused(path, errno.EISDIR, f"the {what} is a directory")
     for src in inputs:
         if src is not None and Path(src).exists() and path.exists() and path.samefile(src):
             raise ValueError(f"{what} {path} is the input {src}: refusing to overwrite it")
     parent = path.parent
     existing = next((p for p in (parent, *parent.parents) if p.exists()), Path("."))
     if not existing.is_dir():
-        raise ValueError(f"{what} {path}: {existing} is not a directory")
-    if not os.access(existing, os.W_OK | os.X_OK) or (
-        path.exists() and not os.access(path, os.W_OK)
-    ):
-        raise PermissionError(f"{what} {path} is not writable")
+        raise _refused(path, errno.ENOTDIR, f"{existing} is not a directory")
+    if not _writable(existing) or (path.exists() and not os.access(path, os.W_OK)):
+        raise _refused(path, errno.EACCES, f"{existing} is not writable (read-only?)")
     return path
 
 
@@ -104,7 +115,7 @@ def check_output_dir(
     or around one), not a file, and creatable / writable."""
     path = Path(path)
     if path.exists() and not path.is_dir():
-        raise ValueError(f"{what} directory {path} is a file")
+        raise _refused(path, errno.ENOTDIR, f"the {what} directory is a file")
     resolved = path.resolve()
     for src in inputs:
         if src is None:
@@ -113,8 +124,8 @@ def check_output_dir(
         if resolved == src_ or (src_.is_dir() and resolved.is_relative_to(src_)):
             raise ValueError(f"{what} directory {path} is (inside) the input {src}")
     existing = next((p for p in (path, *path.parents) if p.exists()), Path("."))
-    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
-        raise PermissionError(f"{what} directory {path} is not writable")
+    if not existing.is_dir() or not _writable(existing):
+        raise _refused(path, errno.EACCES, f"{existing} is not writable (read-only?)")
     return path
 
 

@@ -62,7 +62,7 @@ def tiny_dataset(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def sim_log():
-    from tests.helpers.sim_bag import simulated_log
+    from riskcvar.sim.bag import simulated_log
 
     return simulated_log()
 
@@ -71,7 +71,7 @@ def sim_log():
 def sim_bag(sim_log, tmp_path_factory) -> Path:
     """ROS2 (sqlite3) bag: 41 VLP-16 scans (1 .. 5 s of a traverse), 5 NaN points in each,
     odometry at every scan, the mount on /tf_static."""
-    from tests.helpers.sim_bag import write_bag
+    from riskcvar.sim.bag import write_bag
 
     return write_bag(tmp_path_factory.mktemp("bags") / "run", sim_log, nan_points=5)
 

@@ -106,9 +106,12 @@ def test_the_train_config_defaults_come_from_the_dataclasses():
     cfg = compose_config("train")
     lite = PConvUNetConfig(depth=4, widths=[8, 16, 16, 32], kernels=[3], decoder_kernels=[1, 3],
                            final_kernel=1)  # fmt: skip
-    assert to_dataclass(ModelConfig, cfg.model) == ModelConfig(support=[0.0, 1.0], atom_snap=0.06,
-                                                               pconv_unet=lite)  # fmt: skip
-    assert instantiate(cfg.loss) == CVaRLoss()
+    # make train's model: the lite U-Net reading the handcrafted costmap, the residual head
+    assert to_dataclass(ModelConfig, cfg.model) == ModelConfig(
+        support=[0.0, 1.0], atom_snap=0.06, pconv_unet=lite, head="cvar_residual_certain",
+        handcrafted_inputs=True, handcrafted_components=True,
+    )  # fmt: skip
+    assert instantiate(cfg.loss) == CVaRLoss(fit="mean") and cfg.threads == 1
     assert to_dataclass(AugmentConfig, cfg.module.augment) == AugmentConfig()
     assert tuple(cfg.module.eval_alphas) == EVAL_ALPHAS and cfg.module.label_source == "draws"
     assert cfg.module.optimizer.lr == 2e-3 and cfg.module.scheduler.max_lr == 2e-3
@@ -119,13 +122,15 @@ def test_the_train_config_defaults_come_from_the_dataclasses():
 
 @pytest.mark.parametrize(
     ("loss", "built", "head"),
-    [("cvar", CVaRLoss(), "cvar"), ("cvar_mean", CVaRLoss(fit="mean"), "cvar"),
+    [("cvar", CVaRLoss(), None), ("cvar_mean", CVaRLoss(fit="mean"), None),
      ("l1", L1Loss(), "point"), ("gaussian_nll", GaussianNLLLoss(), "gaussian"),
-     ("empirical_risk", EmpiricalRiskLoss(), "cvar"), ("CVaRLoss", CVaRLoss(), "cvar")],
+     ("empirical_risk", EmpiricalRiskLoss(), None), ("CVaRLoss", CVaRLoss(), None)],
 )  # fmt: skip
 def test_loss_files_start_from_their_class(loss, built, head):
+    """The CVaR losses keep the model's own head (None); the baselines set theirs."""
     cfg = compose_config("train", [f"loss={loss}"])
-    assert instantiate(cfg.loss) == built and cfg.model.head == head
+    assert instantiate(cfg.loss) == built
+    assert cfg.model.head == (head or compose_config("train").model.head)
 
 
 def _option(path: Path) -> str:

@@ -30,9 +30,9 @@ from riskcvar.io.pointcloud import PointCloud, aggregate
 from riskcvar.io.ros_messages import BagError, decode_pointcloud2
 from riskcvar.io.rosbag import BagConfig, BagLog
 from riskcvar.mapping import MappingConfig, build_map
+from riskcvar.sim.bag import T0, empty_bag, write_bag
 from riskcvar.sim.sensors import LidarConfig
 from tests.conftest import BAG_DRAWS
-from tests.helpers.sim_bag import T0, empty_bag, write_bag
 
 REPO_CONF = f"{CONF_DIR}/deploy/import_bag.yaml"
 
@@ -275,7 +275,17 @@ def test_pointcloud2_layouts():
 def test_unreadable_bags(tmp_path):
     junk = tmp_path / "junk.bag"
     junk.write_bytes(b"#ROSBAG V1.0 but not really")
-    with pytest.raises(BagError, match=f"{junk}: cannot read the bag"):
+    with pytest.raises(BagError, match=f"{junk}: not a ROS 1 bag"):
         BagLog(junk)
+    damaged = tmp_path / "damaged.bag"  # the header, then no index: rosbags' own error, in words
+    damaged.write_bytes(b"#ROSBAG V2.0\n" + bytes(range(256)) * 8)
+    with pytest.raises(BagError, match=f"{damaged}: cannot read the bag: its index") as err:
+        BagLog(damaged)
+    assert "codec" not in str(err.value)
+    empty = tmp_path / "empty_ros2"
+    empty.mkdir()
+    (empty / "metadata.yaml").write_text("")
+    with pytest.raises(BagError, match=r"not a ROS 2 bag \(its metadata.yaml"):
+        BagLog(empty)
     with pytest.raises(FileNotFoundError, match="no bag at"):
         BagLog(tmp_path / "missing.bag")

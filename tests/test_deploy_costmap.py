@@ -21,7 +21,8 @@ from riskcvar.deploy.onnx_file import export_checkpoint
 from riskcvar.deploy.predictor import load_checkpoint, load_predictor
 from riskcvar.deploy.sources import SensorPose, cloud_from_file
 from riskcvar.grid import GridSpec
-from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, read_points, to_robot_frame
+from riskcvar.io.pointcloud import to_robot_frame
+from riskcvar.io.readers import KITTI_SENSOR_HEIGHT, read_points
 from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.models.metadata import ModelFileError, load_section
 from tests.helpers.tiny_models import saved_checkpoint

@@ -22,7 +22,7 @@ from riskcvar.cost import CostConfig, RobotSpec
 from riskcvar.deploy.ground import fit_ground, level_angles, sensor_level
 from riskcvar.deploy.sources import DROP_REASONS, SelfBox, SensorPose, parse_self_box
 from riskcvar.frames import rotation
-from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, read_points
+from riskcvar.io.readers import KITTI_SENSOR_HEIGHT, read_points
 from riskcvar.lidar import LIDARS, VLP32C
 from riskcvar.risk import gaussian_cvar
 
@@ -121,7 +121,7 @@ def test_another_process_gives_the_same_ground_bit_for_bit():
     """What a second ``riskcvar-costmap`` run on the same file sees: a fresh process."""
     path = KITTI / "000000.bin"
     code = ("import numpy as np; from riskcvar.deploy.ground import fit_ground; "
-            "from riskcvar.io.pointcloud import read_points; "
+            "from riskcvar.io.readers import read_points; "
             f"p = fit_ground(read_points({str(path)!r}).xyz.astype(np.float64)); "
             "print(repr((*p.normal.tolist(), p.offset)))")  # fmt: skip
     root = Path(riskcvar.__file__).parents[1]  # the same package in the other process

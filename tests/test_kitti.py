@@ -13,7 +13,8 @@ import pytest
 
 from riskcvar.cost import CostConfig, costmap, with_kitti_sensor
 from riskcvar.grid import GridSpec
-from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, read_points, to_robot_frame
+from riskcvar.io.pointcloud import to_robot_frame
+from riskcvar.io.readers import KITTI_SENSOR_HEIGHT, read_points
 from riskcvar.mapping import GROUND, OBSTACLE, MappingConfig, build_map
 
 DATA = Path(__file__).parent / "fixtures" / "kitti"

@@ -16,9 +16,9 @@ PACKAGE = REPO / "riskcvar"
 #: riskcvar's top-level modules and subpackages, bottom layer first: a module imports only from
 #: lower layers (and within its own unit).
 LAYERS = (
-    ("grid", "frames", "lidar", "channels", "config", "risk", "plots"),
-    ("io", "sim", "metrics", "alpha", "losses"),
-    ("checks", "cli", "mapping", "evaluate", "judge", "calibrate", "fallback", "toy"),
+    ("grid", "frames", "lidar", "channels", "config", "risk", "plots", "errors"),
+    ("io", "metrics", "alpha", "losses"),
+    ("checks", "cli", "sim", "mapping", "evaluate", "judge", "calibrate", "fallback", "toy"),
     ("cost", "models"),
     ("data", "unfamiliar"),
     ("training",),

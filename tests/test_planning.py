@@ -167,7 +167,7 @@ def test_plan_run_end_to_end(tiny_run, tmp_path):
     written, table = planning_section(tiny_run, tmp_path / "report")
     for path in written:
         assert path.stat().st_size > 500, path
-    assert {"oracle", "handcrafted", "CVaR model (l1 fit)"} <= set(table["method"])
+    assert {"oracle", "handcrafted", "CVaR model (mean fit)"} <= set(table["method"])
     assert "Planned with one PlanConfig" in (tmp_path / "report" / "planning.md").read_text()
     # riskcvar.report.runs draws the planning section beside the paper's figures
     report_main([str(tiny_run), "--out", str(tmp_path / "full")])

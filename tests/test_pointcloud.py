@@ -8,7 +8,8 @@ import open3d as o3d
 import pytest
 
 from riskcvar.frames import invert, pose_from_quaternion, pose_from_rpy, robot_frame, rpy_of
-from riskcvar.io.pointcloud import PointCloud, aggregate, read_points, sanitize, transform
+from riskcvar.io.pointcloud import PointCloud, aggregate, sanitize, transform
+from riskcvar.io.readers import read_points
 
 RNG = np.random.default_rng(0)
 XYZ = RNG.uniform(-5, 5, (200, 3)).astype(np.float32)
@@ -85,10 +86,11 @@ def test_sanitize_counts_what_it_drops():
     xyz = XYZ.copy()
     xyz[3, 0], xyz[7, 2], xyz[9, 1] = np.nan, np.inf, -np.inf
     intensity = INTENSITY.copy()
-    intensity[11] = np.nan
-    with pytest.warns(UserWarning, match="dropped 4 of 200 points"):
+    intensity[11] = np.nan  # not measured: the point stays
+    with pytest.warns(UserWarning, match="dropped 3 of 200 points"):
         clean = sanitize(PointCloud(xyz, intensity))
-    assert len(clean) == 196 and np.isfinite(clean.xyz).all()
+    assert len(clean) == 197 and np.isfinite(clean.xyz).all()
+    assert np.isnan(clean.intensity).sum() == 1
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert sanitize(PointCloud(XYZ)) is not None  # clean input: no warning

@@ -11,15 +11,15 @@ import numpy as np
 import pytest
 
 from riskcvar.commands.costmap import main as costmap_main
-from riskcvar.commands.costmap import npz_names
 from riskcvar.commands.stream import main as stream_main
 from riskcvar.cost import CostConfig
 from riskcvar.deploy import risk_maps
+from riskcvar.deploy.output import npz_names
 from riskcvar.deploy.predictor import load_predictor
 from riskcvar.deploy.risk_maps import risk_costmap, risk_costmaps
 from riskcvar.deploy.sources import SensorPose, cloud_from_file
 from riskcvar.deploy.stream import CostmapStream
-from riskcvar.io.pointcloud import KITTI_BEAM_SPACING_DEG, read_points
+from riskcvar.io.readers import KITTI_BEAM_SPACING_DEG, read_points
 from tests.conftest import assert_same_arrays
 
 KITTI = Path(__file__).parent / "fixtures" / "kitti"

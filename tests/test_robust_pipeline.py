@@ -216,7 +216,7 @@ def test_commands_name_the_input(checkpoint, tmp_path, capsys):
     err = _exit(capsys, export_main, checkpoint, "--mapping", junk, "-o", tmp_path / "m.onnx")
     assert f"{junk}: not a readable checkpoint" in err
     err = _exit(capsys, export_main, checkpoint, "--grid-size", "0", "-o", tmp_path / "m.onnx")
-    assert "grid needs size > 0" in err
+    assert "--grid-size: must be a finite number > 0" in err  # refused at parse time
     npz = tmp_path / "text.npz"
     np.savez(npz, points=np.array(["a", "b", "c"]))
     err = _exit(capsys, costmap_main, npz, "--model", checkpoint)
@@ -226,7 +226,7 @@ def test_commands_name_the_input(checkpoint, tmp_path, capsys):
     bag.mkdir()
     with pytest.raises(ValueError, match=r"dataset directory .*run/data is \(inside\) the input"):
         check_output_dir(bag / "data", [bag], what="dataset")
-    with pytest.raises(ValueError, match="is a file"):
+    with pytest.raises(OSError, match="is a file"):  # an OutputError: it names the output
         check_output_dir(npz, [bag])
     assert check_output_dir(tmp_path / "new" / "data", [bag]) == tmp_path / "new" / "data"
 

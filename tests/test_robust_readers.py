@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from riskcvar.io.pointcloud import read_points
+from riskcvar.io.readers import read_points
 from tests.helpers.malformed import (
     CLASSES,
     Case,
@@ -96,7 +96,7 @@ def test_binary_compressed_against_open3d(tmp_path):
 
 def test_physical_bounds_drop_and_refuse(tmp_path):
     """Part of the cloud at age -1e10: those points dropped and counted; most: refused."""
-    from riskcvar.checks import PhysicalBounds, check_cloud
+    from riskcvar.io.bounds import PhysicalBounds, check_cloud
     from riskcvar.io.pointcloud import PointCloud
 
     xyz = np.ones((10, 3), np.float32)

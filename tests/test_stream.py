@@ -21,7 +21,7 @@ from riskcvar.deploy.ros_out import from_grid_map_data, stamp_parts, typestore
 from riskcvar.deploy.sources import DROP_REASONS, SelfBox, SensorPose, cloud_from_file
 from riskcvar.deploy.stream import STAGES, CostmapStream, StageTimer
 from riskcvar.deploy.stream_inputs import Sample, levelled, prefetched
-from riskcvar.io.pointcloud import KITTI_BEAM_SPACING_DEG, read_points
+from riskcvar.io.readers import KITTI_BEAM_SPACING_DEG, read_points
 from riskcvar.io.rosbag import BagLog
 from riskcvar.lidar import lidar
 
@@ -207,7 +207,8 @@ def test_a_failed_write_behind_stops_the_stream(checkpoint, tmp_path, capsys):
     (out / "b.npz").mkdir(parents=True)  # the second costmap cannot be written
     with pytest.raises(SystemExit) as err:
         main([str(scans), "--model", str(checkpoint), "--kitti", "-o", str(out), "-q"])
-    assert err.value.code == 2 and "b.npz is a directory" in capsys.readouterr().err
+    line = capsys.readouterr().err
+    assert err.value.code == 2 and "cannot write" in line and "b.npz: Is a directory" in line, line
     assert (out / "a.npz").is_file()
 
 
@@ -227,3 +228,39 @@ def test_level_auto_levels_every_sample_with_the_first_ones_ground():
         assert s.sensor_height == pytest.approx(1.73, abs=0.1)
         near = np.hypot(*s.cloud.xyz[:, :2].T) < 10
         assert np.median(s.cloud.xyz[near, 2]) == pytest.approx(0.0, abs=0.15)
+
+
+def _scans(folder: Path, names: list[str]) -> Path:
+    folder.mkdir()
+    for i, name in enumerate(names):
+        shutil.copy(KITTI / ("000000.bin" if i % 2 == 0 else "000001.bin"), folder / f"{name}.bin")
+    return folder
+
+
+def test_two_workers_write_what_one_writes(default_checkpoint, tmp_path):
+    """Two clouds mapped at once (the default on 2 cores) give every npz one worker gives, bit
+    for bit, and the uncompressed npz holds what a compressed one does."""
+    scans = _scans(tmp_path / "scans", ["a", "b", "c", "d", "e"])
+    outs = {}
+    for workers, extra in ((1, ["--compress"]), (2, [])):
+        outs[workers] = tmp_path / f"maps{workers}"
+        args = [str(scans), "--model", str(default_checkpoint), "--kitti", "-o", str(outs[workers]),
+                "--workers", str(workers), "--warmup", "0", "-q", *extra]  # fmt: skip
+        assert main(args) == 0
+    for name in "abcde":
+        with np.load(outs[1] / f"{name}.npz") as one, np.load(outs[2] / f"{name}.npz") as two:
+            assert sorted(one.files) == sorted(two.files)
+            for key in one.files:
+                np.testing.assert_array_equal(one[key], two[key], err_msg=f"{name}: {key}")
+    assert (outs[2] / "a.npz").stat().st_size > (outs[1] / "a.npz").stat().st_size
+
+
+def test_a_bad_cloud_mid_stream_ends_it_after_the_ones_before(checkpoint, tmp_path, capsys):
+    scans = _scans(tmp_path / "scans", ["a", "b", "c", "d"])
+    (scans / "c.bin").write_bytes(b"\0" * 15)  # not a whole number of points
+    out = tmp_path / "maps"
+    with pytest.raises(SystemExit) as err:
+        main([str(scans), "--model", str(checkpoint), "--kitti", "-o", str(out), "--workers", "2",
+              "-q"])  # fmt: skip
+    assert err.value.code == 2 and "c.bin" in capsys.readouterr().err
+    assert sorted(p.name for p in out.glob("*.npz")) == ["a.npz", "b.npz"]

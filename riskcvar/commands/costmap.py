@@ -39,7 +39,6 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -56,7 +55,7 @@ from riskcvar.commands.inputs import (
     cost_from_args,
     file_input,
 )
-from riskcvar.deploy.output import save
+from riskcvar.deploy.output import check_alphas, npz_names, save
 from riskcvar.deploy.predictor import load_predictor
 from riskcvar.deploy.result import RiskCostmap
 from riskcvar.deploy.risk_maps import risk_costmaps
@@ -71,18 +70,6 @@ from riskcvar.models.metadata import load_section
 log = logging.getLogger("riskcvar.deploy")
 #: Where the costmaps go without ``-o``.
 OUT_DIR = Path("outputs/costmap")
-
-
-def check_alphas(alphas: Sequence[float | str]) -> None:
-    """Refuse an alpha given twice: its files (and output topics) would collide."""
-    if len(set(map(str, alphas))) < len(alphas):
-        raise ValueError(f"--alpha {' '.join(map(str, alphas))}: an alpha is given twice")
-
-
-def npz_names(name: str, alphas: Sequence[float | str]) -> list[str]:
-    """The npz file of each alpha: ``NAME.npz`` for one, ``NAME_a<alpha>.npz`` for several."""
-    check_alphas(alphas)
-    return [f"{name}.npz"] if len(alphas) == 1 else [f"{name}_a{a}.npz" for a in alphas]
 
 
 # --- the command --------------------------------------------------------------------------
@@ -143,6 +130,8 @@ def parser() -> argparse.ArgumentParser:
         "of the learned and handcrafted maps, weighted by the unfamiliar-terrain score",
     )
     p.add_argument("--no-png", action="store_true", help="write the npz only")
+    p.add_argument("--compress", action="store_true",
+                   help="deflate the npz (about a third smaller, slower to write)")  # fmt: skip
     p.add_argument(
         "--mapping",
         type=Path,
@@ -218,6 +207,14 @@ def parser() -> argparse.ArgumentParser:
         action="store_true",
         help="KITTI's Velodyne HDL-64E: 1.73 m above the road, --lidar hdl64e",
     )
+    f.add_argument(
+        "--bin-columns",
+        type=int,
+        choices=(3, 4),
+        default=4,
+        help="float32 columns of a .bin file: 4 (x, y, z, reflectance: KITTI, the default) or "
+        "3 (x, y, z); a 4-column read whose reflectance is often negative is refused as N x 3",
+    )
     bag = p.add_argument_group("ROS bag")
     bag.add_argument("--time", type=float, help="end of the scan window, seconds after the "
                      "first scan (default: the last scan)")  # fmt: skip
@@ -282,7 +279,7 @@ def run(args: argparse.Namespace) -> list[RiskCostmap]:
             "level": np.asarray(args.level),
         }
         png = None if args.no_png else npz.with_suffix(".png")
-        save(result, npz, png)
+        save(result, npz, png, compress=args.compress)
         log.info("wrote %s%s", npz, "" if png is None else f" and {png}")
     return results
 
@@ -291,7 +288,8 @@ def main(argv: list[str] | None = None) -> int:
     p = parser()
     args = p.parse_args(argv)
     configure_logging(args.quiet, p.prog)
-    return run_command(p.prog, lambda: run(args), [args.input, args.model])
+    inputs = [args.input, args.model, args.mapping, args.cost, args.calibration, args.fallback]
+    return run_command(p.prog, lambda: run(args), inputs)
 
 
 if __name__ == "__main__":

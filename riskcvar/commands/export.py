@@ -9,7 +9,9 @@ against eager PyTorch (``riskcvar.deploy.onnx_file``).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from riskcvar.calibrate import load_calibration
@@ -17,6 +19,35 @@ from riskcvar.cli import check_output, configure_logging, run_command
 from riskcvar.deploy.onnx_file import export_checkpoint
 from riskcvar.mapping import MappingConfig
 from riskcvar.models.metadata import load_section
+
+#: The lowest ONNX opset the networks export to (their pads and strided slices need 13).
+MIN_OPSET = 13
+
+
+def _positive(kind: type) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+        return value
+
+    return parse
+
+
+def _opset(text: str) -> int:
+    from torch.onnx._constants import ONNX_TORCHSCRIPT_EXPORTER_MAX_OPSET as most
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if not MIN_OPSET <= value <= most:
+        raise argparse.ArgumentTypeError(f"the networks export to opsets {MIN_OPSET}..{most}, "
+                                         f"got {value}")  # fmt: skip
+    return value
 
 
 def parser() -> argparse.ArgumentParser:
@@ -27,8 +58,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "-o", "--out", type=Path, help="the .onnx file (default: next to the checkpoint, same name)"
     )
-    p.add_argument("--grid-size", type=int, help="cells per side (default: the checkpoint's)")
-    p.add_argument("--resolution", type=float, help="m per cell (default: the checkpoint's)")
+    p.add_argument("--grid-size", type=_positive(int),
+                   help="cells per side (default: the checkpoint's)")  # fmt: skip
+    p.add_argument("--resolution", type=_positive(float),
+                   help="m per cell (default: the checkpoint's)")  # fmt: skip
     p.add_argument(
         "--mapping",
         type=Path,
@@ -40,7 +73,8 @@ def parser() -> argparse.ArgumentParser:
         type=Path,
         help="an alpha recalibration (riskcvar.calibrate JSON) to record in the metadata",
     )
-    p.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
+    p.add_argument("--opset", type=_opset, default=17,
+                   help=f"ONNX opset, {MIN_OPSET} or above (default 17)")  # fmt: skip
     p.add_argument("--no-check", action="store_true", help="skip the onnxruntime parity check")
     p.add_argument("-q", "--quiet", action="store_true")
     return p

@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 
-from riskcvar.checks import check_cloud
 from riskcvar.commands.bag_options import BAG_OPTIONS
 from riskcvar.commands.bag_options import config_from_args as bag_config
 from riskcvar.cost import CostConfig
@@ -26,6 +25,7 @@ from riskcvar.deploy.sources import (
     window_cloud,
 )
 from riskcvar.frames import invert
+from riskcvar.io.bounds import check_cloud
 from riskcvar.io.pointcloud import PointCloud, transform
 from riskcvar.io.rosbag import BagLog
 from riskcvar.lidar import lidar
@@ -106,7 +106,7 @@ def file_input(
             "for bags"
         )
     sensor = sensor_from_args(args, robot_height)
-    loaded = cloud_from_file(args.input, sensor, box)
+    loaded = cloud_from_file(args.input, sensor, box, args.bin_columns)
     counts = loaded.counts
     cloud = in_bounds(loaded.cloud, counts, args.input)
     check = level_check(args, cloud, sensor.matrix(), segmentation)
@@ -146,9 +146,8 @@ def bag_input(
 
 def in_bounds(cloud: PointCloud, counts: dict[str, int], source: Path) -> PointCloud:
     """``check_cloud`` of the cloud, its drops counted as ``out_of_bounds``."""
-    kept = check_cloud(cloud, source=str(source))
-    counts["out_of_bounds"] = len(cloud) - len(kept)
-    return kept
+    counts["out_of_bounds"] = 0  # a levelled cloud is checked again: its count replaces
+    return check_cloud(cloud, source=str(source), counts=counts)
 
 
 def level_check(

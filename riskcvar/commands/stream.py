@@ -24,34 +24,33 @@ import argparse
 import itertools
 import logging
 import math
+import os
 import sys
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterator
 from pathlib import Path
-from time import perf_counter
 
-from riskcvar.cli import LOGGERS, check_output, check_output_dir, configure_logging, run_command
+import torch
+
+from riskcvar.cli import check_output_dir, configure_logging, run_command
 from riskcvar.commands import costmap as costmap_cmd
 from riskcvar.commands.bag_options import BAG_OPTIONS
 from riskcvar.commands.bag_options import config_from_args as bag_config
 from riskcvar.commands.inputs import cost_from_args, sensor_from_args
 from riskcvar.cost import CostConfig
-from riskcvar.deploy.output import save
 from riskcvar.deploy.predictor import load_predictor
-from riskcvar.deploy.result import RiskCostmap
 from riskcvar.deploy.robot import baseline_cost
 from riskcvar.deploy.ros_out import DEFAULT_FRAME, DEFAULT_PREFIX, CostmapBagWriter
 from riskcvar.deploy.sources import (
     SensorPose,
     parse_self_box,
 )
-from riskcvar.deploy.stream import WARMUP, CostmapStream, StageTimer
+from riskcvar.deploy.stream import WARMUP, CostmapStream, StageTimer, stream_samples
 from riskcvar.deploy.stream_inputs import (
     BAG_PERIOD,
     Sample,
     bag_samples,
     file_samples,
     levelled,
-    prefetched,
     scan_files,
 )
 from riskcvar.io.rosbag import BagLog, is_bag
@@ -151,6 +150,13 @@ def parser() -> argparse.ArgumentParser:
         help="clouds read ahead, and costmaps written behind, in background threads "
         "(default 2; 0: none)",
     )
+    s.add_argument(
+        "--workers",
+        type=int,
+        default=min(2, len(os.sched_getaffinity(0))),
+        help="clouds mapped at once, each in a thread (default: 2 where 2 cores are free to "
+        "use, else 1); onnxruntime then gets the cores / workers threads each",
+    )
     s.add_argument("--time", type=float, help=argparse.SUPPRESS)  # riskcvar-costmap's; refused
     return p
 
@@ -186,80 +192,7 @@ def _samples(
         raise ValueError(f"{args.input} is a directory of files: --start, --end and the bag "
                          "options are for bags")  # fmt: skip
     files = scan_files(args.input)
-    return file_samples(files, sensor, args.period, box), args.frame_id
-
-
-def stream_samples(
-    stream: CostmapStream,
-    samples: Iterable[Sample],
-    *,
-    alphas: Sequence[float | str] | None = None,
-    out: Path | None = None,
-    writer: CostmapBagWriter | None = None,
-    png: bool = False,
-    prefetch: int = 2,
-    write_behind: int = 2,
-    progress: bool = True,
-    desc: str = "costmaps",
-) -> StageTimer:
-    """Every sample's costmap at each of ``alphas`` (default the stream's; the sample mapped
-    once, ``CostmapStream.costmaps``), one npz per sample and alpha into ``out`` (with ``png``
-    a figure beside it), the messages into ``writer``.
-    Samples are read ``prefetch`` ahead and their npz files written up to ``write_behind``
-    behind, each in one background thread (0: in this one; figures are always drawn here,
-    pyplot is not thread-safe, and the bag written here, its sqlite3 connection is this
-    thread's), so reading and writing overlap the mapping; a sample counts as done when
-    written. A progress bar; the per-sample log lines are held back. Returns the timer."""
-    from concurrent.futures import Future, ThreadPoolExecutor
-
-    from tqdm import tqdm
-
-    alphas = list(alphas or [stream.alpha])
-    loggers = [logging.getLogger(n) for n in LOGGERS]
-    levels = [q.level for q in loggers]
-    for q in loggers:  # per-sample lines would flood the log: the bar counts the samples
-        q.setLevel(max(q.level, logging.WARNING))
-
-    def write(sample: Sample, results: list[RiskCostmap], stages: dict[str, float]) -> None:
-        t0 = perf_counter()
-        if out is not None:
-            names = costmap_cmd.npz_names(sample.name, alphas)
-            for name, result in zip(names, results, strict=True):
-                npz = check_output(out / name, ".npz")
-                save(result, npz, npz.with_suffix(".png") if png else None)
-        stages["write"] = stages.get("write", 0.0) + perf_counter() - t0
-        stream.timer.add(stages)
-
-    behind = 0 if png else write_behind
-    pending: list[Future] = []
-    bar = tqdm(desc=desc, unit="cloud", disable=not progress)
-    try:
-        with ThreadPoolExecutor(1, thread_name_prefix="riskcvar-write") as pool:
-            for sample in prefetched(iter(samples), prefetch):
-                stages: dict[str, float] = {"read": sample.read_s}
-                results = stream.costmaps(
-                    sample.cloud, alphas=alphas, time=sample.relative_time,
-                    map_frame=sample.map_frame, sensor_height=sample.sensor_height,
-                    source=sample.source, timings=stages, dropped=sample.counts,
-                )  # fmt: skip
-                if writer is not None:  # here: rosbags' sqlite3 connection is this thread's
-                    t0 = perf_counter()
-                    writer.write(results, sample.stamp)
-                    stages["write"] = perf_counter() - t0
-                if behind <= 0:
-                    write(sample, results, stages)
-                else:
-                    pending.append(pool.submit(write, sample, results, stages))
-                    while len(pending) > behind:  # bounded: the oldest write must be done
-                        pending.pop(0).result()
-                bar.update()
-            for done in pending:  # in order; raises the first failed write's error
-                done.result()
-    finally:
-        bar.close()
-        for q, level in zip(loggers, levels, strict=True):
-            q.setLevel(level)
-    return stream.timer
+    return file_samples(files, sensor, args.period, box, args.bin_columns), args.frame_id
 
 
 def run(args: argparse.Namespace) -> StageTimer:
@@ -273,7 +206,12 @@ def run(args: argparse.Namespace) -> StageTimer:
     if ros_out is not None and ros_out.exists():
         raise FileExistsError(f"output bag {ros_out} exists: choose another --ros-out")
     mapping = load_section(MappingConfig, args.mapping, "mapping") if args.mapping else None
-    predictor = load_predictor(args.model, mapping, args.threads)
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    # each worker's network on its share of the cores: threads that outnumber them only spin
+    threads = args.threads or max(1, len(os.sched_getaffinity(0)) // args.workers)
+    torch.set_num_threads(threads)
+    predictor = load_predictor(args.model, mapping, threads)
     robot = baseline_cost(predictor, args.cost)
     sensor = sensor_from_args(args, robot.robot.sensor_height)
     stream = CostmapStream(
@@ -282,7 +220,7 @@ def run(args: argparse.Namespace) -> StageTimer:
         cost=cost_from_args(args, sensor.z, robot),
         baseline=not args.no_baseline,
         mapping=mapping,
-        threads=args.threads,
+        threads=threads,
         calibration=args.calibration,
         fallback=args.fallback,
         pose_sigma=args.pose_sigma,
@@ -300,7 +238,8 @@ def run(args: argparse.Namespace) -> StageTimer:
                                       grid_map_frame=args.grid_map_frame)  # fmt: skip
             stack.append(writer)
         stream_samples(stream, itertools.islice(samples, args.limit), alphas=args.alpha, out=out,
-                       writer=writer, png=args.png, prefetch=args.prefetch,
+                       writer=writer, png=args.png, compress=args.compress,
+                       prefetch=args.prefetch, workers=args.workers,
                        write_behind=args.prefetch, progress=not args.quiet,
                        desc=f"costmaps of {args.input.name} ({g.size} x {g.size})")  # fmt: skip
     finally:
@@ -320,7 +259,8 @@ def main(argv: list[str] | None = None) -> int:
     p = parser()
     args = p.parse_args(argv)
     configure_logging(args.quiet, p.prog)
-    return run_command(p.prog, lambda: run(args), [args.input, args.model])
+    inputs = [args.input, args.model, args.mapping, args.cost, args.calibration, args.fallback]
+    return run_command(p.prog, lambda: run(args), inputs)
 
 
 if __name__ == "__main__":

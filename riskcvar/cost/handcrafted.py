@@ -42,12 +42,17 @@ the tests: correlation ~0.98, about 0.8 of the sampled std (the components share
 their independence understates it). Unknown cells are NaN in mu, sigma and every component.
 
 The Gaussian VaR / CVaR baseline of the paper is ``CostMap.var(alpha)`` / ``.cvar(alpha)``:
-``riskcvar.risk.gaussian_var / gaussian_cvar`` of (mu, sigma), unclipped.
+``riskcvar.risk.gaussian_var / gaussian_cvar`` of (mu, sigma), unclipped, computed when asked.
+
+Only what the outputs read is computed: the window quantities at the known cells only, the
+obstacle distance only up to the circumscribed radius (the collision cost is 0 beyond), the
+variance propagation only with sigma, and the geometry grids only when read.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -109,14 +114,14 @@ class CostMap:
     """``mu``, ``sigma`` (H, W) float32, NaN where unknown (``sigma`` None when skipped);
     ``known`` (H, W) bool; ``components`` the five component costs; ``geometry`` the raw
     quantities they came from (slope_deg, step, roughness, drop in m, obstacle_distance in m,
-    plane_valid, collision_cells)."""
+    plane_valid, collision_cells), each built when first read (``Geometry``)."""
 
     grid: GridSpec
     mu: np.ndarray
     sigma: np.ndarray | None
     known: np.ndarray
     components: dict[str, np.ndarray]
-    geometry: dict[str, np.ndarray]
+    geometry: Mapping[str, np.ndarray]
 
     def component_stack(self) -> np.ndarray:
         """The component costs (5, H, W) float32 in ``riskcvar.channels.HANDCRAFTED_COMPONENTS``
@@ -172,55 +177,59 @@ def costmap(
     ``elevation`` may come from ``riskcvar.mapping.build_map`` or be built directly
     (``ElevationMap.from_heightmap``); ``obstacles`` is the map's ``ObstaclePoints``, a bool
     (H, W) grid of collision cells, or None. ``with_sigma=False`` skips the variance
-    propagation (labels need only mu; mu is the same either way).
+    propagation (labels need only mu; mu is the same either way). The geometry is built when
+    it is first read, so callers of mu, sigma and the components do not pay for it.
     """
     grid, robot = elevation.grid, cfg.robot
     res = grid.resolution
-    known = elevation.known
-    z = np.where(known, elevation.mean, 0.0).astype(np.float64)
-    var = np.where(known, elevation.var, 0.0).astype(np.float64) if with_sigma else None
+    known = np.asarray(elevation.known, dtype=bool)
+    at = np.flatnonzero(known)  # everything after the window filters runs on known cells only
+    z, var = elevation.mean, elevation.var if with_sigma else None  # read at known cells only
+    z_at = z.reshape(-1)[at].astype(np.float64)
+    windows = _Windows(known, at)
 
-    plane = terrain.plane_fit(z, known, var, res, terrain.window_cells(cfg.slope_radius, res))
+    k_slope = terrain.window_cells(cfg.slope_radius, res)
+    plane = terrain.plane_fit(z, known, var, res, k_slope)
+    windows.counts[k_slope] = plane.count
     slope_deg = np.degrees(np.arctan(plane.slope))
 
     k_step = terrain.window_cells(cfg.step_radius, res)
-    high = terrain.window_max(np.where(known, z, -np.inf), k_step, -np.inf)
-    step = np.where(known, high - terrain.window_min(np.where(known, z, np.inf), k_step), 0.0)
-
     k_neg = terrain.window_cells(cfg.negative_radius, res)
-    drop_seen = np.where(known, z - terrain.window_min(np.where(known, z, np.inf), k_neg), 0.0)
-    depth, ddepth_dz = terrain.shadow_depth(
-        z,
-        known,
-        grid,
-        robot.sensor_height,
-        robot.beams,
-        cfg.negative_lookahead,
+    # in the map's own precision (extremes only select); NaN (unknown, outside) never holds one
+    high, low_step, low_neg = terrain.window_extremes(
+        z, [(k_step, np.fmax), (k_step, np.fmin), (k_neg, np.fmin)], at, np.nan, only_at=True
     )
-    depth = np.where(known, terrain.window_max(depth, k_neg), 0.0)
+    step = high - low_step
+    drop_seen = z_at - low_neg
+    hits, hit_depth, hit_slope = terrain.shadow_depth(
+        z, known, grid, robot.sensor_height, robot.beams, cfg.negative_lookahead
+    )
+    depth = np.zeros(len(at))
+    if len(hits):
+        (depth,) = windows.max(_scatter(hits, hit_depth, known.shape, np.float32), k_neg)
     drop = np.maximum(drop_seen, depth)
 
     blocked = collision_cells(obstacles, grid, cfg)
-    clearance = terrain.obstacle_distance(blocked, res)
     r_in, r_out = robot.inscribed_radius, robot.circumscribed_radius
-
-    at = np.flatnonzero(known)  # ramps and moments run on known cells only
-
-    def take(a: np.ndarray) -> np.ndarray:
-        return a.reshape(-1)[at]
+    clearance = terrain.near_obstacle_distance(blocked, res, r_out, at)  # inf beyond r_out
 
     quantities = {  # name: (x, safe, lethal)
-        "slope": (take(slope_deg), cfg.slope_safe_deg, robot.max_slope_deg),
-        "step": (take(step), cfg.step_safe, robot.max_step),
-        "roughness": (take(plane.roughness), cfg.roughness_safe, cfg.roughness_lethal),
-        "negative": (take(drop), cfg.negative_safe, robot.max_drop),
-        "collision": (-take(clearance), -r_out, -r_in),
+        "slope": (slope_deg, cfg.slope_safe_deg, robot.max_slope_deg),
+        "step": (step, cfg.step_safe, robot.max_step),
+        "roughness": (plane.roughness, cfg.roughness_safe, cfg.roughness_lethal),
+        "negative": (drop, cfg.negative_safe, robot.max_drop),
+        "collision": (-clearance, -r_out, -r_in),
     }
     costs = {name: ramp(q, safe, lethal) for name, (q, safe, lethal) in quantities.items()}
     moments = None
     if with_sigma:
+        seen = drop_seen >= depth
+        depth_var = None
+        if not seen.all():
+            spread = _scatter(hits, hit_slope**2 * var.reshape(-1)[hits], known.shape, np.float32)
+            (depth_var,) = windows.max(spread, k_neg)
         moments = _moments(
-            quantities, plane, step, drop_seen, depth, ddepth_dz, var, known, (k_step, k_neg), take
+            quantities, plane, step, drop_seen, depth, depth_var, var, windows, (k_step, k_neg)
         )
     mu, sigma = combine(list(costs.values()), moments, cfg.combine)
 
@@ -229,29 +238,106 @@ def costmap(
         out[at] = values
         return out.reshape(known.shape)
 
-    def masked(a: np.ndarray) -> np.ndarray:
-        return full(take(a))
-
-    geometry = {
-        "slope_deg": masked(slope_deg),
-        "step": masked(step),
-        "roughness": masked(plane.roughness),
-        "drop": masked(drop),
-        "obstacle_distance": clearance.astype(np.float32),
-        "plane_valid": plane.valid,
-        "collision_cells": blocked,
-    }
+    known = known.copy()
+    geometry = Geometry(
+        known,
+        at,
+        {"slope_deg": slope_deg, "step": step, "roughness": plane.roughness, "drop": drop},
+        plane.valid,
+        blocked,
+        res,
+    )
     return CostMap(
         grid,
         full(mu),
         None if sigma is None else full(sigma),
-        known.copy(),
+        known,
         {name: full(c) for name, c in costs.items()},
         geometry,
     )
 
 
-def _moments(quantities, plane, step, drop_seen, depth, ddepth_dz, var, known, windows, take):
+def _scatter(
+    cells: np.ndarray, values: np.ndarray, shape: tuple[int, int], dtype: type = np.float64
+) -> np.ndarray:
+    """An (H, W) grid of 0 with ``values`` at the flat ``cells``."""
+    out = np.zeros(shape[0] * shape[1], dtype=dtype)
+    out[cells] = values
+    return out.reshape(shape)
+
+
+class _Windows:
+    """Window maxima and counts of (H, W) grids at the known cells; the counts are kept per
+    window size, so windows of the same size share them."""
+
+    def __init__(self, known: np.ndarray, at: np.ndarray) -> None:
+        self.known, self.at = known, at
+        self.counts: dict[int, np.ndarray] = {}
+
+    def max(self, a: np.ndarray, *ks: int, only_at: bool = False) -> list[np.ndarray]:
+        """The window maxima of ``a`` (0 beyond the grid, and with ``only_at`` at unknown
+        cells) for each window size of ``ks``."""
+        return terrain.window_extremes(a, [(k, np.maximum) for k in ks], self.at, 0.0, only_at)
+
+    def count(self, *ks: int) -> list[np.ndarray]:
+        """The known cells in the window, for each window size of ``ks``."""
+        new = tuple(k for k in dict.fromkeys(ks) if k not in self.counts)
+        if new:
+            counts = terrain.window_counts(self.known, new, self.at)
+            self.counts.update(zip(new, counts, strict=True))
+        return [self.counts[k] for k in ks]
+
+
+class Geometry(Mapping[str, np.ndarray]):
+    """``CostMap.geometry``: the raw quantities as (H, W) grids, each built on first access
+    (most callers read only mu, sigma and the components): ``slope_deg``, ``step``,
+    ``roughness``, ``drop`` (m; float32, NaN where unknown), ``obstacle_distance`` (m, float32,
+    inf without obstacles), ``plane_valid`` and ``collision_cells`` (bool)."""
+
+    _KEYS = ("slope_deg", "step", "roughness", "drop", "obstacle_distance", "plane_valid")
+    _KEYS += ("collision_cells",)
+
+    def __init__(
+        self,
+        known: np.ndarray,
+        at: np.ndarray,
+        at_known: dict[str, np.ndarray],
+        plane_valid: np.ndarray,
+        blocked: np.ndarray,
+        resolution: float,
+    ) -> None:
+        self._known, self._at, self._at_known = known, at, at_known
+        self._plane_valid, self._blocked, self._resolution = plane_valid, blocked, resolution
+        self._built: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self._KEYS:
+            raise KeyError(name)
+        if name not in self._built:
+            self._built[name] = self._build(name)
+        return self._built[name]
+
+    def _build(self, name: str) -> np.ndarray:
+        if name == "collision_cells":
+            return self._blocked
+        if name == "obstacle_distance":
+            return terrain.obstacle_distance(self._blocked, self._resolution).astype(np.float32)
+        if name == "plane_valid":
+            out = np.zeros(self._known.size, dtype=bool)
+            out[self._at] = self._plane_valid
+        else:
+            out = np.full(self._known.size, np.nan, dtype=np.float32)
+            out[self._at] = self._at_known[name]
+        return out.reshape(self._known.shape)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._KEYS)
+
+    def __len__(self) -> int:
+        return len(self._KEYS)
+
+
+def _moments(quantities, plane, step, drop_seen, depth, depth_var, var, windows, sizes):
     """(E[c], E[c^2]) of each component when the true map is N(mean, var) cell by cell.
 
     Each geometric quantity of the true map is taken as Gaussian with its posterior mean and
@@ -261,33 +347,22 @@ def _moments(quantities, plane, step, drop_seen, depth, ddepth_dz, var, known, w
     window's largest std): ``step ~ N(sqrt(step^2 + (2 e(n) sigma)^2), 2 s(n)^2 sigma^2)``, the
     seen drop ``~ N(sqrt(drop^2 + (e(n) sigma)^2), (1 + s(n)^2) sigma^2)`` (noise alone makes a
     flat window's range about 2 e(n) sigma, a real step adds to it), the depth bound with its
-    derivative, collision certain.
+    derivative (``depth_var``: the window's largest variance of it; None where the seen drop
+    dominates everywhere), collision certain. All arrays are over the known cells.
     """
-    k_step, k_neg = windows
+    k_step, k_neg = sizes
     e, s = terrain.gaussian_extremes(max(k_step, k_neg) ** 2)
-    n_step = take(terrain.window_count(known, k_step))
-    sd_step = np.sqrt(take(terrain.window_max(var, k_step)))
-    n_neg = take(terrain.window_count(known, k_neg))
-    sd_neg = np.sqrt(take(terrain.window_max(var, k_neg)))
-    seen = take(drop_seen) >= take(depth)
-    drop_centre = np.where(seen, np.hypot(take(drop_seen), e[n_neg] * sd_neg), take(depth))
-    depth_var = (
-        take(terrain.window_max(ddepth_dz**2 * var, k_neg))
-        if (~seen).any()
-        else np.zeros(len(seen))
-    )
-    drop_sd = np.where(seen, sd_neg * np.sqrt(1.0 + s[n_neg] ** 2), np.sqrt(depth_var))
-    slope = take(plane.slope)
+    n_step, n_neg = windows.count(k_step, k_neg)
+    sd_step, sd_neg = (np.sqrt(v) for v in windows.max(var, k_step, k_neg, only_at=True))
+    seen = drop_seen >= depth
+    drop_centre = np.where(seen, np.hypot(drop_seen, e[n_neg] * sd_neg), depth)
+    depth_sd = 0.0 if depth_var is None else np.sqrt(depth_var)
+    drop_sd = np.where(seen, sd_neg * np.sqrt(1.0 + s[n_neg] ** 2), depth_sd)
+    slope = plane.slope
     gaussians = {  # name: (centre, sd)
-        "slope": (
-            quantities["slope"][0],
-            np.degrees(np.sqrt(take(plane.slope_var)) / (1.0 + slope**2)),
-        ),
-        "step": (
-            np.hypot(take(step), 2.0 * e[n_step] * sd_step),
-            math.sqrt(2.0) * s[n_step] * sd_step,
-        ),
-        "roughness": (take(plane.roughness_mean), np.sqrt(take(plane.roughness_var))),
+        "slope": (quantities["slope"][0], np.degrees(np.sqrt(plane.slope_var) / (1.0 + slope**2))),
+        "step": (np.hypot(step, 2.0 * e[n_step] * sd_step), math.sqrt(2.0) * s[n_step] * sd_step),
+        "roughness": (plane.roughness_mean, np.sqrt(plane.roughness_var)),
         "negative": (drop_centre, drop_sd),
         "collision": (quantities["collision"][0], np.zeros(len(slope))),
     }

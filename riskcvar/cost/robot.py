@@ -74,7 +74,7 @@ class RobotSpec:
 def with_kitti_sensor(robot: RobotSpec | None = None) -> RobotSpec:
     """The robot seeing through KITTI's Velodyne (1.73 m up, ~0.4 deg between beams): the
     sensor geometry the negative-obstacle bound needs on real KITTI scans."""
-    from riskcvar.io.pointcloud import KITTI_BEAM_SPACING_DEG, KITTI_SENSOR_HEIGHT
+    from riskcvar.io.readers import KITTI_BEAM_SPACING_DEG, KITTI_SENSOR_HEIGHT
 
     return replace(
         robot or RobotSpec(),

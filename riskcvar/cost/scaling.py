@@ -20,6 +20,7 @@ floor whose slope is near 0 gets a small sigma, not the 0 of a linearisation.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 
 import numpy as np
 from scipy.special import ndtr
@@ -78,19 +79,26 @@ def combine(
     """
     if how not in COMBINE:
         raise ValueError(f"combine must be one of {COMBINE}, got '{how}'")
-    stack = np.stack(costs)
-    if how == "noisy_or":
-        mu = 1.0 - np.prod(1.0 - stack, axis=0)
+    if how == "noisy_or":  # products in component order, as a product over a stack would be
+        mu = 1.0 - _product(1.0 - c for c in costs)
         if moments is None:
             return mu, None
-        m1 = np.stack([m for m, _ in moments])
-        m2 = np.stack([m for _, m in moments])
-        second = np.prod(1.0 - 2.0 * m1 + m2, axis=0)
-        first = np.prod(1.0 - m1, axis=0)
+        second = _product(1.0 - 2.0 * m1 + m2 for m1, m2 in moments)
+        first = _product(1.0 - m1 for m1, _ in moments)
         return mu, np.sqrt(np.maximum(second - first * first, 0.0))
+    stack = np.stack(costs)
     mu = stack.max(axis=0)
     if moments is None:
         return mu, None
     sd = np.stack([np.sqrt(np.maximum(m2 - m1 * m1, 0.0)) for m1, m2 in moments])
     pick = np.argmax(stack, axis=0)[None]
     return mu, np.take_along_axis(sd, pick, axis=0)[0]
+
+
+def _product(factors: Iterable[np.ndarray]) -> np.ndarray:
+    """The elementwise product of ``factors``, in order, without stacking them."""
+    factors = iter(factors)
+    out = np.array(next(factors), dtype=np.float64)
+    for f in factors:
+        out *= f
+    return out

@@ -1,14 +1,24 @@
 """Geometry kernels of the handcrafted cost: what the terrain looks like around each cell.
 
-All of them work on whole (H, W) grids with scipy.ndimage filters; unknown cells take no part
-(their weight is 0, or they are +-inf for extremes). Windows are squares of ``k`` cells
-(``k`` odd, ``window_cells``); the grid's outside counts as unknown.
+Windows are squares of ``k`` cells (``k`` odd, ``window_cells``); unknown cells take no part
+(their weight is 0, or they are NaN / 0 for extremes) and the grid's outside counts as
+unknown. The window sums and extremes are separable (along x, then along y) and run strip by
+strip of rows, so that a strip's temporaries stay in the core's cache, as vectorised numpy
+operations on shifted views (small integer types for the known mask); their results, and
+everything after them, are taken at the known cells only (``at = np.flatnonzero(known)``),
+which are few on a LiDAR map.
+
+Precision: window sums of the known mask are integers, exact; the sums of z, z^2 and of the
+variances stay float64, since the plane's residual ``z^T W z - beta^T b`` and the quadratic
+form of the slope's variance cancel most of them. Window extremes only select, so they are
+exact in the input's dtype (float32 from ``build_map``).
 """
 
 from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,39 +37,135 @@ def window_cells(radius: float, resolution: float) -> int:
 
 @dataclass
 class PlaneFit:
-    """Least-squares plane ``z = b0 + b1 dx + b2 dy`` over each cell's window.
+    """Least-squares plane ``z = b0 + b1 dx + b2 dy`` over each known cell's window, as flat
+    arrays over the known cells (``np.flatnonzero(known)`` order).
 
     ``slope``: ``|(b1, b2)|`` (m/m); ``roughness``: the residual standard deviation
     ``sqrt(RSS / (n - 3))`` (m), both of the mean map. Under the elevation uncertainty:
     ``slope_var``; ``roughness_mean``, ``roughness_var`` the true map's expected roughness
-    (noise adds to it) and its variance. ``valid``: at least 3 known, not collinear cells
-    (elsewhere all are 0).
+    (noise adds to it) and its variance (all three None without the variances). ``valid``: at
+    least 3 known, not collinear cells (elsewhere all are 0); ``count``: the known cells in
+    the window.
     """
 
     slope: np.ndarray
-    slope_var: np.ndarray
+    slope_var: np.ndarray | None
     roughness: np.ndarray
-    roughness_mean: np.ndarray
-    roughness_var: np.ndarray
+    roughness_mean: np.ndarray | None
+    roughness_var: np.ndarray | None
     valid: np.ndarray
+    count: np.ndarray
 
 
-def _kernels(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    off = np.arange(k, dtype=np.float64) - k // 2
-    return np.ones(k), off, off * off
+def _line_sums(p: np.ndarray, r: int, n: int, axis: int, powers: Sequence[int]) -> dict:
+    """``{q: sum_j j^q p(c + j)}`` over |j| <= r along ``axis`` for each power q in 0, 1, 2, at
+    the n cells c of ``p``, which has r more cells before and after them along ``axis``. The
+    sum and difference of each pair ``p(c + j) +- p(c - j)`` serve all the powers; alone with
+    power 1, power 0 comes cheaper from runs of 1, 2, 4, ... cells (doubling)."""
+
+    def view(offset: int) -> np.ndarray:
+        start = r + offset
+        return p[:, start : start + n] if axis == 1 else p[start : start + n]
+
+    out: dict[int, np.ndarray] = {}
+    paired = set(powers)
+    if 0 in paired and 2 not in paired:
+        out[0] = _binary_sum(_runs(p, 2 * r + 1, axis, np.add), 2 * r + 1, 0, n, axis)
+        paired.discard(0)
+    for j in range(1, r + 1):
+        hi, lo = view(j), view(-j)
+        if 0 in paired or 2 in paired:
+            pair = hi + lo
+            if 0 in paired:
+                out[0] = view(0) + pair if j == 1 else np.add(out[0], pair, out=out[0])
+            if 2 in paired:
+                if j > 1:
+                    pair *= j * j
+                out[2] = pair if j == 1 else np.add(out[2], pair, out=out[2])
+        if 1 in paired:
+            diff = hi - lo
+            if j > 1:
+                diff *= j
+            out[1] = diff if j == 1 else np.add(out[1], diff, out=out[1])
+    return out
 
 
-def _moments(a: np.ndarray, k: int, orders: list[tuple[int, int]], at: np.ndarray) -> list:
-    """``sum_n a(c + n) dx^p dy^q`` for each (p, q) in ``orders``, at the flat cells ``at``:
-    separable correlations, x along columns (axis 1), y along rows (axis 0)."""
-    kern = _kernels(k)
-    along_x = {
-        p: ndimage.correlate1d(a, kern[p], axis=1, mode="constant") for p in {p for p, _ in orders}
-    }
-    return [
-        ndimage.correlate1d(along_x[p], kern[q], axis=0, mode="constant").reshape(-1)[at]
-        for p, q in orders
-    ]
+def _padded_index(at: np.ndarray, w: int, r: int) -> np.ndarray:
+    """The flat indices of the cells ``at`` of a grid ``w`` wide in its copy padded by ``r``
+    cells on every side."""
+    return at + (at // w) * (2 * r) + r * (w + 2 * r) + r
+
+
+def _int_type(bound: int) -> type:
+    """The smallest signed integer type holding +-``bound``."""
+    for t in (np.int8, np.int16, np.int32):
+        if bound <= np.iinfo(t).max:
+            return t
+    return np.int64
+
+
+def _power_sum(k: int, p: int) -> int:
+    """``sum |j|^p`` over the offsets of a ``k`` window: the largest window sum of a 0/1 grid."""
+    return sum(abs(j) ** p for j in range(-(k // 2), k // 2 + 1))
+
+
+_STRIP_BYTES = 1 << 17  # per array of a strip: its temporaries stay in the core's cache
+
+
+def _strips(
+    h: int, w: int, at: np.ndarray, itemsize: int
+) -> Iterator[tuple[int, int, slice, np.ndarray]]:
+    """``(i0, rows, span, cells)`` for each strip of rows holding cells of ``at`` (sorted flat
+    indices): its first row and height, the slice of ``at`` in it and those cells' flat
+    indices within the strip. A strip's rows of ``itemsize`` bytes fill about
+    ``_STRIP_BYTES``: smaller strips leave more to numpy's per-call overhead."""
+    size = max(8, _STRIP_BYTES // (w * itemsize))
+    bounds = np.searchsorted(at, np.arange(0, h + size, size) * w)
+    for strip, i0 in enumerate(range(0, h, size)):
+        span = slice(bounds[strip], bounds[strip + 1])
+        if span.start < span.stop:
+            yield i0, min(i0 + size, h) - i0, span, at[span] - i0 * w
+
+
+def _window_moments(
+    a: np.ndarray,
+    k: int,
+    orders: Sequence[tuple[int, int]],
+    at: np.ndarray,
+    squared: Sequence[tuple[int, int]] = (),
+    dtype: type | None = None,
+) -> list[np.ndarray]:
+    """``sum_n a(c + n) dx^p dy^q`` over the known cells n (``at``, sorted flat indices) of the
+    window of each cell c of ``at``, for each (p, q) in ``orders``, then the same of ``a^2``
+    for each of ``squared``; float64 at ``at``. The sums run along x (axis 1) for each p, then
+    along y (axis 0) for each (p, q), strip by strip of rows, in ``dtype`` (``a``'s if None);
+    a bool ``a`` (the known mask) is summed exactly in the smallest integer types that hold
+    the sums."""
+    h, w = a.shape
+    r = k // 2
+    if a.dtype == bool:
+        xs = {p for p, _ in orders}
+        dtype = _int_type(max(_power_sum(k, p) for p in xs))
+        inner = _int_type(max(_power_sum(k, p) * _power_sum(k, q) for p, q in orders))
+    else:
+        dtype = inner = dtype or a.dtype
+    padded = np.zeros((h + 2 * r, w + 2 * r), dtype=dtype)
+    padded.reshape(-1)[_padded_index(at, w, r)] = a.reshape(-1)[at]
+    wanted = [(False, orders), (True, squared)]
+    out = {(sq, o): np.empty(len(at)) for sq, os in wanted for o in os}
+    for i0, rows, span, cells in _strips(h, w, at, np.dtype(inner).itemsize):
+        strip = padded[i0 : i0 + rows + 2 * r]  # grid rows i0 - r .. i0 + rows + r
+        for sq, os in wanted:
+            if not os:
+                continue
+            block = strip * strip if sq else strip
+            along_x = _line_sums(block, r, w, 1, {p for p, _ in os})
+            for p, x in along_x.items():
+                qs = [q for pp, q in os if pp == p]
+                along_y = _line_sums(x.astype(inner, copy=False), r, rows, 0, qs)
+                for q in qs:
+                    out[sq, (p, q)][span] = along_y[q].reshape(-1)[cells]
+    return [out[sq, o] for sq, os in wanted for o in os]
 
 
 _SECOND = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)]
@@ -70,21 +176,19 @@ def plane_fit(
 ) -> PlaneFit:
     """Fit a plane in each ``k`` x ``k`` window of known cells by weighted least squares.
 
-    With ``A = X^T W X`` (from the window moments of the known mask), ``b = X^T W z`` and
-    ``beta = A^-1 b``: ``RSS = z^T W z - beta^T b``. The gradient's variance is
-    ``r^T V r`` with ``r`` the gradient's row of ``A^-1`` and ``V = sum var_n phi_n phi_n^T``
-    (independent cells); the slope magnitude takes the mean of the two gradient variances.
-    For the roughness of the true map ``z + e`` (``e`` independent, variance ``v``: the
-    window's mean cell variance), ``E[RSS] = RSS + v (n - 3)`` and ``Var(RSS) = 4 v RSS +
-    2 v^2 (n - 3)`` (a Gaussian quadratic form), so ``E[rho^2] = rho^2 + v`` and, by the delta
-    method, ``Var(rho) = Var(rho^2) / (4 E[rho^2])``.
+    ``z`` and ``var`` (H, W) are read at the known cells only. With ``A = X^T W X`` (from the
+    window moments of the known mask), ``b = X^T W z`` and ``beta = A^-1 b``:
+    ``RSS = z^T W z - beta^T b``.
+    The gradient's variance is ``r^T V r`` with ``r`` the gradient's row of ``A^-1`` and
+    ``V = sum var_n phi_n phi_n^T`` (independent cells); the slope magnitude takes the mean of
+    the two gradient variances. For the roughness of the true map ``z + e`` (``e``
+    independent, variance ``v``: the window's mean cell variance), ``E[RSS] = RSS + v (n - 3)``
+    and ``Var(RSS) = 4 v RSS + 2 v^2 (n - 3)`` (a Gaussian quadratic form), so
+    ``E[rho^2] = rho^2 + v`` and, by the delta method, ``Var(rho) = Var(rho^2) / (4 E[rho^2])``.
     """
-    at = np.flatnonzero(known)  # the algebra runs on known cells only
-    w = known.astype(np.float64)
-    zf = np.where(known, z, 0.0).astype(np.float64)
-    a, b, c, d, e, f = _moments(w, k, _SECOND, at)
-    s0, s1, s2 = _moments(w * zf, k, _SECOND[:3], at)
-    (q0,) = _moments(w * zf * zf, k, _SECOND[:1], at)
+    at = np.flatnonzero(known)
+    a, b, c, d, e, f = _window_moments(known, k, _SECOND, at)
+    s0, s1, s2, q0 = _window_moments(z, k, _SECOND[:3], at, _SECOND[:1], np.float64)
     C00, C01, C02 = d * f - e * e, c * e - b * f, b * e - d * c
     C11, C12, C22 = a * f - c * c, b * c - a * e, a * d - b * b
     det = a * C00 + b * C01 + c * C02
@@ -98,10 +202,10 @@ def plane_fit(
     fitted = valid & (dof > 0)
     rho2 = np.where(fitted, rss / np.maximum(dof, 1.0), 0.0)
     slope = np.hypot(b1, b2) / resolution
-    slope_var = rough_var = rough_mean = np.zeros_like(slope)
+    slope_var = rough_var = rough_mean = None
 
     if var is not None:
-        v00, v10, v01, v20, v11, v02 = _moments(w * np.where(known, var, 0.0), k, _SECOND, at)
+        v00, v10, v01, v20, v11, v02 = _window_moments(var, k, _SECOND, at, dtype=np.float64)
 
         def quad(r0, r1, r2):
             return (
@@ -117,18 +221,8 @@ def plane_fit(
         rough_mean = np.where(fitted, np.sqrt(rho2 + mean_var), 0.0)
         rough_var = np.where(fitted, var_rho2 / (4.0 * np.maximum(rho2 + mean_var, 1e-18)), 0.0)
 
-    def full(values: np.ndarray, fill=0.0) -> np.ndarray:
-        out = np.full(known.size, fill, dtype=values.dtype)
-        out[at] = values
-        return out.reshape(known.shape)
-
     return PlaneFit(
-        full(slope),
-        full(slope_var),
-        full(np.sqrt(rho2)),
-        full(rough_mean),
-        full(rough_var),
-        full(valid, False),
+        slope, slope_var, np.sqrt(rho2), rough_mean, rough_var, valid, a.astype(np.int64)
     )
 
 
@@ -148,20 +242,104 @@ def gaussian_extremes(n_max: int) -> tuple[np.ndarray, np.ndarray]:
     return e, s
 
 
-def window_count(known: np.ndarray, k: int) -> np.ndarray:
-    """Number of known cells in each ``k`` x ``k`` window."""
-    f = ndimage.uniform_filter(known.astype(np.float64), size=k, mode="constant")
-    return np.rint(f * (k * k)).astype(np.int64)
+def window_counts(known: np.ndarray, ks: tuple[int, ...], at: np.ndarray) -> list[np.ndarray]:
+    """Number of known cells in the ``k`` x ``k`` window of each flat cell of ``at`` (sorted),
+    for each k of ``ks``: box sums of the mask in small integers, separable, from runs of 1,
+    2, 4, ... cells (doubling) that the windows share, strip by strip."""
+    h, w = known.shape
+    big = max(ks) // 2
+    padded = np.zeros((h + 2 * big, w + 2 * big), dtype=_int_type(max(ks)))
+    padded[big : big + h, big : big + w] = known
+    inner = _int_type(max(ks) ** 2)
+    out = [np.empty(len(at), dtype=np.int64) for _ in ks]
+    for i0, rows, span, cells in _strips(h, w, at, np.dtype(inner).itemsize):
+        runs = _runs(padded[i0 : i0 + rows + 2 * big], max(ks), 1, np.add)
+        for k, values in zip(ks, out, strict=True):
+            lead = big - k // 2  # the first padded column (and row) of the window of cell 0
+            along_x = _binary_sum(runs, k, lead, w, 1)[lead : lead + rows + k - 1]
+            along_y = _binary_sum(_runs(along_x.astype(inner), k, 0, np.add), k, 0, rows, 0)
+            values[span] = along_y.reshape(-1)[cells]
+    return out
 
 
-def window_max(a: np.ndarray, k: int, outside: float = 0.0) -> np.ndarray:
-    """Max of ``a`` in each ``k`` x ``k`` window (``outside`` beyond the grid's edge)."""
-    return ndimage.maximum_filter(a, size=k, mode="constant", cval=outside)
+def _runs(m: np.ndarray, k: int, axis: int, op: Callable) -> dict[int, np.ndarray]:
+    """``{n: op over each run of n cells along axis}`` for n = 1, 2, 4, ... up to k, each
+    from two runs of half the length (``runs[n][c]`` covers cells c .. c + n - 1)."""
+
+    def part(m: np.ndarray, start: int, stop: int | None) -> np.ndarray:
+        return m[:, start:stop] if axis == 1 else m[start:stop]
+
+    runs, n = {1: m}, 1
+    while 2 * n <= k:
+        runs[2 * n] = op(part(runs[n], 0, -n), part(runs[n], n, None))
+        n *= 2
+    return runs
 
 
-def window_min(a: np.ndarray, k: int, outside: float = np.inf) -> np.ndarray:
-    """Min of ``a`` in each ``k`` x ``k`` window (``outside`` beyond the grid's edge)."""
-    return ndimage.minimum_filter(a, size=k, mode="constant", cval=outside)
+def _binary_sum(runs: dict[int, np.ndarray], k: int, lead: int, n: int, axis: int) -> np.ndarray:
+    """Sums of ``k`` cells from ``lead`` on along ``axis``, ``n`` of them, from the runs of
+    the binary digits of k."""
+    out, start = None, lead
+    for size in sorted(runs, reverse=True):
+        if size <= k - (start - lead):
+            part = runs[size][:, start : start + n] if axis == 1 else runs[size][start : start + n]
+            out = part.copy() if out is None else out + part
+            start += size
+    return out
+
+
+def _overlapping(runs: dict[int, np.ndarray], k: int, lead: int, n: int, axis: int, op: Callable):
+    """``op`` over ``k`` cells from ``lead`` on along ``axis``, ``n`` of them, from two
+    overlapping runs of the largest power of 2 <= k (``op`` idempotent: max, min)."""
+    size = 1 << (k.bit_length() - 1)
+
+    def part(start: int) -> np.ndarray:
+        m = runs[size]
+        return m[:, start : start + n] if axis == 1 else m[start : start + n]
+
+    return part(lead) if size == k else op(part(lead), part(lead + k - size))
+
+
+def window_extremes(
+    a: np.ndarray,
+    windows: list[tuple[int, Callable]],
+    at: np.ndarray,
+    outside: float,
+    only_at: bool = False,
+) -> list[np.ndarray]:
+    """``op`` (``np.maximum`` / ``np.minimum``, or ``np.fmax`` / ``np.fmin`` to pass over NaN)
+    of ``a`` over the ``k`` x ``k`` window of each flat cell of ``at`` (sorted), float64, for
+    each (k, op) of ``windows``; ``outside`` beyond the grid's edge, and (``only_at``) at the
+    cells not in ``at``. By doubling, about log2(k) vectorised ``op``s per axis instead of a
+    filter's per-cell bookkeeping; the windows of one ``op`` share the runs along x."""
+    h, w = a.shape
+    big = max(k for k, _ in windows) // 2
+    padded = np.full((h + 2 * big, w + 2 * big), outside, dtype=a.dtype)
+    if only_at:
+        padded.reshape(-1)[_padded_index(at, w, big)] = a.reshape(-1)[at]
+    else:
+        padded[big : big + h, big : big + w] = a
+    out = [np.empty(len(at), dtype=a.dtype) for _ in windows]
+    ops = {op: max(k for k, o in windows if o is op) for _, op in windows}
+    for i0, rows, span, cells in _strips(h, w, at, a.dtype.itemsize):
+        strip = padded[i0 : i0 + rows + 2 * big]
+        runs = {op: _runs(strip, k, 1, op) for op, k in ops.items()}
+        for (k, op), values in zip(windows, out, strict=True):
+            lead = big - k // 2  # the first padded column (and row) of the window of cell 0
+            along_x = _overlapping(runs[op], k, lead, w, 1, op)[lead : lead + rows + k - 1]
+            along_y = _overlapping(_runs(along_x, k, 0, op), k, 0, rows, 0, op)
+            values[span] = along_y.reshape(-1)[cells]
+    return [values.astype(np.float64) for values in out]
+
+
+def _centres(grid: GridSpec, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) of the centres of the flat ``cells``, as ``GridSpec.centres`` computes them."""
+    c = grid.origin[0] + (np.arange(grid.size) + 0.5) * grid.resolution
+    row, col = np.divmod(cells, grid.size)
+    return c[col], c[row]
+
+
+_MAX_BLOCK = 16  # steps per block of the ray march
 
 
 def gap_beyond(
@@ -171,30 +349,57 @@ def gap_beyond(
     robot, and the length (m) of that run of unknown cells, up to ``lookahead``.
 
     Rays are marched in steps of one resolution from each cell centre outward (from the centre
-    a step always leaves the cell); only rays still in unknown cells go on, so the loop runs
-    over steps, never over cells. The grid's outside ends a run.
+    a step always leaves the cell) while they are in unknown cells; the grid's outside ends a
+    run. The points and cells are those of ``GridSpec.cell_of``, the same float64 operations in
+    the same order. The loop runs over blocks of steps, never over cells: each block takes the
+    rays still live through a few steps at once (a ray that stops early in a block wastes the
+    rest, so blocks grow as rays thin out). The known mask gets a border of known cells, which
+    a ray reaches before it could leave (a step moves it one cell at most along each axis,
+    give or take a rounding), wide enough for the steps of a block past a stop, so no bounds
+    check is needed.
     """
-    res = grid.resolution
-    x, y = (c.reshape(-1) for c in grid.centres())
-    alive = np.flatnonzero(known)  # cells whose ray is still inside the gap
-    d = np.maximum(np.hypot(x[alive], y[alive]), res)
-    ux, uy = x[alive] / d, y[alive] / d
-    flat_known = known.reshape(-1)
-    run = np.zeros(known.size)
-    first = None
-    for s in range(1, max(1, math.ceil(lookahead / res)) + 1):
-        step = s * res
-        pts = np.column_stack([x[alive] + step * ux, y[alive] + step * uy])
-        row, col, inside = grid.cell_of(pts)
-        unknown = inside & ~flat_known[np.where(inside, row * grid.size + col, 0)]
-        alive, ux, uy = alive[unknown], ux[unknown], uy[unknown]
-        run[alive] = step
-        if first is None:
-            first = alive
-        if not len(alive):
-            break
-    first = np.zeros(0, dtype=np.int64) if first is None else first
-    return first, run[first]
+    res, n = grid.resolution, grid.size
+    x0, _ = grid.origin
+    total = max(1, math.ceil(lookahead / res))
+    cells = np.flatnonzero(known)
+    # one row per ray: x, y, ux, uy, and (after step 1) which of ``first`` the ray is
+    state = np.empty((5, len(cells)))
+    state[0], state[1] = _centres(grid, cells)
+    d = np.maximum(np.hypot(state[0], state[1]), res)
+    np.divide(state[0], d, out=state[2])
+    np.divide(state[1], d, out=state[3])
+    border = 2 + _MAX_BLOCK  # a point past a ray's stop in a block may go this far out
+    blocked = np.ones((n + 2 * border, n + 2 * border), dtype=bool)
+    blocked[border:-border, border:-border] = known
+    blocked = blocked.reshape(-1)
+
+    def stopped(state: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """(len(steps), rays) bool: the ray's point at each step is in a known or outside cell."""
+        at = state[2:4, None, :] * steps[:, None]
+        at += state[0:2, None, :]
+        at -= x0
+        at /= res
+        np.floor(at, out=at)
+        flat = at[1] * (n + 2 * border)
+        flat += at[0]
+        flat += border * (n + 2 * border) + border
+        return blocked[flat.astype(np.intp)]
+
+    going = ~stopped(state, np.array([res]))[0]
+    first = cells[going]
+    run = np.full(len(first), res)
+    state = state[:, going]
+    state[4] = np.arange(len(first))
+    s, size = 2, 2
+    while s <= total and state.shape[1]:
+        block = np.arange(s, min(s + size, total + 1))
+        stop = stopped(state, block * res)
+        ended = stop.any(axis=0)
+        last = np.where(ended, s - 1 + np.argmax(stop, axis=0), block[-1])  # its last live step
+        run[state[4].astype(np.intp)] = last * res
+        state = state[:, ~ended]
+        s, size = block[-1] + 1, min(2 * size, _MAX_BLOCK)
+    return first, run
 
 
 def shadow_depth(
@@ -204,9 +409,10 @@ def shadow_depth(
     sensor_height: float,
     beams: Beams,
     lookahead: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Lower bound of the depth of the unseen ground beyond each known cell, and its derivative
-    with respect to the cell's height (for the variance); both (H, W), 0 where no bound.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Lower bound of the depth of the unseen ground beyond known cells, and its derivative
+    with respect to the cell's height (for the variance): ``(cells, depth, slope)``, the flat
+    indices of the cells that have a bound (> 0) and the two values there.
 
     The beam that hit the cell (distance d, height z; sensor at height h above the robot's
     ground) left the sensor at ``theta = atan((h - z) / d)`` below the horizontal; the next beam
@@ -222,20 +428,18 @@ def shadow_depth(
     spacing explains give 0, long gaps close to the robot (a hole, a cliff edge) do not.
     """
     cells, gap = gap_beyond(known, grid, lookahead)
-    x, y = (c.reshape(-1)[cells] for c in grid.centres())
+    x, y = _centres(grid, cells)
     d = np.maximum(np.hypot(x, y), grid.resolution)
     far = d + gap
-    above = np.maximum(sensor_height - z.reshape(-1)[cells], 0.0)
+    above = np.maximum(sensor_height - z.reshape(-1)[cells].astype(np.float64), 0.0)
     depression = np.arctan2(above, d)
     theta = depression - np.radians(spacing_above(beams, -np.degrees(depression)))
     t = np.tan(np.maximum(theta, 0.0))
     depth = far * t - above
-    hit = (theta > 0) & (depth > 0)
+    hit = np.flatnonzero((theta > 0) & (depth > 0))
+    far, t, d, above = far[hit], t[hit], d[hit], above[hit]
     slope = far * (1.0 + t * t) * (-d / (d * d + above * above)) + 1.0
-    out_depth, out_slope = np.zeros(known.size), np.zeros(known.size)
-    out_depth[cells[hit]] = depth[hit]
-    out_slope[cells[hit]] = slope[hit]
-    return out_depth.reshape(known.shape), out_slope.reshape(known.shape)
+    return cells[hit], depth[hit], slope
 
 
 def obstacle_distance(blocked: np.ndarray, resolution: float) -> np.ndarray:
@@ -243,3 +447,36 @@ def obstacle_distance(blocked: np.ndarray, resolution: float) -> np.ndarray:
     if not blocked.any():
         return np.full(blocked.shape, np.inf)
     return ndimage.distance_transform_edt(~blocked) * resolution
+
+
+def near_obstacle_distance(
+    blocked: np.ndarray, resolution: float, reach: float, at: np.ndarray
+) -> np.ndarray:
+    """``obstacle_distance`` at the flat cells ``at`` where it is at most ``reach`` (m), inf
+    elsewhere, without a full distance transform: the nearest blocked cell within R cells
+    (``R = ceil(reach / resolution)``) lies within R columns, so ``min over |dj| <= R`` of
+    ``dj^2 + g^2`` (g the distance along the column to the nearest blocked cell, capped at
+    R + 1) is the exact squared distance wherever it is <= R^2, and above R^2 elsewhere."""
+    if not blocked.any():
+        return np.full(len(at), np.inf)
+    big = math.ceil(reach / resolution)
+    cap = big + 1
+    h, w = blocked.shape
+    near = np.zeros((h + 2 * big, w), dtype=bool)  # near[i + big]: blocked within g of row i
+    near[big : big + h] = blocked
+    small = _int_type(cap * cap + big * big)
+    hits = near[big : big + h].copy()
+    within = hits.astype(small)  # how many of the distances 0 .. R reach a blocked cell
+    for di in range(1, big + 1):
+        hits |= near[big - di : big - di + h]
+        hits |= near[big + di : big + di + h]
+        within += hits
+    g = cap - within
+    g2 = np.full((h, w + 2 * big), cap * cap, dtype=small)
+    g2[:, big : big + w] = g * g
+    d2 = g2[:, big : big + w].copy()
+    for dj in range(1, big + 1):
+        np.minimum(d2, g2[:, big - dj : big - dj + w] + dj * dj, out=d2)
+        np.minimum(d2, g2[:, big + dj : big + dj + w] + dj * dj, out=d2)
+    d2 = d2.reshape(-1)[at]
+    return np.where(d2 <= big * big, np.sqrt(d2.astype(np.float64)) * resolution, np.inf)

@@ -212,8 +212,26 @@ class CostmapDataModule(L.LightningDataModule):
         held = manifest["heldout_world"].to_numpy(bool) if "heldout_world" in manifest else None
         self.rows = split_rows(manifest["environment"].to_numpy(), self.holdout, self.seed,
                                self.fractions, held)  # fmt: skip
-        if len(self.rows["train"]) == 0:
-            raise DatasetError(f"{self.root}: no training samples after the split")
+        self._check_split(stage)
+
+    def _check_split(self, stage: str | None) -> None:
+        """Refuse, at start and with the counts, a split that leaves a stage nothing to do: a
+        fit needs training and validation samples, and a test split after it; a test, one."""
+        n = {k: len(v) for k, v in self.rows.items()}
+        tests = sum(n.get(key, 0) for key in self.TEST_SPLITS.values())
+        short = [what for what, need in (("training", n["train"]), ("validation", n["val"]),
+                                         ("test", tests)) if not need]  # fmt: skip
+        if stage == "test":
+            short = [w for w in short if w == "test"]
+        if short:
+            total = len(self.data.manifest)
+            raise DatasetError(
+                f"{self.root}: its {total} samples give {n['train']} training, {n['val']} "
+                f"validation and {tests} test samples (data.fractions {list(self.fractions)}"
+                f"{f', data.holdout {self.holdout}' if self.holdout else ''}): no "
+                f"{' and no '.join(short)} samples. A run needs at least 3 samples outside the "
+                "held-out ones: import a longer bag (or a shorter --period), or generate more"
+            )
 
     def _loader(self, rows: np.ndarray, train: bool = False) -> DataLoader:
         data = SampleSet(self.data, rows)

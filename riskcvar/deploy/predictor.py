@@ -173,7 +173,15 @@ class Predictor:
         if self.calibration is not None:
             alpha = self.calibration(np.asarray(alpha, np.float32))
         var, cvar = self._run(self._inputs(features, known, alpha, voxels, handcrafted))
-        return np.asarray(var, np.float32)[0, 0], np.asarray(cvar, np.float32)[0, 0]
+        var, cvar = np.asarray(var, np.float32)[0, 0], np.asarray(cvar, np.float32)[0, 0]
+        on = np.asarray(known, bool)
+        bad = int(
+            np.count_nonzero(~np.isfinite(var[on])) + np.count_nonzero(~np.isfinite(cvar[on]))
+        )
+        if bad:  # a costmap is never NaN where the map is known: broken weights or inputs
+            raise ModelFileError(f"{self.path}: the network gave {bad} non-finite VaR / CVaR "
+                                 f"values on {int(on.sum())} known cells")  # fmt: skip
+        return var, cvar
 
     def unfamiliar_score(
         self,

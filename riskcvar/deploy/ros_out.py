@@ -41,7 +41,10 @@ definitions are registered from the text of GridMap.msg and GridMapInfo.msg (``t
 from __future__ import annotations
 
 import contextlib
+import errno
 import math
+import os
+import sqlite3
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -49,7 +52,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from riskcvar.checks import check_costmap
-from riskcvar.io.files import Pending, named
+from riskcvar.io.files import OutputError, Pending, named
 
 if TYPE_CHECKING:
     from riskcvar.deploy.result import RiskCostmap
@@ -140,6 +143,16 @@ def stamp_parts(t: float) -> tuple[int, int]:
     return ns // 1_000_000_000, ns % 1_000_000_000
 
 
+def _bag_error(err: Exception, path: Path) -> OutputError:
+    """A failed write of the output bag as an ``OutputError`` naming it: the OS's reason, or
+    sqlite3's (a ROS 2 bag's storage) in words."""
+    if isinstance(err, OSError):
+        return named(err, path)
+    full = "full" in str(err).lower()
+    reason = os.strerror(errno.ENOSPC) if full else f"its sqlite3 storage failed ({err})"
+    return OutputError(errno.ENOSPC if full else errno.EIO, reason, str(path))
+
+
 class CostmapBagWriter:
     """An output bag of costmaps (module docstring). Use as a context manager, or ``close()``.
 
@@ -185,9 +198,9 @@ class CostmapBagWriter:
             self._serialize = self.store.serialize_cdr
         try:
             self.writer.open()
-        except OSError as err:
-            self.pending.discard()
-            raise named(err, self.path) from None
+        except (OSError, sqlite3.Error) as err:
+            self.abort()
+            raise _bag_error(err, self.path) from None
         self._connections: dict[str, Any] = {}
         self._seq = 0
         self.messages = 0
@@ -197,9 +210,9 @@ class CostmapBagWriter:
         a failure removes it and names the bag."""
         try:
             self.writer.close()
-        except OSError as err:
+        except (OSError, sqlite3.Error) as err:
             self.pending.discard()
-            raise named(err, self.path) from None
+            raise _bag_error(err, self.path) from None
         self.pending.commit()
 
     def abort(self) -> None:
@@ -228,8 +241,8 @@ class CostmapBagWriter:
         msgtype = msg.__msgtype__
         try:
             self.writer.write(self._connection(topic, msgtype), ns, self._serialize(msg, msgtype))
-        except OSError as err:
-            raise named(err, self.path) from None
+        except (OSError, sqlite3.Error) as err:
+            raise _bag_error(err, self.path) from None
         self.messages += 1
 
     def _header(self, stamp: float, frame_id: str) -> Any:

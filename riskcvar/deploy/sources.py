@@ -25,13 +25,8 @@ import numpy as np
 
 from riskcvar.cost import RobotSpec
 from riskcvar.frames import pose_from_rpy
-from riskcvar.io.pointcloud import (
-    KITTI_SENSOR_HEIGHT,
-    PointCloud,
-    aggregate,
-    drop_nonfinite,
-    read_points,
-)
+from riskcvar.io.pointcloud import PointCloud, aggregate, drop_nonfinite
+from riskcvar.io.readers import KITTI_SENSOR_HEIGHT, read_points
 
 log = logging.getLogger("riskcvar.deploy")
 #: Why points are dropped before mapping, in the order the counts are logged and saved.
@@ -170,10 +165,12 @@ class LoadedCloud:
         return sum(self.counts.values())
 
 
-def read_sensor_cloud(path: str | Path) -> tuple[PointCloud, int, dict[str, int]]:
-    """A point cloud file (KITTI .bin, PCD, PLY, npz, npy; ``riskcvar.io.pointcloud``) in its
+def read_sensor_cloud(
+    path: str | Path, bin_columns: int = 4
+) -> tuple[PointCloud, int, dict[str, int]]:
+    """A point cloud file (KITTI .bin, PCD, PLY, npz, npy; ``riskcvar.io.readers``) in its
     sensor frame without NaN / inf and origin points: (cloud, points read, counts)."""
-    raw = read_points(path)
+    raw = read_points(path, bin_columns=bin_columns)
     clean, nonfinite = drop_nonfinite(raw)
     clean, origin = drop_origin(clean)
     if not len(clean):
@@ -194,12 +191,16 @@ def in_robot_frame(
 
 
 def cloud_from_file(
-    path: str | Path, sensor: SensorPose | None = None, self_box: SelfBox | None = None
+    path: str | Path,
+    sensor: SensorPose | None = None,
+    self_box: SelfBox | None = None,
+    bin_columns: int = 4,
 ) -> LoadedCloud:
-    """Read a point cloud file, drop its NaN / inf and origin points, bring it into the robot
-    frame of ``sensor`` and drop the points inside ``self_box`` (none by default), counted."""
+    """Read a point cloud file (a ``.bin`` of ``bin_columns`` float32 columns), drop its
+    NaN / inf and origin points, bring it into the robot frame of ``sensor`` and drop the points
+    inside ``self_box`` (none by default), counted."""
     sensor = sensor or SensorPose()
-    clean, points, counts = read_sensor_cloud(path)
+    clean, points, counts = read_sensor_cloud(path, bin_columns)
     cloud, counts["self_box"] = in_robot_frame(clean, sensor, self_box)
     log.info("read %s from %s (dropped %s); sensor at z = %.2f m", f"{points:,} points", path,
              drop_summary(counts, points), sensor.z)  # fmt: skip

@@ -19,11 +19,14 @@ The command over a directory of scans or a bag's whole time range is ``riskcvar-
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import os
 import statistics
-from collections.abc import Sequence
+from collections import deque
+from collections.abc import Iterable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 from time import perf_counter, process_time
@@ -33,11 +36,12 @@ import numpy as np
 
 from riskcvar.alpha import parse_alpha
 from riskcvar.calibrate import Calibration, load_calibration
-from riskcvar.checks import check_cloud
 from riskcvar.cost import CostConfig
+from riskcvar.deploy.output import check_alphas, npz_names, save
 from riskcvar.deploy.predictor import Predictor, load_predictor
 from riskcvar.deploy.result import RiskCostmap
 from riskcvar.deploy.risk_maps import risk_costmaps
+from riskcvar.deploy.ros_out import CostmapBagWriter
 from riskcvar.deploy.runtime import (
     keep_freed_memory,
     single_threaded_blas,
@@ -49,7 +53,9 @@ from riskcvar.deploy.sources import (
     drop_record,
     drop_self,
 )
+from riskcvar.deploy.stream_inputs import Sample, prefetched
 from riskcvar.fallback import FallbackRule, load_rule
+from riskcvar.io.bounds import check_cloud
 from riskcvar.io.pointcloud import PointCloud, aggregate
 from riskcvar.mapping import MappingConfig
 
@@ -277,3 +283,113 @@ class CostmapStream:
         if timings is None:
             self.timer.add(stages)
         return results
+
+
+def stream_samples(
+    stream: CostmapStream,
+    samples: Iterable[Sample],
+    *,
+    alphas: Sequence[float | str] | None = None,
+    out: Path | None = None,
+    writer: CostmapBagWriter | None = None,
+    png: bool = False,
+    compress: bool = False,
+    prefetch: int = 2,
+    workers: int = 1,
+    write_behind: int = 2,
+    progress: bool = True,
+    desc: str = "costmaps",
+) -> StageTimer:
+    """Every sample's costmap at each of ``alphas`` (default the stream's; the sample mapped
+    once, ``CostmapStream.costmaps``), one npz per sample and alpha into ``out`` (``save``:
+    with ``png`` a figure beside it, deflated with ``compress``), the messages into ``writer``.
+
+    A pipeline: samples are read ``prefetch`` ahead in one thread; ``workers`` samples are
+    mapped at once, each in a thread of its own (numpy, scipy and onnxruntime release the GIL,
+    so on two cores two clouds in flight use both where one cloud cannot); the npz files are
+    written up to ``write_behind`` behind in one more thread (figures are drawn here: pyplot
+    is not thread-safe; the bag is written here too: its sqlite3 connection is this
+    thread's). Results are written, and counted by the timer, in the samples' order, so an
+    error -- of a sample's mapping or of a write -- comes after every costmap before it is
+    written, and ends the stream. A progress bar; per-sample log lines are held back."""
+    from tqdm import tqdm
+
+    if workers < 1 or prefetch < 0 or write_behind < 0:
+        raise ValueError(f"need workers >= 1, prefetch >= 0 and write_behind >= 0, got "
+                         f"{workers}, {prefetch}, {write_behind}")  # fmt: skip
+    alphas = list(alphas or [stream.alpha])
+    names_of = functools.partial(npz_names, alphas=alphas)
+    check_alphas(alphas)
+
+    def compute(sample: Sample) -> tuple[list[RiskCostmap], dict[str, float]]:
+        stages: dict[str, float] = {"read": sample.read_s}
+        results = stream.costmaps(
+            sample.cloud, alphas=alphas, time=sample.relative_time, map_frame=sample.map_frame,
+            sensor_height=sample.sensor_height, source=sample.source, timings=stages,
+            dropped=sample.counts,
+        )  # fmt: skip
+        return results, stages
+
+    def write(sample: Sample, results: list[RiskCostmap], stages: dict[str, float]) -> None:
+        t0 = perf_counter()
+        if out is not None:
+            for name, result in zip(names_of(sample.name), results, strict=True):
+                npz = out / name
+                save(result, npz, npz.with_suffix(".png") if png else None, compress=compress)
+        stages["write"] = stages.get("write", 0.0) + perf_counter() - t0
+        stream.timer.add(stages)
+
+    behind = 0 if png else write_behind
+    loggers = [logging.getLogger(n) for n in ("riskcvar.deploy", "riskcvar.io", "riskcvar.data")]
+    levels = [q.level for q in loggers]
+    for q in loggers:  # per-sample lines would flood the log: the bar counts the samples
+        q.setLevel(max(q.level, logging.WARNING))
+    bar = tqdm(desc=desc, unit="cloud", disable=not progress)
+    mapped: deque[tuple[Sample, Future]] = deque()
+    written: deque[Future] = deque()
+
+    def finish_oldest(write_pool: ThreadPoolExecutor) -> None:
+        sample, future = mapped.popleft()
+        results, stages = future.result()  # in order: raises the first failed mapping's error
+        if writer is not None:
+            t0 = perf_counter()
+            writer.write(results, sample.stamp)
+            stages["write"] = perf_counter() - t0
+        if behind <= 0:
+            write(sample, results, stages)
+        else:
+            written.append(write_pool.submit(write, sample, results, stages))
+            while len(written) > behind:  # bounded: the oldest write must be done
+                written.popleft().result()
+        bar.update()
+
+    try:
+        with (
+            ThreadPoolExecutor(workers, thread_name_prefix="riskcvar-map") as map_pool,
+            ThreadPoolExecutor(1, thread_name_prefix="riskcvar-write") as write_pool,
+        ):
+            inputs, failed = prefetched(iter(samples), prefetch), None
+            while failed is None:
+                try:
+                    sample = next(inputs)
+                except StopIteration:
+                    break
+                except Exception as err:  # a bad input: after the costmaps before it
+                    failed = err
+                    break
+                mapped.append((sample, map_pool.submit(compute, sample)))
+                while len(mapped) >= workers + 1 or (workers == 1 and mapped):
+                    finish_oldest(write_pool)
+            while mapped:
+                finish_oldest(write_pool)
+            while written:  # in order; raises the first failed write's error
+                written.popleft().result()
+            if failed is not None:
+                raise failed
+    finally:
+        for _, future in mapped:
+            future.cancel()
+        bar.close()
+        for q, level in zip(loggers, levels, strict=True):
+            q.setLevel(level)
+    return stream.timer

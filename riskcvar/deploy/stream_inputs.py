@@ -25,7 +25,8 @@ from riskcvar.deploy.sources import (
     window_cloud,
 )
 from riskcvar.frames import invert
-from riskcvar.io.pointcloud import SUFFIXES, PointCloud, transform
+from riskcvar.io.pointcloud import PointCloud, transform
+from riskcvar.io.readers import SUFFIXES
 from riskcvar.io.rosbag import BagLog
 
 log = logging.getLogger("riskcvar.deploy")
@@ -68,13 +69,14 @@ def file_samples(
     sensor: SensorPose,
     period: float | None = None,
     self_box: SelfBox | None = None,
+    bin_columns: int = 4,
 ) -> Iterator[Sample]:
     """Each file as a sample, through ``cloud_from_file`` (origin and ``self_box`` points
-    dropped); file i at time ``i * period`` (None: NaN, as ``riskcvar-costmap`` gives a file,
-    and stamp 0 in a bag)."""
+    dropped; ``.bin`` files of ``bin_columns`` columns); file i at time ``i * period`` (None:
+    NaN, as ``riskcvar-costmap`` gives a file, and stamp 0 in a bag)."""
     for i, path in enumerate(files):
         t0 = perf_counter()
-        loaded = cloud_from_file(path, sensor, self_box)
+        loaded = cloud_from_file(path, sensor, self_box, bin_columns)
         t = math.nan if period is None else i * period
         yield Sample(loaded.cloud, str(path), path.stem, t, t, None, sensor.z,
                      perf_counter() - t0, sensor.matrix(), loaded.counts)  # fmt: skip

@@ -37,9 +37,11 @@ def named(err: OSError, path: Path) -> OutputError:
 
 def _temporary(path: Path, directory: bool = False) -> Path:
     """A name beside ``path``, unique to this process and thread, ending like ``path`` (so
-    writers that pick a format by the suffix, or append one, do the same as for ``path``)."""
+    writers that pick a format by the suffix, or append one, do the same as for ``path``). A
+    directory's keeps ``path``'s own name inside a hidden folder beside it: writers name what
+    they put in it after it (a ROS 2 bag's ``<name>.db3``)."""
     tag = f".{path.name}.{os.getpid()}-{threading.get_ident()}.tmp"
-    return path.with_name(tag if directory else f"{tag}{path.suffix}")
+    return path.parent / tag / path.name if directory else path.with_name(f"{tag}{path.suffix}")
 
 
 def _fsync(path: Path) -> None:
@@ -83,9 +85,14 @@ class Pending:
         self.path, self.directory = Path(path), directory
         _parent(self.path)
         self.tmp = _temporary(self.path, directory)
+        if directory:
+            try:
+                self.tmp.parent.mkdir()
+            except OSError as err:
+                raise named(err, self.path) from None
 
     def commit(self) -> Path:
-        old = self.tmp.with_name(self.tmp.name + ".old")
+        old = self.tmp.parent.with_name(self.tmp.parent.name + ".old")
         try:
             files = self.tmp.rglob("*") if self.directory else [self.tmp]
             for f in files:
@@ -100,11 +107,12 @@ class Pending:
                 os.replace(old, self.path)
             raise named(err, self.path) from None
         _remove(old)
+        self.discard()  # the emptied hidden folder of a directory
         _fsync_dir(self.path.parent)
         return self.path
 
     def discard(self) -> None:
-        _remove(self.tmp)
+        _remove(self.tmp.parent if self.directory else self.tmp)
 
 
 @contextlib.contextmanager

@@ -11,8 +11,11 @@ from pathlib import Path
 import numpy as np
 
 Columns = dict[str, np.ndarray]
-#: A header longer than this is not a point cloud header (both formats' are a few hundred bytes).
-HEADER_LIMIT = 1 << 16
+#: A header longer than this is not a point cloud header: both formats' are a few hundred bytes,
+#: but writers put whole provenance records in comments (tens of kB seen).
+HEADER_LIMIT = 1 << 20
+#: How much of a file is read at a time while its header's end is looked for.
+HEADER_CHUNK = 1 << 16
 #: Coordinates every reader needs, each exactly once.
 XYZ = ("x", "y", "z")
 
@@ -27,8 +30,13 @@ class PointFileError(ValueError):
 def read_header(path: Path, end: bytes) -> tuple[list[str], int]:
     """The header's lines (decoded, stripped) up to and including the first that starts with
     ``end``, and the header's length in bytes (where the payload starts)."""
+    head = b""
     with path.open("rb") as f:
-        head = f.read(HEADER_LIMIT)
+        while len(head) < HEADER_LIMIT:
+            chunk = f.read(min(HEADER_CHUNK, HEADER_LIMIT - len(head)))
+            head += chunk
+            if not chunk or _has_line(head, end):
+                break
     pieces = head.split(b"\n")
     if len(head) == HEADER_LIMIT:  # the last piece may be cut: not a complete line
         pieces = pieces[:-1]
@@ -42,6 +50,11 @@ def read_header(path: Path, end: bytes) -> tuple[list[str], int]:
     raise PointFileError(
         path, f"malformed header (no '{end.decode()}' line in the first {len(head)} bytes)"
     )
+
+
+def _has_line(head: bytes, end: bytes) -> bool:
+    """Whether ``head`` holds a complete line starting with the keyword ``end``."""
+    return any(line.strip().split(b" ")[:1] == [end] for line in head.split(b"\n")[:-1])
 
 
 def count(path: Path, text: str, what: str) -> int:
@@ -93,11 +106,23 @@ def ascii_table(path: Path, lines: list[bytes], rows: int, cols: int, what: str)
             f"data line {i + 1} has {widths[i]} values, the header's fields need {cols} "
             f"({table[i][:60].decode('ascii', 'replace')!r})",
         )
+    tokens = b" ".join(table).split()
     try:
-        values = np.array(b" ".join(table).split(), dtype="S").astype(np.float64)
-    except ValueError as err:
-        raise PointFileError(path, f"the data holds a value that is not a number ({err})") from None
+        values = np.array(tokens, dtype="S").astype(np.float64)
+    except ValueError:
+        values = np.array([_number(path, t) for t in tokens], np.float64)  # hex floats, ...
     return values.reshape(rows, cols)
+
+
+def _number(path: Path, token: bytes) -> float:
+    """One ASCII value, a hexadecimal float (C's ``%a``: ``0x1.8p+1``) included."""
+    text = token.decode("ascii", "replace")
+    try:
+        return float.fromhex(text) if "0x" in text.lower() else float(text)
+    except ValueError:
+        raise PointFileError(
+            path, f"the data holds a value that is not a number: {text!r}"
+        ) from None
 
 
 def integral(path: Path, values: np.ndarray, dtype: np.dtype, name: str) -> np.ndarray:

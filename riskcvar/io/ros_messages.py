@@ -11,7 +11,8 @@ from typing import Any
 import numpy as np
 
 from riskcvar.frames import pose_from_quaternion
-from riskcvar.io.pointcloud import INTENSITY_NAMES, PointCloud
+from riskcvar.io.pointcloud import PointCloud
+from riskcvar.io.readers import INTENSITY_NAMES
 
 #: sensor_msgs/PointField datatypes -> numpy
 POINTFIELD_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}

@@ -25,6 +25,7 @@ Conventions and assumptions:
 from __future__ import annotations
 
 import logging
+import struct
 from collections import deque
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -97,6 +98,37 @@ def bag_root(path: str | Path) -> Path:
     return p
 
 
+#: The first bytes of a ROS 1 bag, a ROS 2 bag's sqlite3 storage and its MCAP storage.
+ROS1_MAGIC, SQLITE_MAGIC, MCAP_MAGIC = b"#ROSBAG V2.0\n", b"SQLite format 3\x00", b"\x89MCAP0\r\n"
+
+
+def check_bag(path: Path) -> None:
+    """Refuse, in words, what is no bag before ``rosbags`` parses it (whose errors on such
+    input are a decoding error or a missing key): a ``.bag`` without ROS 1's header, a ROS 2
+    directory whose ``metadata.yaml`` is empty or not a bag's, storage without its magic."""
+    if path.is_dir():
+        meta = path / "metadata.yaml"
+        try:
+            import yaml
+
+            info = yaml.safe_load(meta.read_text(errors="replace")) if meta.is_file() else None
+        except yaml.YAMLError:
+            info = None
+        if not isinstance(info, dict) or not isinstance(
+            info.get("rosbag2_bagfile_information"), dict
+        ):
+            raise BagError(f"{path}: not a ROS 2 bag (its metadata.yaml is missing, empty or "
+                           "not a rosbag2 bagfile's)")  # fmt: skip
+        return
+    with path.open("rb") as f:
+        head = f.read(16)
+    magic = {".bag": ROS1_MAGIC, ".db3": SQLITE_MAGIC, ".mcap": MCAP_MAGIC}.get(path.suffix)
+    if magic is not None and not head.startswith(magic):
+        kind = {".bag": "a ROS 1 bag", ".db3": "an sqlite3 file", ".mcap": "an MCAP file"}
+        raise BagError(f"{path}: not {kind[path.suffix]} (its first bytes are not "
+                       f"{magic!r}): a damaged or misnamed file")  # fmt: skip
+
+
 def _frame(name: str) -> str:
     return name.lstrip("/")
 
@@ -111,13 +143,15 @@ class BagLog:
         from rosbags.typesys import Stores, get_typestore
 
         self.path, self.cfg = bag_root(path), cfg or BagConfig()
+        check_bag(self.path)
         try:
             self.reader = AnyReader(
                 [self.path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)
             )
             self.reader.open()
-        except AnyReaderError as err:
-            raise BagError(f"{self.path}: cannot read the bag: {err}") from err
+        except (AnyReaderError, UnicodeDecodeError, KeyError, IndexError, struct.error) as err:
+            raise BagError(f"{self.path}: cannot read the bag: its index or metadata is damaged "
+                           f"({type(err).__name__})") from None  # fmt: skip
         try:
             self._setup()
         except BaseException:

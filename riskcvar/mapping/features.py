@@ -100,8 +100,9 @@ def voxel_grid(
 ) -> np.ndarray:
     """The LinkNet input (``VoxelSpec.n_channels``, n, n) float32, aligned with the costmap
     grid (same origin, ``[row, col] = [y, x]``): per height layer (z from ``z_min`` in the
-    robot frame) the mean intensity of the voxel's points (0 when empty or without
-    intensities), then, with ``spec.occupancy``, each layer's point count."""
+    robot frame) the mean intensity of the voxel's points that have one (0 when none: empty,
+    no intensities, or NaN ones only), then, with ``spec.occupancy``, each layer's point
+    count."""
     _, n, _ = voxel_shape(grid, spec)
     layers = spec.n_layers
     x0, y0 = grid.origin
@@ -113,7 +114,14 @@ def voxel_grid(
     count = np.bincount(flat, minlength=layers * n * n).astype(np.float32)
     mean_int = np.zeros(layers * n * n, dtype=np.float32)
     if intensity is not None:
-        np.add.at(mean_int, flat, intensity[ok].astype(np.float32))
-        np.divide(mean_int, count, out=mean_int, where=count > 0)
+        value = intensity[ok].astype(np.float32)
+        measured = np.isfinite(value)
+        if measured.all():
+            np.add.at(mean_int, flat, value)
+            np.divide(mean_int, count, out=mean_int, where=count > 0)
+        else:  # NaN: not reported by the sensor, not counted in the mean
+            np.add.at(mean_int, flat[measured], value[measured])
+            n_measured = np.bincount(flat[measured], minlength=layers * n * n)
+            np.divide(mean_int, n_measured, out=mean_int, where=n_measured > 0)
     parts = [mean_int, count] if spec.occupancy else [mean_int]
     return np.concatenate(parts).reshape(spec.n_channels, n, n)

@@ -16,6 +16,7 @@ import numpy as np
 
 from riskcvar.channels import VoxelSpec
 from riskcvar.grid import GridSpec
+from riskcvar.io.bounds import check_cloud
 from riskcvar.io.pointcloud import PointCloud, sanitize
 from riskcvar.mapping.elevation import ElevationConfig, ElevationMap, fuse_ground
 from riskcvar.mapping.features import FeatureConfig, bev_features, voxel_grid, voxel_shape
@@ -89,7 +90,9 @@ def build_map(
 
     ``pose_sigma`` (m) is the robot's position uncertainty, which the elevation variance
     carries (None: the config's ``pose_sigma``). Points outside the grid are left out; NaN /
-    inf points are dropped with a warning.
+    inf points are dropped with a warning, and so are points outside the physical bounds
+    (``riskcvar.io.bounds.check_cloud``, unless the cloud is already ``checked``): a cloud
+    that is mostly such points is an ``InputError``, as it is for the commands.
     ``features=False`` / ``voxels=False`` skip what a caller (a label realisation) does not need.
     An empty cloud gives an all-unknown map. ``timings``, when given, receives each stage's
     wall time in seconds (prepare, segmentation, elevation, features, voxels) and, under
@@ -97,7 +100,7 @@ def build_map(
     """
     clock = _Clock(timings)
     grid = cfg.grid
-    cloud = sanitize(cloud, source="build_map")
+    cloud = check_cloud(sanitize(cloud, source="build_map"), source="build_map")
     row, col, inside = grid.cell_of(cloud.xyz)
     if not inside.all():
         keep = np.flatnonzero(inside)

@@ -84,8 +84,8 @@ def attach_to_checkpoint(
     ckpt[CKPT_CHECKSUM] = checkpoint_sha256(ckpt)
     out = Path(out) if out is not None else path
     out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(out) as tmp:
-        torch.save(ckpt, tmp)
+    with atomic_path(out) as tmp, open(tmp, "wb") as f:  # a failed write is an OSError
+        torch.save(ckpt, f)
     return out
 
 

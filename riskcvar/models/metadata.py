@@ -50,10 +50,16 @@ def load_section(cls: type, path: str | Path, section: str) -> Any:
         raise FileNotFoundError(f"no config file at {path}")
     if path.suffix.lower() == ".ckpt":
         try:
-            hp = torch.load(path, map_location="cpu", weights_only=True)["hyper_parameters"]
-        except Exception as err:  # pickle / zip errors, or no hyperparameters
-            raise ModelFileError(f"{path}: not a readable checkpoint ({err!r})") from err
-        if not isinstance(hp, dict) or not hp.get(section):
+            ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception:  # pickle / zip errors of a file that is no checkpoint
+            raise ModelFileError(
+                f"{path}: not a readable checkpoint (torch cannot load it)"
+            ) from None
+        hp = ckpt.get("hyper_parameters") if isinstance(ckpt, dict) else None
+        if not isinstance(hp, dict):
+            raise ModelFileError(f"{path}: not a riskcvar training checkpoint (it records no "
+                                 "configs)")  # fmt: skip
+        if not hp.get(section):
             raise ValueError(f"{path}: the checkpoint records no {section!r} config")
         return to_dataclass(cls, hp[section])
     try:

@@ -90,9 +90,12 @@ def costmaps(
     voxels = np.asarray(arrays["voxels"], np.float32) if "voxels" in arrays else None
     mu = np.asarray(arrays["mu"], np.float32)
     sigma = np.asarray(arrays["sigma"], np.float32)
+    handcrafted: tuple[np.ndarray, ...] = (mu, sigma)
+    if "components" in arrays:  # for a model that reads them (its sample stores them)
+        handcrafted += (np.asarray(arrays["components"], np.float32),)
     for pattern, a, image in alpha_images(known.shape, cfg):
         key = {"pattern": pattern, "alpha": a}
-        _, cvar = predictor.var_cvar(features, known, image, voxels, (mu, sigma))
+        _, cvar = predictor.var_cvar(features, known, image, voxels, handcrafted)
         yield {"method": "model", **key}, cvar
         yield {"method": "handcrafted", **key}, gaussian_cvar(mu, sigma, image)
 

@@ -43,7 +43,8 @@ from riskcvar.deploy.runtime import keep_freed_memory
 from riskcvar.evaluate import pooled
 from riskcvar.grid import GridSpec
 from riskcvar.io.files import atomic_path, atomic_write_text
-from riskcvar.io.pointcloud import KITTI_SENSOR_HEIGHT, read_points, to_robot_frame
+from riskcvar.io.pointcloud import to_robot_frame
+from riskcvar.io.readers import KITTI_SENSOR_HEIGHT, read_points
 from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.models.onnx import export_onnx, onnx_session, run_onnx
 

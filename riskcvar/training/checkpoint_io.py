@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import torch
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from riskcvar.io.files import atomic_path
@@ -18,5 +19,7 @@ class AtomicCheckpointIO(TorchCheckpointIO):
     def save_checkpoint(
         self, checkpoint: dict[str, Any], path: str | Path, storage_options: Any = None
     ) -> None:
-        with atomic_path(path) as tmp:
-            super().save_checkpoint(checkpoint, tmp, storage_options)
+        if storage_options is not None:
+            raise TypeError("AtomicCheckpointIO takes no storage_options (a local file system)")
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:  # a failed write is an OSError
+            torch.save(checkpoint, f)

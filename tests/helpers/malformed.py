@@ -163,7 +163,7 @@ def pcd_int_over_float(rng) -> Case:
     """TYPE I / U over float data: binary reads as huge integers, ascii as non-integers."""
     data = str(rng.choice(["ascii", "binary"]))
     kind = str(rng.choice(["I", "U"]))
-    error = ("outside the physical bounds" if data == "binary" else
+    error = ("not coordinates in metres" if data == "binary" else
              "declared (int32|uint32) but holds non-integers")  # fmt: skip
     return _edited_pcd(rng, f"pcd_int_over_float_{data}", data, "TYPE F F F F",
                        f"TYPE {kind} {kind} {kind} F", error)  # fmt: skip
@@ -202,6 +202,39 @@ def pcd_ascii_commas(rng) -> Case:
     head = pcd_header([(c, t, k) for c, t, k, _ in cols], len(xyz), "ascii")
     return Case("pcd_ascii_commas", ".pcd", (head + text).encode(),
                 error="data line 1 has 1 values")  # fmt: skip
+
+
+def pcd_long_comment(rng) -> Case:
+    """A valid PCD whose header carries a 70 kB provenance comment (refused before as "no
+    DATA line in the first 65536 bytes")."""
+    data = str(rng.choice(["ascii", "binary"]))
+    xyz, intensity, cols, body = _plain_pcd(rng, data)
+    head = pcd_header([(c, t, k) for c, t, k, _ in cols], len(xyz), data)
+    head = head.replace("VERSION", "# " + "provenance " * 6400 + "\nVERSION", 1)
+    return Case("pcd_long_comment", ".pcd", head.encode() + body, xyz, intensity)
+
+
+def pcd_nan_intensity(rng) -> Case:
+    """Every intensity NaN (a driver that reports none) over valid xyz: every point read, its
+    intensity NaN (refused before as "no finite points")."""
+    data = str(rng.choice(["ascii", "binary"]))
+    xyz, _ = _cloud(rng)
+    nan = np.full(len(xyz), np.nan, np.float32)
+    cols = [("x", "<f4", 1, xyz[:, :1]), ("y", "<f4", 1, xyz[:, 1:2]), ("z", "<f4", 1, xyz[:, 2:]),
+            ("intensity", "<f4", 1, nan[:, None])]  # fmt: skip
+    head = pcd_header([(c, t, k) for c, t, k, _ in cols], len(xyz), data)
+    return Case("pcd_nan_intensity", ".pcd", head.encode() + _pcd_payload(cols, len(xyz), data),
+                xyz, nan)  # fmt: skip
+
+
+def pcd_hex_floats(rng) -> Case:
+    """ASCII values written as C's hexadecimal floats (``%a``): read exactly."""
+    xyz, intensity = _cloud(rng)
+    fields = [("x", "<f4", 1), ("y", "<f4", 1), ("z", "<f4", 1), ("intensity", "<f4", 1)]
+    rows = np.column_stack([xyz, intensity]).astype(np.float64)
+    text = "".join(" ".join(float(v).hex() for v in row) + "\n" for row in rows)
+    head = pcd_header(fields, len(xyz), "ascii")
+    return Case("pcd_hex_floats", ".pcd", (head + text).encode(), xyz, intensity)
 
 
 def pcd_missing_field(rng) -> Case:
@@ -334,6 +367,17 @@ def ply_upper_xyz(rng) -> Case:
     return case
 
 
+def ply_int_over_float(rng) -> Case:
+    """A big-endian PLY declaring ``int z`` over float bytes: read as integers its z values are
+    ~1e9 (garbage that once read as a map): refused as not metres."""
+    xyz, _ = _cloud(rng, int(rng.integers(4, 40)))
+    xyz[:, 2] = np.where(np.abs(xyz[:, 2]) < 1, 1.5, xyz[:, 2])  # no float whose bytes are ~0
+    z_bytes = xyz[:, 2].astype(">f4").view(">i4").astype(np.int64)
+    props = [("x", "f4", xyz[:, 0]), ("y", "f4", xyz[:, 1]), ("z", "i4", z_bytes)]
+    data = ply_file("binary_big_endian", props, len(xyz))
+    return Case("ply_int_over_float", ".ply", data, error="not coordinates in metres")
+
+
 def ply_missing_z(rng) -> Case:
     xyz, _ = _cloud(rng)
     fmt = str(rng.choice(["ascii", "binary_little_endian"]))
@@ -385,7 +429,16 @@ def bin_n_by_3(rng) -> Case:
     xyz, _ = _cloud(rng, 4 * int(rng.integers(1, 10)))
     xyz[1, 0] = -abs(xyz[1, 0]) - 1.0  # the 4th float of the file
     return Case("bin_n_by_3", ".bin", xyz.astype("<f4").tobytes(),
-                error="negative reflectance.*N x 3 file")  # fmt: skip
+                error="negative reflectance.*N x 3 float32 file")  # fmt: skip
+
+
+def bin_bad_reflectance(rng) -> Case:
+    """A KITTI file with one point of reflectance -0.01 (a sensor glitch) among >= 100: that
+    point is dropped (counted), the rest read; the file is not refused as N x 3."""
+    xyz, intensity = _cloud(rng, int(rng.integers(101, 300)))
+    intensity[0] = -0.01
+    data = np.column_stack([xyz, intensity]).astype("<f4").tobytes()
+    return Case("bin_bad_reflectance", ".bin", data, xyz[1:], intensity[1:])
 
 
 def _npz(arrays: dict[str, np.ndarray]) -> bytes:
@@ -422,8 +475,9 @@ def npz_out_of_bounds(rng) -> Case:
         xyz[bad, 2] = -1e30
     data = _npz({"points": xyz, "intensity": intensity, "age": age, "ranges": ranges})
     keep = ~bad
-    if bad.sum() > 0.5 * len(xyz):
-        return Case(f"npz_bad_{which}", ".npz", data, error="outside the physical bounds")
+    if bad.sum() > 0.5 * len(xyz):  # z refused at reading, age and ranges when checked
+        error = "not coordinates in metres" if which == "z" else "outside the physical bounds"
+        return Case(f"npz_bad_{which}", ".npz", data, error=error)
     return Case(f"npz_bad_{which}", ".npz", data, xyz[keep], intensity[keep], age=age[keep],
                 ranges=ranges[keep])  # fmt: skip
 
@@ -460,6 +514,9 @@ CLASSES: dict[str, Callable[[np.random.Generator], Case]] = {
     "pcd_ascii_missing_column": pcd_ascii_missing_column,
     "pcd_ascii_commas": pcd_ascii_commas,
     "pcd_missing_z": pcd_missing_field,
+    "pcd_long_comment": pcd_long_comment,
+    "pcd_nan_intensity": pcd_nan_intensity,
+    "pcd_hex_floats": pcd_hex_floats,
     "pcd_duplicate_x": pcd_duplicate_field,
     "pcd_truncated": lambda rng: truncated(rng, pcd_valid),
     "garbage": garbage,
@@ -467,12 +524,14 @@ CLASSES: dict[str, Callable[[np.random.Generator], Case]] = {
     "ply_mixed_types": ply_mixed_types,
     "ply_upper_xyz": ply_upper_xyz,
     "ply_missing_z": ply_missing_z,
+    "ply_int_over_float": ply_int_over_float,
     "ply_vertex_minus_one": ply_negative_count,
     "ply_ascii_missing_column": ply_ascii_missing_column,
     "ply_vertex_list": ply_vertex_list,
     "ply_truncated": lambda rng: truncated(rng, ply_valid),
     "bin_valid": bin_valid,
     "bin_n_by_3": bin_n_by_3,
+    "bin_bad_reflectance": bin_bad_reflectance,
     "npz_valid": npz_valid,
     "npz_out_of_bounds": npz_out_of_bounds,
     "npy_huge_header": npy_huge_header,
@@ -495,8 +554,9 @@ OUTCOMES = ("ok-correct", "clean-error", "rejected-valid", "wrong-points", "trac
 def read_as_deployed(path: Path):
     """What ``riskcvar-costmap`` makes of a file before mapping: read, NaN / inf points
     dropped, points outside the physical bounds dropped (or the file refused)."""
-    from riskcvar.checks import check_cloud
-    from riskcvar.io.pointcloud import drop_nonfinite, read_points
+    from riskcvar.io.bounds import check_cloud
+    from riskcvar.io.pointcloud import drop_nonfinite
+    from riskcvar.io.readers import read_points
 
     clean, _ = drop_nonfinite(read_points(path))
     return check_cloud(clean, source=str(path))
@@ -510,7 +570,9 @@ def same_points(case: Case, xyz: np.ndarray, intensity: np.ndarray | None) -> bo
         return False
     if case.intensity is None:
         return True
-    return intensity is not None and np.array_equal(intensity, case.intensity.astype(np.float32))
+    return intensity is not None and np.array_equal(
+        intensity, case.intensity.astype(np.float32), equal_nan=True
+    )
 
 
 def judge_accepted(case: Case, xyz: np.ndarray, intensity: np.ndarray | None) -> str:

@@ -1,4 +1,6 @@
-"""ROS bags written with ``rosbags`` from simulated scans, for the deployment tests.
+"""Simulated robot logs as ROS bags (written with ``rosbags``): what a robot records, for
+trying the deployment tools (``riskcvar-costmap``, ``riskcvar-stream``, ``riskcvar-import-bag``)
+without one, and for their tests and the stream's soak (``python -m benchmarks.soak``).
 
 ``simulated_log`` casts a short traverse of a simulated world (data=tiny's VLP-16: 16 beams,
 900 columns, 10 Hz) and draws one noise realisation of it, odometry drift included: a robot
@@ -17,6 +19,7 @@ import numpy as np
 from rosbags.typesys import Stores, get_typestore
 from scipy.spatial.transform import Rotation
 
+from riskcvar.io.files import Pending, atomic_dir
 from riskcvar.sim.environments import make_world
 from riskcvar.sim.recording import Scan, SimConfig, realisation, record, sensor_groups
 from riskcvar.sim.sensors import LidarConfig, Scene
@@ -125,17 +128,29 @@ def write_bag(
     """Write ``log`` as a bag: ``fmt`` ``sqlite3`` / ``mcap`` (ROS2) or ``ros1`` (``path``
     gets ``.bag``). ``nan_points`` NaN points go into every scan (a driver's invalid returns)."""
     store = _typestore(fmt == "ros1")
-    types = store.types
+    path = path.with_suffix(".bag") if fmt == "ros1" else path
+    pending = Pending(path, directory=fmt != "ros1")  # whole, or not at all
     if fmt == "ros1":
         from rosbags.rosbag1 import Writer
 
-        path = path.with_suffix(".bag")
-        writer, serialize = Writer(path), store.serialize_ros1
+        writer, serialize = Writer(pending.tmp), store.serialize_ros1
     else:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
         plugin = StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3
-        writer, serialize = Writer(path, version=9, storage_plugin=plugin), store.serialize_cdr
+        writer = Writer(pending.tmp, version=9, storage_plugin=plugin)
+        serialize = store.serialize_cdr
+    try:
+        _write(writer, serialize, store, log, nan_points, tf_static, odometry)
+    except BaseException:
+        pending.discard()
+        raise
+    return pending.commit()
+
+
+def _write(writer, serialize, store, log: SimLog, nan_points: int, tf_static: bool,
+           odometry: bool) -> None:  # fmt: skip
+    types = store.types
     pc2, odom, tfm = (t.__msgtype__ for t in (types["sensor_msgs/msg/PointCloud2"],
                       types["nav_msgs/msg/Odometry"], types["tf2_msgs/msg/TFMessage"]))  # fmt: skip
     with writer:
@@ -157,7 +172,6 @@ def write_bag(
                 writer.write(c_odom, ns, serialize(_odom_msg(types, scan.pose, t), odom))
             msg = _cloud_msg(types, xyz, inten, t, "velodyne")
             writer.write(c_cloud, ns + 1000, serialize(msg, pc2))
-    return path
 
 
 def empty_bag(path: Path) -> Path:
@@ -165,6 +179,6 @@ def empty_bag(path: Path) -> Path:
     from rosbags.rosbag2 import Writer
 
     store = get_typestore(Stores.ROS2_HUMBLE)
-    with Writer(path, version=9) as writer:
+    with atomic_dir(path) as tmp, Writer(tmp, version=9) as writer:
         writer.add_connection(CLOUD, "sensor_msgs/msg/PointCloud2", typestore=store)
     return path
