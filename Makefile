@@ -13,7 +13,7 @@ export OMP_WAIT_POLICY ?= PASSIVE
 
 .PHONY: help venv train train-full toy test test-slow lint format tensorboard clean figure-kitti bench-mapping \
 	bench-models bench-stream data figure-dataset bench-sim sweep compare report plan timing frontier \
-	results docs-results eval
+	results docs-results eval soak
 
 help:
 	@echo "make train        main job: data/small, the component-cost residual head, judged vs handcrafted"
@@ -35,6 +35,7 @@ help:
 	@echo "make bench-mapping stage times at 400 x 400 next to the paper's"
 	@echo "make bench-models timings and FLOPs of the costmap networks"
 	@echo "make bench-stream the stream's steady-state rate at 400 x 400 (24 KITTI clouds)"
+	@echo "make soak         the stream for 30 min: memory and rate over time (outputs/soak)"
 	@echo "make frontier     accuracy-latency frontier of the runs under RUNS (default logs/abl/*)"
 	@echo "make lint         ruff"
 	@echo "make tensorboard  serve logs/"
@@ -135,6 +136,9 @@ bench-models: $(STAMP)
 
 bench-stream: $(STAMP)
 	$(PY) -m benchmarks.stream $(ARGS)
+
+soak: $(STAMP)
+	$(PY) -m benchmarks.soak $(ARGS)
 
 RUNS ?= logs/abl/*
 frontier: $(STAMP)

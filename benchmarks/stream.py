@@ -1,55 +1,56 @@
-"""The streaming rate: ``riskcvar-stream`` over a directory of clouds at the paper's 400 x 400
-grid of 0.1 m, onnxruntime and eager PyTorch side by side, with the per-stage times.
+"""The stream a user runs: ``riskcvar-stream`` on KITTI clouds at the paper's 400 x 400 grid of
+0.1 m, with its default outputs, beside the handcrafted-only pipeline, in one run.
 
     python -m benchmarks.stream [--model last.ckpt] [--n 24] [--grid-size 400]
-                                       [--resolution 0.1] [--threads 2] [--npz] [--baseline]
-                                       [--density] [--alphas 0.1 0.5 0.9]
+                                [--resolution 0.1] [--ros-out] [--out outputs/bench-stream]
 
 Inputs: ``--n`` KITTI scans written as ``.bin`` files -- the repository's two real scans
-(tests/fixtures/kitti, HDL-64 1.73 m above the road), each turned about the sensor's z axis in
+(tests/fixtures/kitti, HDL-64E 1.73 m above the road), each turned about the sensor's z axis in
 steps of 360 / n degrees, so every file is a different cloud of a real sensor's geometry. The
-stream reads them in name order (the reading thread overlapping the work), maps each with the
-model's mapping at the chosen grid, and runs the network: the checkpoint's (``--model``; the
-network is fully convolutional, so a model trained on 160 cells of 0.25 m runs at 400 cells of
-0.1 m -- its accuracy there is another question) or, by default, conf/train.yaml's
-model freshly initialised (the rate does not depend on the weights). Outputs: an output bag of
-OccupancyGrid + GridMap messages (``--ros-out``) for every cloud; ``--npz`` adds the npz files,
-``--baseline`` the handcrafted costmap (the learned costmap alone is the default: that is what
-the rate target is about).
+model is ``--model`` (a checkpoint) or make train's model freshly initialised (its timing does
+not depend on the weights, and make train-full's model is the same network), with a stand-in
+training feature density so each cloud pays the unfamiliar-terrain score as every trained model
+does; it is exported to ONNX for the grid, as ``riskcvar-export --grid-size 400 --resolution
+0.1`` does, and the stream runs ``riskcvar.commands.stream.main`` itself on the directory:
 
-It runs the stream as ``riskcvar-stream`` does (``riskcvar.deploy.stream.stream_samples``,
-the same loop), on a network built here so that a fresh one needs no checkpoint file.
+* ``riskcvar-stream`` as a user runs it: its default outputs (an uncompressed npz per cloud,
+  the handcrafted costmap the model reads), two clouds mapped at once on two cores
+  (``--workers``), and with ``--ros-out`` the output bag too;
+* the same with one worker (``--workers 1``), and with one worker and the npz deflated
+  (``--compress``), the stream before this change: its handcrafted stage was up to twice
+  ``make timing``'s because the stage times are wall times, and the deflating write-behind
+  thread ran on the same two cores beside it;
+* the handcrafted-only pipeline in the same process: reading, segmentation, elevation and
+  the handcrafted costmap of each file, one after the other, no network, nothing written.
 
-Prints the steady-state rate (after ``WARMUP`` clouds, wall clock, reading and writing
-included) and the mean time of every stage for each runtime, and the machine's load.
-
-``--alphas A B ...`` times several alphas per cloud three ways, for each runtime: the first
-alpha alone, every alpha a full pass (the stream before ``risk_maps.risk_costmaps``: mapping,
-handcrafted costmap and unfamiliar score redone per alpha) and the cloud mapped once, and
-prints the ratios. ``--density`` gives the fresh network a stand-in training feature density,
-so each cloud pays the unfamiliar-terrain score (of its input features) as every model trained
-now does.
+Prints per configuration the steady-state rate (after ``WARMUP`` clouds, wall clock, reading
+and writing included), the CPU time per cloud (all threads) and the mean time of every stage,
+the machine's load, and writes that table for the docs (``OUT/tables/stream-rates.md``).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import math
 import os
 import sys
 import tempfile
-from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
+from time import perf_counter
 
 import numpy as np
 import torch
 from tabulate import tabulate
 
+from benchmarks.common import machine_line
 from riskcvar.channels import VoxelSpec
+from riskcvar.commands import stream as stream_command
 from riskcvar.conf_schemas import compose_yaml, default_choice
 from riskcvar.config import CONF_DIR, to_dataclass
-from riskcvar.cost import CostConfig, with_kitti_sensor
+from riskcvar.cost import CostConfig, costmap, with_kitti_sensor
 from riskcvar.deploy.onnx_file import write_metadata
 from riskcvar.deploy.predictor import (
     Checkpoint,
@@ -59,13 +60,12 @@ from riskcvar.deploy.predictor import (
     load_predictor,
     onnx_metadata,
 )
-from riskcvar.deploy.ros_out import CostmapBagWriter
-from riskcvar.deploy.sources import SensorPose
-from riskcvar.deploy.stream import STAGES, WARMUP, CostmapStream, stream_samples
-from riskcvar.deploy.stream_inputs import file_samples
+from riskcvar.deploy.sources import SensorPose, cloud_from_file
+from riskcvar.deploy.stream import STAGES, WARMUP, StageTimer
 from riskcvar.grid import GridSpec
+from riskcvar.io.files import atomic_write_text
 from riskcvar.io.readers import read_points
-from riskcvar.mapping import MappingConfig
+from riskcvar.mapping import MappingConfig, build_map
 from riskcvar.models import ModelConfig, build_model
 from riskcvar.models.metadata import ONNX_DENSITY
 from riskcvar.models.onnx import example_inputs, export_onnx
@@ -73,8 +73,8 @@ from riskcvar.unfamiliar import INPUT_CHANNELS, FeatureDensity
 
 ROOT = Path(__file__).resolve().parents[1]
 KITTI = ROOT / "tests" / "fixtures" / "kitti"
-#: The issue's target for mapping + learned costmap at 400 x 400 (the paper's pipeline: ~5 Hz).
-TARGET_HZ = 10.0
+#: A VLP-16 turns at 10 Hz; the target is twice that, reading and writing included.
+TARGET_HZ = 20.0
 
 
 def write_clouds(directory: Path, n: int) -> list[Path]:
@@ -131,74 +131,20 @@ def predictor(ckpt: Checkpoint, runtime: str, work: Path, threads: int | None) -
     return load_predictor(path, threads=threads)
 
 
-class PerAlphaStream(CostmapStream):
-    """The stream as it ran several alphas before ``risk_maps.risk_costmaps``: each alpha of a
-    cloud a full pass (reading checks, mapping, handcrafted costmap, unfamiliar score)."""
-
-    def costmaps(self, cloud, sensor_pose=None, *, alphas=None, timings=None, **options):
-        stages: dict[str, float] = {} if timings is None else timings
-        results = []
-        for alpha in alphas or [self.alpha]:
-            results += super().costmaps(cloud, sensor_pose, alphas=[alpha], timings=stages,
-                                        **options)  # fmt: skip
-        if timings is None:
-            self.timer.add(stages)
-        return results
-
-
-def run_stream(
-    pred: Predictor,
-    files: list[Path],
-    args: argparse.Namespace,
-    work: Path,
-    tag: str,
-    alphas: Sequence[float] = (0.9,),
-    per_alpha: bool = False,
-):
-    """The stream over the files as ``riskcvar-stream DIR --kitti --alpha 0.9 --ros-out BAG``
-    runs it (``--npz``: ``-o``; no ``--baseline``: ``--no-baseline``; ``alphas``: ``--alpha
-    ...``, ``per_alpha`` the old way, a full pass each); returns its timer."""
-    baseline = args.baseline or pred.handcrafted_inputs  # a model that reads it needs it
-    cost = CostConfig(robot=with_kitti_sensor()) if baseline else None
-    kind = PerAlphaStream if per_alpha else CostmapStream
-    stream = kind(pred, alphas[0], cost=cost, baseline=baseline)
-    samples = file_samples(files, SensorPose.kitti())
-    with CostmapBagWriter(work / f"bag_{tag}") as writer:
-        out = work / f"npz_{tag}" if args.npz else None
-        stream_samples(stream, samples, alphas=alphas, out=out, writer=writer,
-                       desc=f"{tag} stream")  # fmt: skip
-    return stream.timer
-
-
-def alpha_runs(pred: Predictor, files, args, work: Path, runtime: str) -> dict[str, object]:
-    """The ``--alphas`` comparison's three streams of one runtime, by column name."""
-    n = len(args.alphas)
-    runs = {f"{runtime}: alpha {args.alphas[0]}": ((args.alphas[0],), False),
-            f"{runtime}: {n} alphas, a pass each": (args.alphas, True),
-            f"{runtime}: {n} alphas, mapped once": (args.alphas, False)}  # fmt: skip
-    return {name: run_stream(pred, files, args, work, f"{runtime}{i}", alphas, per_alpha)
-            for i, (name, (alphas, per_alpha)) in enumerate(runs.items())}  # fmt: skip
-
-
-def alpha_ratios(timers: dict[str, object], n: int) -> list[str]:
-    """Per runtime (columns in threes: one alpha, a pass each, mapped once): what mapping once
-    saves, and what one more alpha costs either way."""
-    lines, names = [], list(timers)
-    for one, old, new in zip(names[::3], names[1::3], names[2::3], strict=True):
-        runtime = one.split(":")[0]
-        ms = {k: timers[k].stage_ms()["compute"][0] for k in (one, old, new)}
-        net = {k: timers[k].stage_ms()["network"][0] for k in (one, old, new)}
-        cpu = {k: timers[k].cpu_ms for k in (one, old, new)}
-        lines.append(
-            f"{runtime}, {n} alphas: mapped once / a pass each: mapping + costmaps "
-            f"{ms[new]:.0f} / {ms[old]:.0f} ms = {ms[new] / ms[old]:.2f}, CPU "
-            f"{cpu[new]:.0f} / {cpu[old]:.0f} ms = {cpu[new] / cpu[old]:.2f}, rate "
-            f"x{timers[new].rate / timers[old].rate:.2f}; each alpha beyond the first: "
-            f"{(ms[new] - ms[one]) / (n - 1):.0f} ms (the network "
-            f"{(net[new] - net[one]) / (n - 1):.0f}) mapped once vs "
-            f"{(ms[old] - ms[one]) / (n - 1):.0f} ms a pass each"
-        )
-    return lines
+def handcrafted_only(files: list[Path], grid: GridSpec) -> StageTimer:
+    """Reading, segmentation, elevation and the handcrafted costmap of each file, in turn."""
+    mapping, cost = MappingConfig(grid=grid), CostConfig(robot=with_kitti_sensor())
+    timer = StageTimer()
+    for path in files:
+        t0 = perf_counter()
+        cloud = cloud_from_file(path, SensorPose.kitti()).cloud
+        stages = {"read": perf_counter() - t0}
+        maps = build_map(cloud, mapping, voxels=False, features=False, timings=stages)
+        t1 = perf_counter()
+        costmap(maps.elevation, maps.obstacles, cost)
+        stages["handcrafted"] = perf_counter() - t1
+        timer.add(stages)
+    return timer
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -207,70 +153,77 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--n", type=int, default=24, help="clouds (default 24)")
     p.add_argument("--grid-size", type=int, default=400)
     p.add_argument("--resolution", type=float, default=0.1)
-    p.add_argument("--threads", type=int, help="onnxruntime / torch threads (default: all)")
-    p.add_argument("--npz", action="store_true", help="write the npz files too")
-    p.add_argument("--baseline", action="store_true", help="with the handcrafted costmap")
-    p.add_argument(
-        "--density",
-        action="store_true",
-        help="fresh weights: a stand-in feature density (the unfamiliar-score pass)",
-    )
-    p.add_argument(
-        "--alphas",
-        type=float,
-        nargs="+",
-        help="several alphas per cloud: one alpha vs a pass each vs mapped once",
-    )
-    p.add_argument("--runtimes", nargs="+", default=["onnxruntime", "eager"],
-                   choices=["onnxruntime", "eager"])  # fmt: skip
+    p.add_argument("--ros-out", action="store_true", help="also write the output bag")
+    p.add_argument("--out", type=Path, default=Path("outputs/bench-stream"))
     args = p.parse_args(argv)
     if args.n <= WARMUP:
         p.error(f"--n must exceed the {WARMUP} warm-up clouds")
-    if args.alphas is not None and len(args.alphas) < 2:
-        p.error("--alphas compares several alphas: give at least two")
-    if args.threads:
-        torch.set_num_threads(args.threads)
     grid = GridSpec(args.grid_size, args.resolution)
     ckpt, name = checkpoint_of(args.model, grid)
-    if args.density and args.model is None:
+    if ckpt.density is None:
         ckpt, name = with_stand_in_density(ckpt), f"{name}, a stand-in feature density"
-    load = os.getloadavg()[0]
+    configs = {
+        "riskcvar-stream (default)": [],
+        "--workers 1": ["--workers", "1"],
+        "--workers 1 --compress": ["--workers", "1", "--compress"],
+    }
+    loads, timers = [os.getloadavg()[0]], {}
     with tempfile.TemporaryDirectory(prefix="bench_stream_") as tmp:
         work = Path(tmp)
         (work / "clouds").mkdir()
         files = write_clouds(work / "clouds", args.n)
-        timers = {}
-        for runtime in args.runtimes:
-            pred = predictor(ckpt, runtime, work, args.threads)
-            if args.alphas:
-                timers.update(alpha_runs(pred, files, args, work, runtime))
-            else:
-                timers[runtime] = run_stream(pred, files, args, work, runtime)
-    load = max(load, os.getloadavg()[0])
-    print(f"\n{args.n} KITTI clouds (two real scans, turned), {grid.size} x {grid.size} cells of "
-          f"{grid.resolution} m; network {name}; handcrafted costmap "
-          f"{'on' if args.baseline else 'off'}, npz {'on' if args.npz else 'off'}, output bag on; "
-          f"{len(os.sched_getaffinity(0))} cores, load average up to {load:.1f}; unfamiliar "
-          f"score {'on' if ckpt.density is not None else 'off'}")  # fmt: skip
-    keys = list(timers)
-    rows = [["rate (Hz, steady state, wall)", *[f"{timers[k].rate:.2f}" for k in keys]]]
-    ms = {k: t.stage_ms() for k, t in timers.items()}
-    for stage in (*STAGES, "compute", "total"):
-        rows.append([f"{stage} (ms)", *[f"{ms[k][stage][0]:.2f} +- {ms[k][stage][1]:.2f}"
-                                         for k in keys]])  # fmt: skip
-    rows.append(["mapping + costmap rate (Hz)", *[f"{1e3 / ms[k]['compute'][0]:.1f}"
-                                                   for k in keys]])  # fmt: skip
-    rows.append(["CPU time per cloud, all threads (ms)", *[f"{timers[k].cpu_ms:.1f}"
-                                                          for k in keys]])  # fmt: skip
-    rows.append(["idle-machine rate at that CPU time: 1 core / all (Hz)",
-                 *["{:.1f} / {:.1f}".format(*timers[k].cpu_bound_hz()) for k in keys]])  # fmt: skip
-    print(tabulate(rows, headers=["", *keys], tablefmt="github"))
-    if args.alphas:
-        print("\n".join(alpha_ratios(timers, len(args.alphas))))
-    met = [k for k in keys if timers[k].rate >= TARGET_HZ]
-    print(f"target >= {TARGET_HZ:g} Hz (the stream's wall-clock rate): "
-          f"{'met by ' + ', '.join(met) if met else 'not met'}")  # fmt: skip
+        model = export(ckpt, work)
+        for label, extra in configs.items():
+            out = work / f"out{len(timers)}"
+            argv = [str(work / "clouds"), "--model", str(model), "--kitti", "-o", str(out),
+                    "--warmup", str(WARMUP), "-q", *extra]  # fmt: skip
+            if args.ros_out:
+                argv += ["--ros-out", str(work / f"bag{len(timers)}")]
+            timers[label] = run_command(argv)
+            loads.append(os.getloadavg()[0])
+        timers["handcrafted only, in turn"] = handcrafted_only(files, grid)
+    loads.append(os.getloadavg()[0])
+    text = table(timers, grid, name, args, max(loads))
+    atomic_write_text(args.out / "tables" / "stream-rates.md", text + "\n")
+    print(text)
+    met = timers["riskcvar-stream (default)"].rate >= TARGET_HZ
+    print(f"\ntarget >= {TARGET_HZ:g} Hz at {grid.size} x {grid.size}: "
+          f"{'met' if met else 'not met'}")  # fmt: skip
     return 0
+
+
+def export(ckpt: Checkpoint, work: Path) -> Path:
+    """The network as riskcvar-export writes it for the grid (its metadata, density too)."""
+    return predictor(ckpt, "onnxruntime", work, None).path
+
+
+def run_command(argv: list[str]) -> StageTimer:
+    """``riskcvar-stream ARGV`` in this process (``riskcvar.commands.stream.run``, the command's
+    own work: the same parser, inputs, outputs and pipeline), its printed table kept out of
+    the way; returns its timer."""
+    args = stream_command.parser().parse_args(argv)
+    with contextlib.redirect_stdout(io.StringIO()):
+        return stream_command.run(args)
+
+
+def table(timers: dict[str, StageTimer], grid: GridSpec, name: str, args, load: float) -> str:
+    """The rates, CPU times and stage means, one column per configuration."""
+    keys = list(timers)
+    ms = {k: t.stage_ms() for k, t in timers.items()}
+    rows = [
+        ["rate (Hz, steady state, wall)", *[f"{timers[k].rate:.2f}" for k in keys]],
+        ["CPU time per cloud, all threads (ms)", *[f"{timers[k].cpu_ms:.1f}" for k in keys]],
+    ]
+    for stage in (*STAGES, "compute"):
+        rows.append([f"{stage} (ms)", *[f"{ms[k][stage][0]:.1f}" for k in keys]])
+    head = (
+        f"`python -m benchmarks.stream` (`make bench-stream`): {args.n} KITTI clouds (two real "
+        f"scans, turned), {grid.size} x {grid.size} cells of {grid.resolution} m, network "
+        f"{name} in onnxruntime; {machine_line()}, load average up to {load:.1f}. Stage "
+        "times are wall times of each cloud; with two workers two clouds share the cores, "
+        "so a stage's time is up to twice its time alone while the rate rises."
+    )
+    return head + "\n\n" + tabulate(rows, headers=["", *keys], tablefmt="github")
 
 
 if __name__ == "__main__":

@@ -141,6 +141,9 @@ def _ndtri(a: Array) -> Array:
         return torch.special.ndtri(a)
     from scipy.special import ndtri
 
+    a = np.asarray(a)
+    if a.size > 1 and a.min() == a.max():  # a constant alpha image (the usual case): one value
+        return np.full(a.shape, ndtri(a.flat[0]), dtype=np.result_type(a, np.float32))
     return ndtri(a)
 
 

@@ -1,28 +1,35 @@
-"""experiments/bench_stream.py runs end to end on a small grid and prints the rate beside the
-stage times for both runtimes."""
+"""``python -m benchmarks.stream`` runs the stream command as a user does, beside the
+handcrafted-only pipeline, on a small grid, and writes the docs' table."""
 
 from benchmarks import stream as bench_stream
 
 
-def test_bench_stream_prints_rate_and_stages(capsys):
-    bench = bench_stream
-    bench.main(["--n", "5", "--grid-size", "64", "--resolution", "0.25", "--npz", "--baseline"])
-    out = capsys.readouterr().out
-    for row in ("rate (Hz, steady state, wall)", "segmentation (ms)", "network (ms)",
-                "handcrafted (ms)", "write (ms)", "mapping + costmap rate", "onnxruntime",
-                "eager", "64 x 64 cells of 0.25 m", "target >= 10 Hz"):  # fmt: skip
-        assert row in out, row
-    rate_row = next(line for line in out.splitlines() if line.startswith("| rate"))
-    assert all(float(v) > 0 for v in rate_row.split("|")[2:4])
+def test_bench_stream_prints_rates_and_stages(capsys, tmp_path):
+    out = tmp_path / "bench"
+    assert bench_stream.main(["--n", "5", "--grid-size", "64", "--resolution", "0.25",
+                              "--ros-out", "--out", str(out)]) == 0  # fmt: skip
+    text = capsys.readouterr().out
+    for row in ("rate (Hz, steady state, wall)", "CPU time per cloud", "segmentation (ms)",
+                "network (ms)", "handcrafted (ms)", "write (ms)", "riskcvar-stream (default)",
+                "--workers 1 --compress", "handcrafted only, in turn", "64 x 64 cells of 0.25 m",
+                "target >= 20 Hz"):  # fmt: skip
+        assert row in text, row
+    rate_row = next(line for line in text.splitlines() if line.startswith("| rate"))
+    assert all(float(v) > 0 for v in rate_row.split("|")[2:6])
+    assert "riskcvar-stream (default)" in (out / "tables" / "stream-rates.md").read_text()
 
 
-def test_bench_stream_compares_alphas_mapped_once_with_a_pass_each(capsys):
-    bench = bench_stream
-    bench.main(["--n", "4", "--grid-size", "64", "--resolution", "0.25", "--alphas", "0.1", "0.9",
-                "--density", "--runtimes", "onnxruntime"])  # fmt: skip
-    out = capsys.readouterr().out
-    for column in ("onnxruntime: alpha 0.1", "onnxruntime: 2 alphas, a pass each",
-                   "onnxruntime: 2 alphas, mapped once", "unfamiliar score on"):  # fmt: skip
-        assert column in out, column
-    (ratio,) = [line for line in out.splitlines() if "mapped once / a pass each" in line]
-    assert ratio.startswith("onnxruntime, 2 alphas") and "each alpha beyond the first" in ratio
+def test_soak_records_memory_and_rate(capsys, tmp_path):
+    """A short soak: the table has a row per block and the verdict lines; memory is finite."""
+    import pandas as pd
+
+    from benchmarks import soak
+
+    soak.main(["--clouds", "24", "--block", "8", "--workers", "1", "--out", str(tmp_path)])
+    text = capsys.readouterr().out
+    assert "RSS growth after the warm-up block" in text and "rate drift" in text
+    rows = pd.read_csv(tmp_path / "soak.csv")
+    assert list(rows["clouds"]) == [0, 8, 16, 24]
+    assert rows["rss_mb"].gt(0).all() and rows["rate_hz"].iloc[1:].gt(0).all()
+    assert (tmp_path / "soak.png").stat().st_size > 0
+    assert "soak" in (tmp_path / "tables" / "soak.md").read_text()

@@ -66,13 +66,18 @@ def test_stream_is_the_costmap_of_each_cloud(checkpoint):
         stream(raw, sensor_pose=np.eye(3))
 
 
-def test_stage_timer_leaves_out_the_warmup():
+def test_stage_timer_leaves_out_the_warmup(monkeypatch):
+    import riskcvar.deploy.stream as stream_module
+
+    clock = iter(range(100))  # each sample ends one second after the one before
+    monkeypatch.setattr(stream_module, "perf_counter", lambda: float(next(clock)))
     timer = StageTimer(warmup=2)
     for i in range(5):
         timer.add({"network": 0.01 * (i + 1), "read": 0.001})
     # the steady state is samples 3..5: wall time from the 2nd sample's end to the 5th's
-    assert timer.rate == pytest.approx(3 / (timer.ends[4] - timer.ends[1]))
+    assert timer.rate == pytest.approx(3 / 3.0) and len(timer) == 5
     assert timer.stage_ms()["network"][0] == pytest.approx(40.0)
+    assert timer.stage_ms()["network"][1] == pytest.approx(10.0)  # std of 30, 40, 50 ms
     assert timer.stage_ms()["compute"][0] == pytest.approx(40.0)  # reading is not compute
     assert timer.stage_ms()["total"][0] == pytest.approx(41.0)
     assert "steady-state rate" in timer.report() and all(s in timer.report() for s in STAGES)

@@ -232,6 +232,7 @@ def costmap(
             quantities, plane, step, drop_seen, depth, depth_var, var, windows, (k_step, k_neg)
         )
     mu, sigma = combine(list(costs.values()), moments, cfg.combine)
+    _check_costs({"mu": mu, "sigma": sigma, **costs})
 
     def full(values: np.ndarray) -> np.ndarray:
         out = np.full(known.size, np.nan, dtype=np.float32)
@@ -255,6 +256,26 @@ def costmap(
         {name: full(c) for name, c in costs.items()},
         geometry,
     )
+
+
+def _check_costs(values: dict[str, np.ndarray | None]) -> None:
+    """Every cost of the known cells finite and in [0, 1], or a ValueError saying which: a
+    costmap is never written or fed to a network otherwise (non-finite heights in an
+    elevation map built by hand, say)."""
+    bad = []
+    for name, v in values.items():
+        if v is None:
+            continue
+        with np.errstate(invalid="ignore"):
+            n = int(v.size - np.count_nonzero((v >= 0) & (v <= 1)))
+        if n:
+            bad.append(f"{name} on {n} of {v.size} known cells")
+    if bad:
+        raise ValueError(
+            "the handcrafted costmap is not finite and in [0, 1]: "
+            + ", ".join(bad)
+            + " (non-finite or absurd heights or variances in the elevation map?)"
+        )
 
 
 def _scatter(

@@ -25,7 +25,7 @@ import numpy as np
 
 from riskcvar.cost import RobotSpec
 from riskcvar.frames import pose_from_rpy
-from riskcvar.io.pointcloud import PointCloud, aggregate, drop_nonfinite
+from riskcvar.io.pointcloud import PointCloud, aggregate, drop_nonfinite, rows_all
 from riskcvar.io.readers import KITTI_SENSOR_HEIGHT, read_points
 
 log = logging.getLogger("riskcvar.deploy")
@@ -110,7 +110,7 @@ class SelfBox:
             return np.zeros(len(xyz), bool)
         lo = np.array([self.x_min, self.y_min, self.z_min], np.float32)
         hi = np.array([self.x_max, self.y_max, self.z_max], np.float32)
-        return ((xyz > lo) & (xyz < hi)).all(axis=1)
+        return rows_all((xyz > lo) & (xyz < hi))
 
     def __str__(self) -> str:
         if self.empty:

@@ -23,7 +23,6 @@ import functools
 import logging
 import math
 import os
-import statistics
 from collections import deque
 from collections.abc import Iterable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -72,31 +71,51 @@ WARMUP = 3
 
 
 class StageTimer:
-    """Per-sample stage times, and the wall clock and the process's CPU time (all threads) at
-    each sample's end. The steady state leaves out the first ``warmup`` samples; its rate counts
-    the wall time between sample ends, so work that overlaps (reading in another thread) is not
-    counted twice. The CPU time per sample is the steadier figure on a shared machine: it
-    bounds what an idle one would do (``cpu_bound_hz``)."""
+    """Per-stage times of the samples, and the wall clock and the process's CPU time (all
+    threads) at each sample's end, in constant memory (running sums: a stream runs for hours).
+    The steady state leaves out the first ``warmup`` samples; its rate counts the wall time
+    between sample ends, so work that overlaps (reading in another thread) is not counted
+    twice. The CPU time per sample is the steadier figure on a shared machine: it bounds what
+    an idle one would do (``cpu_bound_hz``)."""
 
     def __init__(self, warmup: int = WARMUP) -> None:
         if warmup < 0:
             raise ValueError(f"warmup must be >= 0, got {warmup}")
-        self.warmup, self.rows, self.ends, self.cpu_ends = warmup, [], [], []
+        self.warmup, self.n = warmup, 0
         self.start, self.cpu_start = perf_counter(), process_time()
+        self._first: tuple[float, float] | None = None  # wall, CPU at the last warm-up end
+        self._last = (self.start, self.cpu_start)
+        keys = (*STAGES, "compute", "total")
+        self._all = dict.fromkeys(keys, (0, 0.0, 0.0))  # count, sum, sum of squares (ms)
+        self._steady_sums = dict.fromkeys(keys, (0, 0.0, 0.0))
 
     def add(self, times: dict[str, float]) -> None:
         """One sample's stage times (s; stages missing from ``times`` count 0)."""
-        self.rows.append({k: float(times.get(k, 0.0)) for k in STAGES})
-        self.ends.append(perf_counter())
-        self.cpu_ends.append(process_time())
+        ms = {k: 1e3 * float(times.get(k, 0.0)) for k in STAGES}
+        ms["compute"] = sum(ms[k] for k in COMPUTE_STAGES)
+        ms["total"] = sum(ms[k] for k in STAGES)
+        self.n += 1
+        steady = self.n > self.warmup
+        for sums in (self._all, self._steady_sums) if steady else (self._all,):
+            for k, v in ms.items():
+                c, s1, s2 = sums[k]
+                sums[k] = (c + 1, s1 + v, s2 + v * v)
+        self._last = (perf_counter(), process_time())
+        if self.n == self.warmup:
+            self._first = self._last
+
+    def _span(self) -> tuple[int, float, float]:
+        """(samples, wall s, CPU s) of the steady state (every sample when too few are left)."""
+        if self.n > self.warmup >= 1 and self._first is not None:
+            first = self._first
+            return self.n - self.warmup, self._last[0] - first[0], self._last[1] - first[1]
+        return self.n, self._last[0] - self.start, self._last[1] - self.cpu_start
 
     @property
     def cpu_ms(self) -> float:
         """Steady-state CPU time per sample (ms, every thread of the process)."""
-        n = len(self.rows)
-        if n > self.warmup >= 1:
-            return 1e3 * (self.cpu_ends[-1] - self.cpu_ends[self.warmup - 1]) / (n - self.warmup)
-        return 1e3 * (self.cpu_ends[-1] - self.cpu_start) / n if n else math.nan
+        n, _, cpu = self._span()
+        return 1e3 * cpu / n if n else math.nan
 
     def cpu_bound_hz(self, cores: int | None = None) -> tuple[float, float]:
         """The rate an idle machine would give at this CPU time per sample: on one core, and on
@@ -106,43 +125,38 @@ class StageTimer:
         return (1e3 / ms, cores * 1e3 / ms) if ms > 0 else (math.nan, math.nan)
 
     def __len__(self) -> int:
-        return len(self.rows)
-
-    def _steady(self) -> tuple[list[dict[str, float]], float]:
-        """The steady samples and their wall time (all samples when too few are left)."""
-        if len(self.rows) > self.warmup >= 1:
-            return self.rows[self.warmup :], self.ends[-1] - self.ends[self.warmup - 1]
-        return self.rows, (self.ends[-1] - self.start) if self.ends else 0.0
+        return self.n
 
     @property
     def rate(self) -> float:
         """Steady-state samples per second (wall clock), NaN before any sample."""
-        rows, wall = self._steady()
-        return len(rows) / wall if rows and wall > 0 else math.nan
+        n, wall, _ = self._span()
+        return n / wall if n and wall > 0 else math.nan
 
     def stage_ms(self) -> dict[str, tuple[float, float]]:
         """(mean, std) ms of every stage over the steady samples, and of ``compute`` (mapping +
         handcrafted + network) and ``total`` (every stage, as if nothing overlapped)."""
-        rows, _ = self._steady()
+        sums = self._steady_sums if self.n > self.warmup >= 1 else self._all
         out = {}
-        columns = {k: [1e3 * r[k] for r in rows] for k in STAGES}
-        columns["compute"] = [sum(1e3 * r[k] for k in COMPUTE_STAGES) for r in rows]
-        columns["total"] = [sum(1e3 * r[k] for k in STAGES) for r in rows]
-        for k, v in columns.items():
-            out[k] = (statistics.fmean(v), statistics.stdev(v) if len(v) > 1 else 0.0) if v else (
-                math.nan, math.nan)  # fmt: skip
+        for k, (c, s1, s2) in sums.items():
+            if not c:
+                out[k] = (math.nan, math.nan)
+                continue
+            mean = s1 / c
+            var = max(s2 - c * mean * mean, 0.0) / (c - 1) if c > 1 else 0.0
+            out[k] = (mean, math.sqrt(var))
         return out
 
     def report(self) -> str:
         """The rate and the per-stage table, as the command prints it."""
         from tabulate import tabulate
 
-        rows, wall = self._steady()
+        steady, wall, _ = self._span()
         ms = self.stage_ms()
         compute = ms["compute"][0]
         lines = [
-            f"steady-state rate: {self.rate:.2f} Hz over {len(rows)} samples ({wall:.2f} s wall, "
-            f"reading and writing included; {len(self) - len(rows)} warm-up samples left out)",
+            f"steady-state rate: {self.rate:.2f} Hz over {steady} samples ({wall:.2f} s wall, "
+            f"reading and writing included; {len(self) - steady} warm-up samples left out)",
             f"mapping + costmap alone: {compute:.1f} ms per sample = {1e3 / compute:.1f} Hz",
             f"CPU time: {self.cpu_ms:.1f} ms per sample, all threads (an idle machine: "
             "{:.1f} Hz on one core, up to {:.1f} on all)".format(*self.cpu_bound_hz()),

@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from riskcvar.errors import InputError
-from riskcvar.io.pointcloud import PointCloud
+from riskcvar.io.pointcloud import PointCloud, rows_all
 
 log = logging.getLogger("riskcvar.io")
 
@@ -45,7 +45,7 @@ def out_of_bounds(cloud: PointCloud, bounds: PhysicalBounds) -> dict[str, np.nda
     age breaks them, a NaN intensity does not)."""
     with np.errstate(invalid="ignore"):
         # one pass: |x|, |y|, |z| <= max is False for NaN too
-        reasons = {"coordinate": ~(np.abs(cloud.xyz) <= bounds.max_coordinate).all(axis=1)}
+        reasons = {"coordinate": ~rows_all(np.abs(cloud.xyz) <= bounds.max_coordinate)}
         if cloud.ranges is not None:
             reasons["range"] = ~((cloud.ranges >= 0) & (cloud.ranges <= bounds.max_range))
         if cloud.age is not None:

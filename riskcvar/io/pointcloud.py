@@ -16,6 +16,23 @@ import numpy as np
 from riskcvar.frames import check_pose, invert, robot_frame
 
 
+def rows_all(mask: np.ndarray) -> np.ndarray:
+    """``mask.all(axis=1)`` of an (N, 3) mask, column by column: numpy's reductions along a
+    short last axis are ~10x slower than three whole-column operations."""
+    return mask[:, 0] & mask[:, 1] & mask[:, 2]
+
+
+def rows_max(a: np.ndarray) -> np.ndarray:
+    """``a.max(axis=1)`` of (N, 3) values, column by column (NaN propagates)."""
+    return np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2])
+
+
+def norms(xyz: np.ndarray) -> np.ndarray:
+    """The points' (N, 3) distances from the origin: ``np.linalg.norm(xyz, axis=1)``, the same
+    values (float32 in, float32 out), in a third of its time."""
+    return np.sqrt(np.einsum("ij,ij->i", xyz, xyz))
+
+
 @dataclass
 class PointCloud:
     """Points with optional per-point attributes (all float32, one value per point).
@@ -83,7 +100,7 @@ class PointCloud:
 def drop_nonfinite(cloud: PointCloud) -> tuple[PointCloud, int]:
     """The cloud without points that have a NaN / inf coordinate, age or range, and how many
     went (for callers that report the count themselves); a NaN intensity keeps its point."""
-    keep = np.isfinite(cloud.xyz).all(axis=1)
+    keep = rows_all(np.isfinite(cloud.xyz))
     for value in (cloud.age, cloud.ranges):
         if value is not None:
             keep &= np.isfinite(value)
@@ -144,7 +161,7 @@ def aggregate(
     out = []
     for i, (scan, pose) in enumerate(zip(scans, poses, strict=True)):
         moved = transform(scan, to_robot @ check_pose(pose, f"poses[{i}]"))
-        ranges = scan.ranges if scan.ranges is not None else np.linalg.norm(scan.xyz, axis=1)
+        ranges = scan.ranges if scan.ranges is not None else norms(scan.xyz)
         age = None
         if times is not None:
             age = np.full(len(scan), ages[i], np.float32)
@@ -153,7 +170,7 @@ def aggregate(
         elif scan.age is not None:
             age = scan.age
         out.append(replace(moved, ranges=ranges, age=age))
-    return PointCloud.concat(out)
+    return out[0] if len(out) == 1 else PointCloud.concat(out)
 
 
 def to_robot_frame(

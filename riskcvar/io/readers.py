@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from riskcvar.errors import InputError
-from riskcvar.io.pointcloud import PointCloud
+from riskcvar.io.pointcloud import PointCloud, rows_max
 
 #: Where a point array lies inside a ``.npz`` file: (N, 3) xyz or (N, 4) xyz + intensity.
 NPZ_KEY = "points"
@@ -91,7 +91,7 @@ def _read(path: Path, key: str, bin_columns: int) -> PointCloud:
 def _refuse_implausible(path: Path, cloud: PointCloud) -> None:
     """The file's finite points mostly beyond ``PLAUSIBLE_COORDINATE``: an ``InputError``."""
     with np.errstate(invalid="ignore"):
-        mag = np.abs(cloud.xyz).max(axis=1)
+        mag = rows_max(np.abs(cloud.xyz))
     finite = np.isfinite(mag)
     n = int(np.count_nonzero(finite))
     far = int(np.count_nonzero(mag[finite] > PLAUSIBLE_COORDINATE))
@@ -143,8 +143,8 @@ def _check_float32(path: Path, data: np.ndarray) -> None:
     with np.errstate(invalid="ignore", over="ignore"):
         mag = np.abs(xyz)
         lo, hi = _ABSURD_RANGE
-        absurd = ~np.isfinite(xyz) | (mag > hi) | ((mag > 0) & (mag < lo))
-    share = float(absurd.any(axis=1).mean())
+        absurd = ~(mag <= hi) | ((mag > 0) & (mag < lo))  # NaN and inf are not <= hi
+    share = float(np.count_nonzero(absurd[:, 0] | absurd[:, 1] | absurd[:, 2])) / len(xyz)
     if share > 0.5:
         raise ValueError(
             f"{path}: {share:.0%} of the points have absurd coordinates when read as KITTI "

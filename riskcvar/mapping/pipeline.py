@@ -17,7 +17,7 @@ import numpy as np
 from riskcvar.channels import VoxelSpec
 from riskcvar.grid import GridSpec
 from riskcvar.io.bounds import check_cloud
-from riskcvar.io.pointcloud import PointCloud, sanitize
+from riskcvar.io.pointcloud import PointCloud, norms, sanitize
 from riskcvar.mapping.elevation import ElevationConfig, ElevationMap, fuse_ground
 from riskcvar.mapping.features import FeatureConfig, bev_features, voxel_grid, voxel_shape
 from riskcvar.mapping.segmentation import (
@@ -113,7 +113,7 @@ def build_map(
     clock.lap("segmentation")
 
     ground = seg.labels == GROUND
-    ranges = cloud.ranges if cloud.ranges is not None else np.linalg.norm(xyz, axis=1)
+    ranges = cloud.ranges if cloud.ranges is not None else norms(xyz)
     age = cloud.age
     elevation = fuse_ground(
         cells[ground],

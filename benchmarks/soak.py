@@ -1,0 +1,142 @@
+"""The stream over a long run: memory and rate over time.
+
+    python -m benchmarks.soak [--minutes 30] [--clouds 20000] [--block 500] [--model M]
+
+A simulated robot log is written once as a ROS 2 bag (``riskcvar.sim.bag``, a VLP-16 at
+10 Hz) and streamed again and again, pass after pass, through ``riskcvar.deploy.stream``'s
+pipeline as ``riskcvar-stream`` runs it (reading the bag's windows, mapping, the network at
+alpha 0.9, an npz per costmap: 50 file names written over and over, atomically), until
+``--minutes`` or ``--clouds``. The model is ``--model`` or, by default, make train's
+freshly initialised (its grid, 160 x 160 cells of 0.25 m). Every ``--block`` clouds it
+records the rate of the block and the process's resident memory (``VmRSS``); at the end it
+prints that table and the verdict against the limits -- RSS growth after the warm-up block
+under ``RSS_LIMIT_MB``, the last block's rate within ``DRIFT_LIMIT`` of the first
+steady block's -- and writes ``outputs/soak/soak.csv``, ``soak.png`` and the docs' table
+``tables/soak.md``. The machine's load average is recorded with each block: on a shared
+machine the rate follows it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import replace
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import pandas as pd
+
+from benchmarks.common import machine_line
+from benchmarks.stream import checkpoint_of, predictor
+from riskcvar.cost import CostConfig
+from riskcvar.deploy.stream import CostmapStream, stream_samples
+from riskcvar.deploy.stream_inputs import Sample, bag_samples
+from riskcvar.grid import GridSpec
+from riskcvar.io.files import atomic_path, atomic_write_text
+from riskcvar.io.rosbag import BagLog
+from riskcvar.sim.bag import simulated_log, write_bag
+
+#: The limits: RSS growth after the warm-up block, and the rate's drift over the run.
+RSS_LIMIT_MB, DRIFT_LIMIT = 50.0, 0.10
+#: npz names written over and over (atomic replacement of an existing file, at sensor rate).
+NAMES = 50
+
+
+def rss_mb() -> float:
+    """This process's resident memory (MB), from /proc."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def passes(bag: Path, clouds: int, seconds: float, block: int, log: list) -> Iterator[Sample]:
+    """The bag's windows, pass after pass, renamed to ``NAMES`` names, until ``clouds`` or
+    ``seconds``; every ``block`` samples a row (samples, elapsed s, RSS MB, load) into ``log``."""
+    start, i = time.perf_counter(), 0
+    while True:
+        with BagLog(bag) as run:
+            for sample in bag_samples(run):
+                if i % block == 0:
+                    log.append((i, time.perf_counter() - start, rss_mb(), os.getloadavg()[0]))
+                if i >= clouds or time.perf_counter() - start > seconds:
+                    return
+                yield replace(sample, name=f"c{i % NAMES:02d}")
+                i += 1
+
+
+def verdict(table: pd.DataFrame) -> tuple[float, float, list[str]]:
+    """RSS growth after the first (warm-up) block, the last block's rate against the first
+    steady one's, and the lines saying whether each is within its limit."""
+    steady = table.iloc[1:]
+    growth = float(steady["rss_mb"].max() - table["rss_mb"].iloc[1]) if len(steady) else 0.0
+    rates = steady["rate_hz"].dropna()
+    drift = float(abs(rates.iloc[-1] / rates.iloc[0] - 1)) if len(rates) > 1 else 0.0
+    return (
+        growth,
+        drift,
+        [
+            f"RSS growth after the warm-up block: {growth:.1f} MB (limit {RSS_LIMIT_MB:g}): "
+            + ("within" if growth < RSS_LIMIT_MB else "NOT within"),
+            f"rate drift, last block against the first steady one: {drift:.1%} (limit "
+            f"{DRIFT_LIMIT:.0%}): " + ("within" if drift < DRIFT_LIMIT else "NOT within"),
+        ],
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--minutes", type=float, default=30.0)
+    p.add_argument("--clouds", type=int, default=20_000)
+    p.add_argument("--block", type=int, default=500, help="clouds per row of the table")
+    p.add_argument("--model", type=Path, help="a training checkpoint (default: fresh weights)")
+    p.add_argument("--workers", type=int, default=min(2, len(os.sched_getaffinity(0))))
+    p.add_argument("--out", type=Path, default=Path("outputs/soak"))
+    args = p.parse_args(argv)
+    grid = GridSpec()  # the model's own: 160 x 160 cells of 0.25 m
+    ckpt, name = checkpoint_of(args.model, grid)
+    log: list[tuple[int, float, float, float]] = []
+    with tempfile.TemporaryDirectory(prefix="soak_") as tmp:
+        work = Path(tmp)
+        bag = write_bag(work / "run", simulated_log(end=8.0))
+        pred = predictor(ckpt, "onnxruntime", work, max(1, os.cpu_count() // args.workers))
+        stream = CostmapStream(pred, 0.9, cost=CostConfig())
+        samples = passes(bag, args.clouds, 60 * args.minutes, args.block, log)
+        stream_samples(stream, samples, out=work / "npz", workers=args.workers,
+                       desc="soak")  # fmt: skip
+    rows = pd.DataFrame(log, columns=["clouds", "seconds", "rss_mb", "load"])
+    rows["rate_hz"] = rows["clouds"].diff() / rows["seconds"].diff()
+    growth, drift, lines = verdict(rows)
+    args.out.mkdir(parents=True, exist_ok=True)
+    with atomic_path(args.out / "soak.csv") as tmp:
+        rows.to_csv(tmp, index=False)
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.5))
+    a.plot(rows["seconds"] / 60, rows["rss_mb"], "o-")
+    a.set(xlabel="minutes", ylabel="RSS (MB)", title="resident memory")
+    b.plot(rows["seconds"] / 60, rows["rate_hz"], "o-")
+    b.set(xlabel="minutes", ylabel="Hz (per block)", title="rate")
+    fig.tight_layout()
+    with atomic_path(args.out / "soak.png") as tmp:
+        fig.savefig(tmp, dpi=110)
+    head = (f"`python -m benchmarks.soak` (`make soak`): {len(stream.timer):,} clouds of a "
+            f"simulated VLP-16 bag in {rows['seconds'].iloc[-1] / 60:.1f} min, {grid.size} x "
+            f"{grid.size} cells, {name}, {args.workers} workers, npz written; "
+            f"{machine_line()}\n\n")  # fmt: skip
+    table = rows.iloc[:: max(1, len(rows) // 12)].round(
+        {"seconds": 0, "rss_mb": 1, "load": 1, "rate_hz": 2}
+    )
+    text = head + table.to_markdown(index=False) + "\n\n" + "\n".join(f"* {ln}" for ln in lines)
+    atomic_write_text(args.out / "tables" / "soak.md", text + "\n")
+    print(text)
+    return 0 if growth < RSS_LIMIT_MB and drift < DRIFT_LIMIT else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
