@@ -122,10 +122,17 @@ class CostMap:
     known: np.ndarray
     components: dict[str, np.ndarray]
     geometry: Mapping[str, np.ndarray]
+    #: the components' own storage, (5, H, W) in HANDCRAFTED_COMPONENTS order, when they are
+    #: views of one array (as ``costmap`` builds them); None builds the stack when asked
+    stack: np.ndarray | None = field(default=None, repr=False)
 
     def component_stack(self) -> np.ndarray:
         """The component costs (5, H, W) float32 in ``riskcvar.channels.HANDCRAFTED_COMPONENTS``
-        order, NaN where unknown: a model's ``handcrafted_components`` inputs."""
+        order, NaN where unknown: a model's ``handcrafted_components`` inputs. The components'
+        own storage where ``costmap`` built them (no copy: the (5, H, W) array that the
+        ``components`` are views of)."""
+        if self.stack is not None:
+            return self.stack
         return np.stack([self.components[name] for name in HANDCRAFTED_COMPONENTS]).astype(
             np.float32, copy=False
         )
@@ -197,7 +204,12 @@ def costmap(
     k_neg = terrain.window_cells(cfg.negative_radius, res)
     # in the map's own precision (extremes only select); NaN (unknown, outside) never holds one
     high, low_step, low_neg = terrain.window_extremes(
-        z, [(k_step, np.fmax), (k_step, np.fmin), (k_neg, np.fmin)], at, np.nan, only_at=True
+        z.reshape(-1)[at],
+        at,
+        known.shape,
+        [(k_step, np.fmax), (k_step, np.fmin), (k_neg, np.fmin)],
+        at,
+        np.nan,
     )
     step = high - low_step
     drop_seen = z_at - low_neg
@@ -206,7 +218,7 @@ def costmap(
     )
     depth = np.zeros(len(at))
     if len(hits):
-        (depth,) = windows.max(_scatter(hits, hit_depth, known.shape, np.float32), k_neg)
+        (depth,) = windows.max(hit_depth.astype(np.float32), hits, k_neg)
     drop = np.maximum(drop_seen, depth)
 
     blocked = collision_cells(obstacles, grid, cfg)
@@ -226,18 +238,20 @@ def costmap(
         seen = drop_seen >= depth
         depth_var = None
         if not seen.all():
-            spread = _scatter(hits, hit_slope**2 * var.reshape(-1)[hits], known.shape, np.float32)
-            (depth_var,) = windows.max(spread, k_neg)
+            spread = hit_slope**2 * var.reshape(-1)[hits]
+            (depth_var,) = windows.max(spread.astype(np.float32), hits, k_neg)
         moments = _moments(
             quantities, plane, step, drop_seen, depth, depth_var, var, windows, (k_step, k_neg)
         )
     mu, sigma = combine(list(costs.values()), moments, cfg.combine)
     _check_costs({"mu": mu, "sigma": sigma, **costs})
 
-    def full(values: np.ndarray) -> np.ndarray:
-        out = np.full(known.size, np.nan, dtype=np.float32)
-        out[at] = values
-        return out.reshape(known.shape)
+    def full(values: list[np.ndarray]) -> np.ndarray:
+        """(len(values), H, W) float32, each of ``values`` at the known cells, NaN elsewhere."""
+        out = np.full((len(values), known.size), np.nan, dtype=np.float32)
+        for row, v in zip(out, values, strict=True):
+            row[at] = v
+        return out.reshape(len(values), *known.shape)
 
     known = known.copy()
     geometry = Geometry(
@@ -248,13 +262,16 @@ def costmap(
         blocked,
         res,
     )
+    stack = full([costs[name] for name in HANDCRAFTED_COMPONENTS])
+    mu_sigma = full([mu] if sigma is None else [mu, sigma])
     return CostMap(
         grid,
-        full(mu),
-        None if sigma is None else full(sigma),
+        mu_sigma[0],
+        None if sigma is None else mu_sigma[1],
         known,
-        {name: full(c) for name, c in costs.items()},
+        {name: stack[HANDCRAFTED_COMPONENTS.index(name)] for name in costs},
         geometry,
+        stack,
     )
 
 
@@ -264,27 +281,17 @@ def _check_costs(values: dict[str, np.ndarray | None]) -> None:
     elevation map built by hand, say)."""
     bad = []
     for name, v in values.items():
-        if v is None:
+        if v is None or not v.size or (v.min() >= 0 and v.max() <= 1):  # NaN fails both
             continue
         with np.errstate(invalid="ignore"):
             n = int(v.size - np.count_nonzero((v >= 0) & (v <= 1)))
-        if n:
-            bad.append(f"{name} on {n} of {v.size} known cells")
+        bad.append(f"{name} on {n} of {v.size} known cells")
     if bad:
         raise ValueError(
             "the handcrafted costmap is not finite and in [0, 1]: "
             + ", ".join(bad)
             + " (non-finite or absurd heights or variances in the elevation map?)"
         )
-
-
-def _scatter(
-    cells: np.ndarray, values: np.ndarray, shape: tuple[int, int], dtype: type = np.float64
-) -> np.ndarray:
-    """An (H, W) grid of 0 with ``values`` at the flat ``cells``."""
-    out = np.zeros(shape[0] * shape[1], dtype=dtype)
-    out[cells] = values
-    return out.reshape(shape)
 
 
 class _Windows:
@@ -295,10 +302,11 @@ class _Windows:
         self.known, self.at = known, at
         self.counts: dict[int, np.ndarray] = {}
 
-    def max(self, a: np.ndarray, *ks: int, only_at: bool = False) -> list[np.ndarray]:
-        """The window maxima of ``a`` (0 beyond the grid, and with ``only_at`` at unknown
-        cells) for each window size of ``ks``."""
-        return terrain.window_extremes(a, [(k, np.maximum) for k in ks], self.at, 0.0, only_at)
+    def max(self, values: np.ndarray, cells: np.ndarray, *ks: int) -> list[np.ndarray]:
+        """The window maxima, for each window size of ``ks``, of a grid of ``values`` at the
+        flat ``cells`` (sorted) and 0 elsewhere and beyond its edge."""
+        windows = [(k, np.maximum) for k in ks]
+        return terrain.window_extremes(values, cells, self.known.shape, windows, self.at, 0.0)
 
     def count(self, *ks: int) -> list[np.ndarray]:
         """The known cells in the window, for each window size of ``ks``."""
@@ -374,7 +382,8 @@ def _moments(quantities, plane, step, drop_seen, depth, depth_var, var, windows,
     k_step, k_neg = sizes
     e, s = terrain.gaussian_extremes(max(k_step, k_neg) ** 2)
     n_step, n_neg = windows.count(k_step, k_neg)
-    sd_step, sd_neg = (np.sqrt(v) for v in windows.max(var, k_step, k_neg, only_at=True))
+    at = windows.at
+    sd_step, sd_neg = (np.sqrt(v) for v in windows.max(var.reshape(-1)[at], at, k_step, k_neg))
     seen = drop_seen >= depth
     drop_centre = np.where(seen, np.hypot(drop_seen, e[n_neg] * sd_neg), depth)
     depth_sd = 0.0 if depth_var is None else np.sqrt(depth_var)

@@ -36,11 +36,13 @@ def ramp(x: np.ndarray, safe: float, lethal: float) -> np.ndarray:
     return np.clip((x - safe) / (lethal - safe), 0.0, 1.0)
 
 
-def _antiderivatives(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(G(t), H(t)): the antiderivatives of Phi and of t Phi(t)."""
-    cdf = ndtr(t)
-    pdf = np.exp(-0.5 * t * t) * _INV_SQRT_2PI
-    return t * cdf + pdf, 0.5 * ((t * t - 1.0) * cdf + t * pdf)
+def _pdf(t: np.ndarray) -> np.ndarray:
+    """The standard normal density, in place of ``t``'s square."""
+    out = np.multiply(t, t)
+    out *= -0.5
+    np.exp(out, out=out)
+    out *= _INV_SQRT_2PI
+    return out
 
 
 def ramp_moments(
@@ -49,21 +51,41 @@ def ramp_moments(
     """(E[c], E[c^2]) of the ramp of ``X ~ N(x, sd^2)`` (the module's closed forms).
 
     Where the Gaussian lies more than 8 sd beyond one end of the ramp (or sd is 0) the moments
-    are those of the certain value; only the rest is computed.
+    are those of the certain value; only the rest is computed, as ``G`` and ``H`` expanded
+    with ``a = b t1`` and ``a - 1 = b t0``:
+
+        E[c]   = a Phi(t1) - (a - 1) Phi(t0) + b (phi(t1) - phi(t0))
+        E[c^2] = (a^2 + b^2) (Phi(t1) - Phi(t0)) + Phi(t0) + b (a phi(t1) - (a + 1) phi(t0))
+
+    which needs fewer operations than the antiderivatives (the normal CDF and density dominate).
     """
     span = lethal - safe
-    a = (np.asarray(x, dtype=np.float64) - safe) / span
+    a = np.asarray(x, dtype=np.float64) - safe
+    a /= span
     b = np.asarray(sd, dtype=np.float64) / span
-    c = np.clip(a, 0.0, 1.0)
-    m1, m2 = c.copy(), c * c
-    live = (b > 1e-9) & (a > -8.0 * b) & (a < 1.0 + 8.0 * b)
-    if live.any():
+    m1 = np.clip(a, 0.0, 1.0)
+    m2 = m1 * m1
+    live = np.flatnonzero((b > 1e-9) & (a > -8.0 * b) & (a < 1.0 + 8.0 * b))
+    if len(live):
         al, bl = a[live], b[live]
-        g1, h1 = _antiderivatives(al / bl)
-        g0, h0 = _antiderivatives((al - 1.0) / bl)
-        first = np.clip(bl * (g1 - g0), 0.0, 1.0)
+        t1, t0 = al / bl, al - 1.0
+        t0 /= bl
+        cdf1, cdf0, pdf1, pdf0 = ndtr(t1), ndtr(t0), _pdf(t1), _pdf(t0)
+        first = al * cdf1
+        first -= (al - 1.0) * cdf0
+        first += bl * (pdf1 - pdf0)
+        np.clip(first, 0.0, 1.0, out=first)
+        pdf1 *= al
+        pdf0 *= al + 1.0
+        pdf1 -= pdf0
+        pdf1 *= bl
+        cdf1 -= cdf0
+        cdf1 *= al * al + bl * bl
+        cdf1 += cdf0
+        cdf1 += pdf1
         m1[live] = first
-        m2[live] = np.clip(2.0 * bl * (al * (g1 - g0) - bl * (h1 - h0)), first * first, 1.0)
+        first *= first
+        m2[live] = np.clip(cdf1, first, 1.0, out=cdf1)
     return m1, m2
 
 

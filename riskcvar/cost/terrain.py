@@ -57,20 +57,69 @@ class PlaneFit:
     count: np.ndarray
 
 
-def _line_sums(p: np.ndarray, r: int, n: int, axis: int, powers: Sequence[int]) -> dict:
-    """``{q: sum_j j^q p(c + j)}`` over |j| <= r along ``axis`` for each power q in 0, 1, 2, at
-    the n cells c of ``p``, which has r more cells before and after them along ``axis``. The
-    sum and difference of each pair ``p(c + j) +- p(c - j)`` serve all the powers; alone with
-    power 1, power 0 comes cheaper from runs of 1, 2, 4, ... cells (doubling)."""
+class _Padded:
+    """An (H, W) grid padded by ``r`` cells on every side, stored flat with ``r`` more
+    elements before and after, so that every shift of up to ``r`` cells along x (a flat shift
+    of 1 per cell) or along y (``r`` rows, a flat shift of the padded width per row) of any
+    padded row stays inside the buffer. Shifted views of a flat buffer are contiguous, which
+    keeps numpy in its fast 1-D loops: 2-D views shifted along x are not contiguous and run
+    row by row, at about half the speed."""
+
+    def __init__(
+        self, shape: tuple[int, int], r: int, fill: float, dtype: type, at: np.ndarray
+    ) -> None:
+        self.h, self.w = shape
+        self.r, self.width = r, shape[1] + 2 * r
+        self.flat = np.full((self.h + 2 * r) * self.width + 2 * r, fill, dtype=dtype)
+        self.at = at  # the cells whose windows are asked (sorted flat grid indices)
+        self.index = self.place(at)  # where they are in ``flat``
+
+    def place(self, cells: np.ndarray) -> np.ndarray:
+        """The flat indices in ``flat`` of the grid's flat ``cells``."""
+        r = self.r
+        return cells + (cells // self.w) * (2 * r) + (r * self.width + 2 * r)
+
+    def set_grid(self, a: np.ndarray) -> None:
+        """The whole grid ``a`` into the padding's inside."""
+        r, rows = self.r, self.h + 2 * self.r
+        self.flat[r : r + rows * self.width].reshape(rows, self.width)[r:-r, r:-r] = a
+
+    def strips(self, itemsize: int) -> Iterator[tuple[int, np.ndarray, int, slice, np.ndarray]]:
+        """``(i0, segment, rows, span, cells)`` for each strip of grid rows holding cells of
+        ``at``: its first grid row, the buffer from ``r`` elements before the strip's first
+        padded row (``r`` rows above its first grid row) to ``r`` after its last one (``r``
+        below its last grid row), its height in grid rows, the slice of ``at`` in it, and
+        those cells' indices in a strip's window results (``rows`` padded rows, from the
+        strip's first grid row on, flat). A strip's rows of ``itemsize`` bytes fill about
+        ``_STRIP_BYTES``: smaller strips leave more to numpy's per-call overhead."""
+        h, w, r, width, at = self.h, self.w, self.r, self.width, self.at
+        size = max(8, _STRIP_BYTES // (w * itemsize))
+        bounds = np.searchsorted(at, np.arange(0, h + size, size) * w)
+        for strip, i0 in enumerate(range(0, h, size)):
+            span = slice(bounds[strip], bounds[strip + 1])
+            if span.start < span.stop:
+                rows = min(i0 + size, h) - i0
+                start = i0 * width  # the segment's first element: r before padded row i0
+                segment = self.flat[start : start + (rows + 2 * r) * width + 2 * r]
+                cells = self.index[span] - (r + (i0 + r) * width)
+                yield i0, segment, rows, span, cells
+
+
+def _line_sums(p: np.ndarray, r: int, step: int, n: int, powers: Sequence[int]) -> dict:
+    """``{q: sum_j j^q p[r step + c + j step]}`` over |j| <= r for each power q in 0, 1, 2, at
+    the n positions c of the flat ``p`` (``r`` steps more before and after them): a window
+    sum along x with ``step`` 1, along y with the padded width. The sum and difference of
+    each pair ``p(c + j) +- p(c - j)`` serve all the powers; alone with power 1, power 0 comes
+    cheaper from runs of 1, 2, 4, ... cells (doubling)."""
 
     def view(offset: int) -> np.ndarray:
-        start = r + offset
-        return p[:, start : start + n] if axis == 1 else p[start : start + n]
+        start = (r + offset) * step
+        return p[start : start + n]
 
     out: dict[int, np.ndarray] = {}
     paired = set(powers)
     if 0 in paired and 2 not in paired:
-        out[0] = _binary_sum(_runs(p, 2 * r + 1, axis, np.add), 2 * r + 1, 0, n, axis)
+        out[0] = _binary_sum(_runs(p, 2 * r + 1, step, np.add), 2 * r + 1, 0, n, step)
         paired.discard(0)
     for j in range(1, r + 1):
         hi, lo = view(j), view(-j)
@@ -90,12 +139,6 @@ def _line_sums(p: np.ndarray, r: int, n: int, axis: int, powers: Sequence[int]) 
     return out
 
 
-def _padded_index(at: np.ndarray, w: int, r: int) -> np.ndarray:
-    """The flat indices of the cells ``at`` of a grid ``w`` wide in its copy padded by ``r``
-    cells on every side."""
-    return at + (at // w) * (2 * r) + r * (w + 2 * r) + r
-
-
 def _int_type(bound: int) -> type:
     """The smallest signed integer type holding +-``bound``."""
     for t in (np.int8, np.int16, np.int32):
@@ -112,21 +155,6 @@ def _power_sum(k: int, p: int) -> int:
 _STRIP_BYTES = 1 << 17  # per array of a strip: its temporaries stay in the core's cache
 
 
-def _strips(
-    h: int, w: int, at: np.ndarray, itemsize: int
-) -> Iterator[tuple[int, int, slice, np.ndarray]]:
-    """``(i0, rows, span, cells)`` for each strip of rows holding cells of ``at`` (sorted flat
-    indices): its first row and height, the slice of ``at`` in it and those cells' flat
-    indices within the strip. A strip's rows of ``itemsize`` bytes fill about
-    ``_STRIP_BYTES``: smaller strips leave more to numpy's per-call overhead."""
-    size = max(8, _STRIP_BYTES // (w * itemsize))
-    bounds = np.searchsorted(at, np.arange(0, h + size, size) * w)
-    for strip, i0 in enumerate(range(0, h, size)):
-        span = slice(bounds[strip], bounds[strip + 1])
-        if span.start < span.stop:
-            yield i0, min(i0 + size, h) - i0, span, at[span] - i0 * w
-
-
 def _window_moments(
     a: np.ndarray,
     k: int,
@@ -141,7 +169,6 @@ def _window_moments(
     along y (axis 0) for each (p, q), strip by strip of rows, in ``dtype`` (``a``'s if None);
     a bool ``a`` (the known mask) is summed exactly in the smallest integer types that hold
     the sums."""
-    h, w = a.shape
     r = k // 2
     if a.dtype == bool:
         xs = {p for p, _ in orders}
@@ -149,22 +176,22 @@ def _window_moments(
         inner = _int_type(max(_power_sum(k, p) * _power_sum(k, q) for p, q in orders))
     else:
         dtype = inner = dtype or a.dtype
-    padded = np.zeros((h + 2 * r, w + 2 * r), dtype=dtype)
-    padded.reshape(-1)[_padded_index(at, w, r)] = a.reshape(-1)[at]
+    padded = _Padded(a.shape, r, 0, dtype, at)
+    padded.flat[padded.index] = a.reshape(-1)[at]
+    width = padded.width
     wanted = [(False, orders), (True, squared)]
     out = {(sq, o): np.empty(len(at)) for sq, os in wanted for o in os}
-    for i0, rows, span, cells in _strips(h, w, at, np.dtype(inner).itemsize):
-        strip = padded[i0 : i0 + rows + 2 * r]  # grid rows i0 - r .. i0 + rows + r
+    for _, segment, rows, span, cells in padded.strips(np.dtype(inner).itemsize):
         for sq, os in wanted:
             if not os:
                 continue
-            block = strip * strip if sq else strip
-            along_x = _line_sums(block, r, w, 1, {p for p, _ in os})
+            block = segment * segment if sq else segment
+            along_x = _line_sums(block, r, 1, len(block) - 2 * r, {p for p, _ in os})
             for p, x in along_x.items():
                 qs = [q for pp, q in os if pp == p]
-                along_y = _line_sums(x.astype(inner, copy=False), r, rows, 0, qs)
+                along_y = _line_sums(x.astype(inner, copy=False), r, width, rows * width, qs)
                 for q in qs:
-                    out[sq, (p, q)][span] = along_y[q].reshape(-1)[cells]
+                    out[sq, (p, q)][span] = along_y[q][cells]
     return [out[sq, o] for sq, os in wanted for o in os]
 
 
@@ -189,33 +216,37 @@ def plane_fit(
     at = np.flatnonzero(known)
     a, b, c, d, e, f = _window_moments(known, k, _SECOND, at)
     s0, s1, s2, q0 = _window_moments(z, k, _SECOND[:3], at, _SECOND[:1], np.float64)
-    C00, C01, C02 = d * f - e * e, c * e - b * f, b * e - d * c
+    df = d * f
+    C00, C01, C02 = df - e * e, c * e - b * f, b * e - d * c
     C11, C12, C22 = a * f - c * c, b * c - a * e, a * d - b * b
     det = a * C00 + b * C01 + c * C02
-    valid = (a >= 3) & (det > 1e-3 * a * np.maximum(d * f, 1e-12))
-    inv_det = np.where(valid, 1.0 / np.where(valid, det, 1.0), 0.0)
-    b0 = (C00 * s0 + C01 * s1 + C02 * s2) * inv_det
-    b1 = (C01 * s0 + C11 * s1 + C12 * s2) * inv_det
-    b2 = (C02 * s0 + C12 * s1 + C22 * s2) * inv_det
-    rss = np.maximum(q0 - (b0 * s0 + b1 * s1 + b2 * s2), 0.0)
+    valid = (a >= 3) & (det > 1e-3 * a * np.maximum(df, 1e-12))
+    inv_det = np.divide(1.0, det, out=np.zeros(len(at)), where=valid)
+    # beta = A^-1 b = adj(A) b / det; the residual needs beta^T b = (adj(A) b)^T b / det
+    g0 = C00 * s0 + C01 * s1 + C02 * s2
+    g1 = C01 * s0 + C11 * s1 + C12 * s2
+    g2 = C02 * s0 + C12 * s1 + C22 * s2
+    fit = g0 * s0 + g1 * s1 + g2 * s2
+    fit *= inv_det
+    rss = np.maximum(q0 - fit, 0.0)
     dof = np.maximum(a - 3.0, 0.0)
     fitted = valid & (dof > 0)
     rho2 = np.where(fitted, rss / np.maximum(dof, 1.0), 0.0)
-    slope = np.hypot(b1, b2) / resolution
+    slope = np.hypot(g1 * inv_det, g2 * inv_det) / resolution
     slope_var = rough_var = rough_mean = None
 
     if var is not None:
         v00, v10, v01, v20, v11, v02 = _window_moments(var, k, _SECOND, at, dtype=np.float64)
-
-        def quad(r0, r1, r2):
-            return (
-                r0 * r0 * v00
-                + r1 * r1 * v20
-                + r2 * r2 * v02
-                + 2.0 * (r0 * r1 * v10 + r0 * r2 * v01 + r1 * r2 * v11)
-            ) * (inv_det * inv_det)
-
-        slope_var = 0.5 * (quad(C01, C11, C12) + quad(C02, C12, C22)) / resolution**2
+        # r^T V r summed over the gradient's two rows r of adj(A): one weight per moment
+        c12_2 = C12 * C12
+        quad = (C01 * C01 + C02 * C02) * v00
+        quad += (C11 * C11 + c12_2) * v20
+        quad += (c12_2 + C22 * C22) * v02
+        cross = (C01 * C11 + C02 * C12) * v10
+        cross += (C01 * C12 + C02 * C22) * v01
+        cross += C12 * (C11 + C22) * v11
+        quad += 2.0 * cross
+        slope_var = quad * (inv_det * inv_det) * (0.5 / resolution**2)
         mean_var = v00 / np.maximum(a, 1.0)
         var_rho2 = (4.0 * mean_var * rss + 2.0 * mean_var**2 * dof) / np.maximum(dof, 1.0) ** 2
         rough_mean = np.where(fitted, np.sqrt(rho2 + mean_var), 0.0)
@@ -246,97 +277,103 @@ def window_counts(known: np.ndarray, ks: tuple[int, ...], at: np.ndarray) -> lis
     """Number of known cells in the ``k`` x ``k`` window of each flat cell of ``at`` (sorted),
     for each k of ``ks``: box sums of the mask in small integers, separable, from runs of 1,
     2, 4, ... cells (doubling) that the windows share, strip by strip."""
-    h, w = known.shape
     big = max(ks) // 2
-    padded = np.zeros((h + 2 * big, w + 2 * big), dtype=_int_type(max(ks)))
-    padded[big : big + h, big : big + w] = known
+    padded = _Padded(known.shape, big, 0, _int_type(max(ks)), at)
+    padded.set_grid(known)
     inner = _int_type(max(ks) ** 2)
+    width = padded.width
     out = [np.empty(len(at), dtype=np.int64) for _ in ks]
-    for i0, rows, span, cells in _strips(h, w, at, np.dtype(inner).itemsize):
-        runs = _runs(padded[i0 : i0 + rows + 2 * big], max(ks), 1, np.add)
+    for _, segment, rows, span, cells in padded.strips(np.dtype(inner).itemsize):
+        runs = _runs(segment, max(ks), 1, np.add)
         for k, values in zip(ks, out, strict=True):
             lead = big - k // 2  # the first padded column (and row) of the window of cell 0
-            along_x = _binary_sum(runs, k, lead, w, 1)[lead : lead + rows + k - 1]
-            along_y = _binary_sum(_runs(along_x.astype(inner), k, 0, np.add), k, 0, rows, 0)
-            values[span] = along_y.reshape(-1)[cells]
+            along_x = _binary_sum(runs, k, lead * (width + 1), (rows + k - 1) * width, 1)
+            runs_y = _runs(along_x.astype(inner), k, width, np.add)
+            values[span] = _binary_sum(runs_y, k, 0, rows * width, width)[cells]
     return out
 
 
-def _runs(m: np.ndarray, k: int, axis: int, op: Callable) -> dict[int, np.ndarray]:
-    """``{n: op over each run of n cells along axis}`` for n = 1, 2, 4, ... up to k, each
-    from two runs of half the length (``runs[n][c]`` covers cells c .. c + n - 1)."""
-
-    def part(m: np.ndarray, start: int, stop: int | None) -> np.ndarray:
-        return m[:, start:stop] if axis == 1 else m[start:stop]
-
+def _runs(m: np.ndarray, k: int, step: int, op: Callable) -> dict[int, np.ndarray]:
+    """``{n: op over each run of n cells step apart in the flat m}`` for n = 1, 2, 4, ... up to
+    k, each from two runs of half the length (``runs[n][c]`` covers m[c], m[c + step], ...,
+    m[c + (n - 1) step])."""
     runs, n = {1: m}, 1
     while 2 * n <= k:
-        runs[2 * n] = op(part(runs[n], 0, -n), part(runs[n], n, None))
+        runs[2 * n] = op(runs[n][: -n * step], runs[n][n * step :])
         n *= 2
     return runs
 
 
-def _binary_sum(runs: dict[int, np.ndarray], k: int, lead: int, n: int, axis: int) -> np.ndarray:
-    """Sums of ``k`` cells from ``lead`` on along ``axis``, ``n`` of them, from the runs of
-    the binary digits of k."""
-    out, start = None, lead
+def _binary_sum(runs: dict[int, np.ndarray], k: int, lead: int, n: int, step: int) -> np.ndarray:
+    """Sums of ``k`` cells ``step`` apart from flat position ``lead`` on, ``n`` of them, from
+    the runs of the binary digits of k."""
+    parts, start = [], lead
     for size in sorted(runs, reverse=True):
-        if size <= k - (start - lead):
-            part = runs[size][:, start : start + n] if axis == 1 else runs[size][start : start + n]
-            out = part.copy() if out is None else out + part
-            start += size
+        if size <= k - (start - lead) // step:
+            parts.append(runs[size][start : start + n])
+            start += size * step
+    if len(parts) == 1:
+        return parts[0]
+    out = parts[0] + parts[1]
+    for part in parts[2:]:
+        out += part
     return out
 
 
-def _overlapping(runs: dict[int, np.ndarray], k: int, lead: int, n: int, axis: int, op: Callable):
-    """``op`` over ``k`` cells from ``lead`` on along ``axis``, ``n`` of them, from two
-    overlapping runs of the largest power of 2 <= k (``op`` idempotent: max, min)."""
+def _overlapping(
+    runs: dict[int, np.ndarray], k: int, lead: int, n: int, step: int, op: Callable
+) -> np.ndarray:
+    """``op`` over ``k`` cells ``step`` apart from flat position ``lead`` on, ``n`` of them,
+    from two overlapping runs of the largest power of 2 <= k (``op`` idempotent: max, min)."""
     size = 1 << (k.bit_length() - 1)
-
-    def part(start: int) -> np.ndarray:
-        m = runs[size]
-        return m[:, start : start + n] if axis == 1 else m[start : start + n]
-
-    return part(lead) if size == k else op(part(lead), part(lead + k - size))
+    m = runs[size]
+    if size == k:
+        return m[lead : lead + n]
+    far = lead + (k - size) * step
+    return op(m[lead : lead + n], m[far : far + n])
 
 
 def window_extremes(
-    a: np.ndarray,
+    values: np.ndarray,
+    cells: np.ndarray,
+    shape: tuple[int, int],
     windows: list[tuple[int, Callable]],
     at: np.ndarray,
     outside: float,
-    only_at: bool = False,
 ) -> list[np.ndarray]:
     """``op`` (``np.maximum`` / ``np.minimum``, or ``np.fmax`` / ``np.fmin`` to pass over NaN)
-    of ``a`` over the ``k`` x ``k`` window of each flat cell of ``at`` (sorted), float64, for
-    each (k, op) of ``windows``; ``outside`` beyond the grid's edge, and (``only_at``) at the
-    cells not in ``at``. By doubling, about log2(k) vectorised ``op``s per axis instead of a
-    filter's per-cell bookkeeping; the windows of one ``op`` share the runs along x."""
-    h, w = a.shape
+    over the ``k`` x ``k`` window of each flat cell of ``at`` (sorted) of an (H, W) grid that
+    holds ``values`` at the flat ``cells`` (sorted) and ``outside`` at every other cell and
+    beyond its edge, in ``values``' dtype then float64, for each (k, op) of ``windows``. By
+    doubling, about log2(k) vectorised ``op``s per axis instead of a filter's per-cell
+    bookkeeping; the windows of one ``op`` share the runs along x; a strip with no cell of
+    ``cells`` within reach is ``outside`` throughout (a sparse grid costs little)."""
     big = max(k for k, _ in windows) // 2
-    padded = np.full((h + 2 * big, w + 2 * big), outside, dtype=a.dtype)
-    if only_at:
-        padded.reshape(-1)[_padded_index(at, w, big)] = a.reshape(-1)[at]
-    else:
-        padded[big : big + h, big : big + w] = a
-    out = [np.empty(len(at), dtype=a.dtype) for _ in windows]
+    padded = _Padded(shape, big, outside, values.dtype, at)
+    padded.flat[padded.index if cells is at else padded.place(cells)] = values
+    width, w = padded.width, shape[1]
+    out = [np.empty(len(at), dtype=values.dtype) for _ in windows]
     ops = {op: max(k for k, o in windows if o is op) for _, op in windows}
-    for i0, rows, span, cells in _strips(h, w, at, a.dtype.itemsize):
-        strip = padded[i0 : i0 + rows + 2 * big]
-        runs = {op: _runs(strip, k, 1, op) for op, k in ops.items()}
-        for (k, op), values in zip(windows, out, strict=True):
+    for i0, segment, rows, span, where in padded.strips(values.dtype.itemsize):
+        reach = np.searchsorted(cells, [(i0 - big) * w, (i0 + rows + big) * w])
+        if reach[0] == reach[1]:
+            for v in out:
+                v[span] = outside
+            continue
+        runs = {op: _runs(segment, k, 1, op) for op, k in ops.items()}
+        for (k, op), v in zip(windows, out, strict=True):
             lead = big - k // 2  # the first padded column (and row) of the window of cell 0
-            along_x = _overlapping(runs[op], k, lead, w, 1, op)[lead : lead + rows + k - 1]
-            along_y = _overlapping(_runs(along_x, k, 0, op), k, 0, rows, 0, op)
-            values[span] = along_y.reshape(-1)[cells]
-    return [values.astype(np.float64) for values in out]
+            along_x = _overlapping(runs[op], k, lead * (width + 1), (rows + k - 1) * width, 1, op)
+            along_y = _overlapping(_runs(along_x, k, width, op), k, 0, rows * width, width, op)
+            v[span] = along_y[where]
+    return [v.astype(np.float64) for v in out]
 
 
 def _centres(grid: GridSpec, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(x, y) of the centres of the flat ``cells``, as ``GridSpec.centres`` computes them."""
     c = grid.origin[0] + (np.arange(grid.size) + 0.5) * grid.resolution
-    row, col = np.divmod(cells, grid.size)
-    return c[col], c[row]
+    row = cells // grid.size
+    return c[cells - row * grid.size], c[row]
 
 
 _MAX_BLOCK = 16  # steps per block of the ray march
@@ -358,12 +395,20 @@ def gap_beyond(
     give or take a rounding), wide enough for the steps of a block past a stop, so no bounds
     check is needed.
     """
+    cells, _, run = _march(known, grid, lookahead)
+    return cells, run
+
+
+def _march(
+    known: np.ndarray, grid: GridSpec, lookahead: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``gap_beyond``'s march: (cells, d, run), with the cells' distance from the robot (at
+    least one resolution), which ``shadow_depth`` reads too."""
     res, n = grid.resolution, grid.size
     x0, _ = grid.origin
     total = max(1, math.ceil(lookahead / res))
     cells = np.flatnonzero(known)
-    # one row per ray: x, y, ux, uy, and (after step 1) which of ``first`` the ray is
-    state = np.empty((5, len(cells)))
+    state = np.empty((4, len(cells)))  # one row per ray: x, y, ux, uy
     state[0], state[1] = _centres(grid, cells)
     d = np.maximum(np.hypot(state[0], state[1]), res)
     np.divide(state[0], d, out=state[2])
@@ -385,21 +430,23 @@ def gap_beyond(
         flat += border * (n + 2 * border) + border
         return blocked[flat.astype(np.intp)]
 
-    going = ~stopped(state, np.array([res]))[0]
-    first = cells[going]
-    run = np.full(len(first), res)
-    state = state[:, going]
-    state[4] = np.arange(len(first))
+    going = np.flatnonzero(~stopped(state, np.array([res]))[0])
+    cells, d, state = cells[going], d[going], state.take(going, axis=1)
+    run = np.full(len(cells), res)
+    ray = np.arange(len(cells))  # which of ``cells`` each column of ``state`` is
     s, size = 2, 2
-    while s <= total and state.shape[1]:
+    while s <= total and len(ray):
         block = np.arange(s, min(s + size, total + 1))
         stop = stopped(state, block * res)
         ended = stop.any(axis=0)
-        last = np.where(ended, s - 1 + np.argmax(stop, axis=0), block[-1])  # its last live step
-        run[state[4].astype(np.intp)] = last * res
-        state = state[:, ~ended]
+        if ended.any():
+            end = np.flatnonzero(ended)
+            run[ray[end]] = (s - 1 + np.argmax(stop[:, end], axis=0)) * res  # its last live step
+            going = np.flatnonzero(~ended)
+            state, ray = state.take(going, axis=1), ray[going]
         s, size = block[-1] + 1, min(2 * size, _MAX_BLOCK)
-    return first, run
+    run[ray] = (s - 1) * res  # live through the lookahead
+    return cells, d, run
 
 
 def shadow_depth(
@@ -427,9 +474,7 @@ def shadow_depth(
     below the cell (0 when negative, or when ``theta <= dtheta``): ring gaps that the beam
     spacing explains give 0, long gaps close to the robot (a hole, a cliff edge) do not.
     """
-    cells, gap = gap_beyond(known, grid, lookahead)
-    x, y = _centres(grid, cells)
-    d = np.maximum(np.hypot(x, y), grid.resolution)
+    cells, d, gap = _march(known, grid, lookahead)
     far = d + gap
     above = np.maximum(sensor_height - z.reshape(-1)[cells].astype(np.float64), 0.0)
     depression = np.arctan2(above, d)
