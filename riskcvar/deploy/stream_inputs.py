@@ -91,7 +91,9 @@ def bag_samples(
 ) -> Iterator[Sample]:
     """A window every ``period`` s from ``start`` (default: the first full window,
     ``history_s``) to ``end`` (default: the last scan), each aggregated in the robot frame
-    without origin and ``self_box`` points (``sources.window_cloud``)."""
+    without origin and ``self_box`` points (``sources.window_cloud``). Of a truncated bag
+    (``BagLog.cut``): every window before the cut, then its one error (``TruncatedBag``) where
+    ``end`` lies after the cut, so the stream writes the costmaps before it and stops."""
     if period <= 0:
         raise ValueError(f"the period between windows must be > 0, got {period}")
     first = bag.cfg.history_s if start is None else start

@@ -19,7 +19,10 @@ Conventions and assumptions:
   the ground (0 for a footprint frame);
 * poses between odometry messages are interpolated (linear position, slerp rotation); a scan
   further than ``max_odom_gap_s`` from every odometry message is an error;
-* per-point time stamps (motion de-skewing) and the dynamic /tf tree are not used.
+* per-point time stamps (motion de-skewing) and the dynamic /tf tree are not used;
+* a bag cut short (or whose index is missing) is read in file order up to its cut
+  (``riskcvar.io.bag_recovery``): its scans and windows before the cut, then one
+  ``TruncatedBag`` error that names it and says after how many messages it is cut.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from riskcvar.frames import pose_from_quaternion, pose_from_rpy
+from riskcvar.io.bag_recovery import Cut, recover, sqlite_cut
 from riskcvar.io.odometry import Odometry
 from riskcvar.io.pointcloud import drop_nonfinite
 from riskcvar.io.ros_messages import BagError, decode_pointcloud2, pose_of, stamp_of
@@ -139,24 +143,62 @@ class BagLog:
     Use as a context manager, or call ``close()``."""
 
     def __init__(self, path: str | Path, cfg: BagConfig | None = None) -> None:
-        from rosbags.highlevel import AnyReader, AnyReaderError
-        from rosbags.typesys import Stores, get_typestore
-
         self.path, self.cfg = bag_root(path), cfg or BagConfig()
         check_bag(self.path)
-        try:
-            self.reader = AnyReader(
-                [self.path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)
-            )
-            self.reader.open()
-        except (AnyReaderError, UnicodeDecodeError, KeyError, IndexError, struct.error) as err:
-            raise BagError(f"{self.path}: cannot read the bag: its index or metadata is damaged "
-                           f"({type(err).__name__})") from None  # fmt: skip
+        #: where a truncated bag was cut (None: a whole bag): ``riskcvar.io.bag_recovery``
+        self.cut: Cut | None = None
+        self._cut_raised = False
+        self.reader = self._open()
         try:
             self._setup()
+        except BagError as err:
+            if self.cut is None:
+                self.close()
+                raise
+            self._cut_raised = True
+            self.close()
+            raise BagError(f"{err}; the bag is {self.cut.summary}") from None
         except BaseException:
             self.close()
             raise
+        if self.cut is not None:
+            log.info("%s: read in file order up to its cut", self.cut.error())
+
+    def _open(self) -> Any:
+        """``rosbags``' reader of the bag, or where the bag is truncated (or its index is
+        missing) the messages before the cut (``bag_recovery.recover``: ``self.cut`` says
+        where it is, and reading past it raises ``cut_error()``)."""
+        from rosbags.highlevel import AnyReader, AnyReaderError
+        from rosbags.typesys import Stores, get_typestore
+
+        store = get_typestore(Stores.ROS2_HUMBLE)
+        failed: BaseException | None = None
+        if not sqlite_cut(self.path):  # rosbags would read the cut page as zeros
+            try:
+                reader = AnyReader([self.path], default_typestore=store)
+                reader.open()
+                return reader
+            except (AnyReaderError, UnicodeDecodeError, KeyError, IndexError, struct.error) as err:
+                failed = err
+        why = type(failed).__name__ if failed else "a short database"
+        damaged = BagError(
+            f"{self.path}: cannot read the bag: its index or metadata is damaged ({why})"
+        )
+        try:
+            recovered = recover(self.path, store)
+        except (AnyReaderError, UnicodeDecodeError, KeyError, IndexError, struct.error):
+            raise damaged from None
+        if recovered is None:
+            raise damaged from None
+        reader, self.cut = recovered
+        return reader
+
+    def cut_error(self) -> BagError:
+        """The one error of a truncated bag read up to its cut: it names the bag and says
+        after how many messages it is cut."""
+        assert self.cut is not None
+        self._cut_raised = True
+        return self.cut.error()
 
     def _setup(self) -> None:
         topics = self.reader.topics
@@ -176,8 +218,12 @@ class BagLog:
         self.window_level = logging.INFO  # of the one-line summary of each window
 
     def close(self) -> None:
+        """Close the bag; a truncated one whose cut nobody read up to says so (a warning)."""
         if getattr(self.reader, "stack", None):
             self.reader.close()
+        if self.cut is not None and not self._cut_raised:
+            self._cut_raised = True
+            log.warning("%s; what was read lies before the cut", self.cut.error())
 
     def __enter__(self) -> BagLog:
         return self
@@ -272,7 +318,13 @@ class BagLog:
         return self._extrinsics[frame_id]
 
     def scans(self) -> Iterator[StampedScan]:
-        """Every scan of the cloud topic, in bag order, NaN / inf points dropped (counted)."""
+        """Every scan of the cloud topic, in bag order, NaN / inf points dropped (counted); of
+        a truncated bag, those before the cut, then ``cut_error()``."""
+        yield from self._scans()
+        if self.cut is not None:
+            raise self.cut_error()
+
+    def _scans(self) -> Iterator[StampedScan]:
         source = f"{self.path}:{self.cloud_topic}"
         for msg, bag_ns, _ in self._messages(self.cloud_topic):
             cloud = decode_pointcloud2(msg, source)
@@ -282,11 +334,21 @@ class BagLog:
                 self.first_time = t
             yield StampedScan(t, clean, _frame(msg.header.frame_id), len(cloud))
 
+    def _window_scans(self) -> Iterator[StampedScan]:
+        """The scans windows are made of: of a truncated bag, those the odometry before the
+        cut covers (a scan after its last pose is after the cut as well)."""
+        last = self.odometry.times[-1] + self.cfg.max_odom_gap_s + _EPS
+        for scan in self._scans():
+            if self.cut is not None and scan.time > last:
+                return
+            yield scan
+
     def windows(self, ends: Iterable[float | None], strict: bool = True) -> Iterator[ScanWindow]:
         """The scan windows ending at increasing relative times ``ends`` (s after the first
         scan; None: the last scan), streamed in one pass over the bag. An end after the last
         scan is an error (``strict``) or ends the stream; a window whose newest scan is the
-        previous window's is skipped."""
+        previous window's is skipped. Of a truncated bag: every window before the cut, then
+        for an end after it (or None: its last scan is unknown) ``cut_error()``."""
         wanted = iter(ends)
         end = next(wanted, _DONE)
         buffer: deque[StampedScan] = deque()
@@ -299,7 +361,7 @@ class BagLog:
                 newest.append(window.time)
                 yield window
 
-        for scan in self.scans():
+        for scan in self._window_scans():
             while end not in (_DONE, None) and scan.time > self._absolute(end) + _EPS:
                 yield from emit()
                 end = next(wanted, _DONE)
@@ -308,10 +370,14 @@ class BagLog:
             insert_sorted(buffer, scan)
             while buffer[0].time < buffer[-1].time - keep:
                 buffer.popleft()
-        if self.first_time is None:
+        if not buffer:
+            if self.cut is not None:
+                raise self.cut_error()
             raise BagError(f"{self.path}:{self.cloud_topic}: no scans")
         last = buffer[-1].time - self.first_time
         while end is not _DONE:
+            if self.cut is not None and (end is None or end > last + _EPS):
+                raise self.cut_error()
             if end is not None and end > last + _EPS:
                 if not strict:
                     return
