@@ -13,7 +13,7 @@ export OMP_WAIT_POLICY ?= PASSIVE
 
 .PHONY: help venv train train-full toy test test-slow lint format tensorboard clean figure-kitti bench-mapping \
 	bench-models bench-stream data figure-dataset bench-sim sweep compare report plan timing frontier \
-	results docs-results eval soak
+	results docs-results eval soak ship
 
 help:
 	@echo "make train        main job: data/small, the component-cost residual head, judged vs handcrafted"
@@ -22,6 +22,7 @@ help:
 	@echo "make sweep        leave-one-environment-out holdouts (all six), then the report"
 	@echo "make compare      make train's network with loss=cvar_mean,l1,gaussian_nll, then the report"
 	@echo "make results      3 seeds of make train's recipe, L1, NLL and train-full: the headline table"
+	@echo "make ship         put make train-full's model into the package (RUN=<run dir> for another)"
 	@echo "make docs-results fill the results tables of README.md and docs/ from the reports"
 	@echo "make eval         test a checkpoint: ARGS=\"ckpt_path=<run>/checkpoints/last.ckpt\""
 	@echo "make report       figures + summary of every run under DIR (default logs)"
@@ -71,6 +72,13 @@ train-full: $(STAMP)
 data: $(STAMP)
 	$(BIN)/riskcvar-generate $(ARGS)
 
+# Put a finished run's model into the package as the default (riskcvar/shipped, card.json):
+# by default the seed-0 run of make results' train-full; RUN=<run dir> for another.
+RUN ?= $(firstword $(wildcard logs/results/medium/*_s0) $(lastword $(wildcard logs/train/runs/*_most_accurate)))
+ship: $(STAMP)
+	@test -n "$(RUN)" || { echo "error: no run to ship: make train-full (or make results) first, or RUN=<run dir>"; exit 2; }
+	$(PY) -m riskcvar.commands.ship $(RUN) $(ARGS)
+
 # Sweeps generate the data once up front, so parallel jobs never race to write it.
 sweep: $(STAMP)
 	$(BIN)/riskcvar-generate
@@ -94,7 +102,8 @@ results: $(STAMP)
 # stream bench and the shipped model (those not run yet are left as they are).
 docs-results: $(STAMP)
 	$(BIN)/riskcvar-report --docs logs/results/report compare=logs/sweeps/compare/report \
-	  sweep=logs/sweeps/ood/report stream=outputs/bench-stream riskcvar/shipped
+	  sweep=logs/sweeps/ood/report outputs/bench-stream outputs/soak \
+	  outputs/timing outputs/bench-models riskcvar/shipped
 
 compare: $(STAMP)
 	$(BIN)/riskcvar-generate

@@ -3,17 +3,21 @@ stages round-robin, and the line that says which machine and load a figure came 
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import platform
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import torch
 from tqdm import tqdm
 
 from riskcvar.conf_schemas import CONF_DIR, compose_yaml
 from riskcvar.config import to_dataclass
+from riskcvar.io.files import atomic_write_text
 from riskcvar.models import ModelConfig
 
 #: The checkout's root, and its two real KITTI scans (tests/fixtures/kitti/SOURCE.md).
@@ -21,6 +25,20 @@ ROOT = Path(__file__).resolve().parents[1]
 KITTI_SCANS = sorted((ROOT / "tests" / "fixtures" / "kitti").glob("*.bin"))
 #: One timed call.
 Stage = Callable[[], object]
+T = TypeVar("T")
+
+
+def printed_table(path: Path, command: str, work: Callable[[], T]) -> T:
+    """Run ``work``, print what it prints, and write the same text as a docs table at ``path``
+    (``riskcvar-report --docs`` fills the docs' blocks from such files), headed by the
+    ``command`` that made it."""
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        result = work()
+    text = buf.getvalue().strip()
+    print(text)
+    atomic_write_text(path, f"`{command}`:\n\n```\n{text}\n```\n")
+    return result
 
 
 def model_config(name: str) -> ModelConfig:

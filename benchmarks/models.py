@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import tempfile
 from pathlib import Path
 
@@ -27,7 +28,7 @@ import torch
 from tabulate import tabulate
 from torch.utils.flop_counter import FlopCounterMode
 
-from benchmarks.common import Stage, model_config, time_round_robin
+from benchmarks.common import Stage, model_config, printed_table, time_round_robin
 from riskcvar.channels import VoxelSpec
 from riskcvar.conf_schemas import default_choice
 from riskcvar.deploy.runtime import keep_freed_memory
@@ -138,7 +139,15 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--repeats", type=int, default=30)
     p.add_argument("--size", type=int, default=400, help="costmap cells per side (40 m)")
     p.add_argument("--no-onnx", action="store_true", help="skip onnxruntime")
+    p.add_argument("--out", type=Path, default=Path("outputs/bench-models"),
+                   help="where the docs' table goes (OUT/tables/bench-models.md)")  # fmt: skip
     args = p.parse_args(argv)
+    command = "python -m benchmarks.models" + "".join(f" {a}" for a in (argv or sys.argv[1:]))
+    printed_table(args.out / "tables" / "bench-models.md", command, lambda: measure(args))
+
+
+def measure(args: argparse.Namespace) -> None:
+    """Time the networks and print the table."""
 
     kept = keep_freed_memory()  # as the deployment's repeated inference runs (see its docs)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, malloc keeps freed "

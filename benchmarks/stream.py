@@ -7,11 +7,12 @@
 Inputs: ``--n`` KITTI scans written as ``.bin`` files -- the repository's two real scans
 (tests/fixtures/kitti, HDL-64E 1.73 m above the road), each turned about the sensor's z axis in
 steps of 360 / n degrees, so every file is a different cloud of a real sensor's geometry. The
-model is ``--model`` (a checkpoint) or make train's model freshly initialised (its timing does
-not depend on the weights, and make train-full's model is the same network), with a stand-in
-training feature density so each cloud pays the unfamiliar-terrain score as every trained model
-does; it is exported to ONNX for the grid, as ``riskcvar-export --grid-size 400 --resolution
-0.1`` does, and the stream runs ``riskcvar.commands.stream.main`` itself on the directory:
+model is ``--model`` (a checkpoint) or the shipped default (make train-full's model; make
+train's is the same network, and the timing does not depend on the weights; in a tree with no
+shipped model, that network freshly initialised with a stand-in training feature density, so
+each cloud pays the unfamiliar-terrain score as every trained model does); it is exported to
+ONNX for the grid, as ``riskcvar-export --grid-size 400 --resolution 0.1`` does, and the
+stream runs ``riskcvar.commands.stream.main`` itself on the directory:
 
 * ``riskcvar-stream`` as a user runs it: its default outputs (an uncompressed npz per cloud,
   the handcrafted costmap the model reads), two clouds mapped at once on two cores
@@ -46,6 +47,7 @@ import torch
 from tabulate import tabulate
 
 from benchmarks.common import machine_line
+from riskcvar import shipped
 from riskcvar.channels import VoxelSpec
 from riskcvar.commands import stream as stream_command
 from riskcvar.conf_schemas import compose_yaml, default_choice
@@ -92,9 +94,20 @@ def write_clouds(directory: Path, n: int) -> list[Path]:
     return paths
 
 
+def shipped_model() -> Path | None:
+    """The shipped default model's checkpoint (``riskcvar.shipped``), if this tree has one."""
+    try:
+        return shipped.SHIPPED / shipped.card()["checkpoint"]
+    except shipped.NoShippedModel:
+        return None
+
+
 def checkpoint_of(model: Path | None, grid: GridSpec) -> tuple[Checkpoint, str]:
-    """The timed network as a ``Checkpoint`` on ``grid``: a training checkpoint's, or the
-    default model config's, freshly initialised."""
+    """The timed network as a ``Checkpoint`` on ``grid``: a training checkpoint's (default
+    the shipped model's), or, with none shipped, the default model config's freshly
+    initialised."""
+    if model is None and shipped_model() is not None:
+        model = shipped_model()
     if model is not None:
         ckpt = load_checkpoint(model)
         mapping = replace(ckpt.mapping_for(None), grid=grid)
@@ -149,7 +162,7 @@ def handcrafted_only(files: list[Path], grid: GridSpec) -> StageTimer:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--model", type=Path, help="a training checkpoint (default: fresh weights)")
+    p.add_argument("--model", type=Path, help="a training checkpoint (default: the shipped one)")
     p.add_argument("--n", type=int, default=24, help="clouds (default 24)")
     p.add_argument("--grid-size", type=int, default=400)
     p.add_argument("--resolution", type=float, default=0.1)

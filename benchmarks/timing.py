@@ -48,10 +48,12 @@ from tabulate import tabulate
 from torch.utils.flop_counter import FlopCounterMode
 from tqdm import tqdm
 
+from benchmarks.common import printed_table
 from riskcvar.alpha import alpha_image
+from riskcvar.channels import with_handcrafted
 from riskcvar.conf_schemas import compose_config, compose_yaml, default_choice
 from riskcvar.config import CONF_DIR, to_dataclass
-from riskcvar.cost import CostConfig, costmap, with_kitti_sensor
+from riskcvar.cost import CostConfig, CostMap, costmap, with_kitti_sensor
 from riskcvar.data.generate import Task, WorldContext, data_config, sample_rng, sample_time
 from riskcvar.data.sample import cloud_of
 from riskcvar.deploy.predictor import load_checkpoint
@@ -121,6 +123,16 @@ def network(checkpoint: Path | None, model: str) -> tuple[CostmapNet, str]:
     return build_model(cfg).eval(), f"PartialConv U-Net {path.name}{default}, fresh weights"
 
 
+def network_inputs(net: CostmapNet, features: np.ndarray, hand: CostMap) -> np.ndarray:
+    """The network's input channels: the BEV features and, for a model that reads them, the
+    handcrafted costmap's mu, sigma and component costs (computed in the handcrafted stage, so
+    not timed again as the network's)."""
+    if not net.handcrafted_inputs:
+        return features
+    components = hand.component_stack() if net.handcrafted_components else None
+    return with_handcrafted(features, hand.mu[None], hand.sigma[None], components)
+
+
 def _ms(t0: float) -> float:
     return (time.perf_counter() - t0) * 1e3
 
@@ -139,7 +151,8 @@ def measure(args: argparse.Namespace) -> tuple[dict[str, list[float]], dict]:
     grid = mapping.grid
     alpha = alpha_image(ALPHA, grid)
     alpha_t = torch.from_numpy(alpha)[None, None]
-    example = (torch.zeros(1, 10, *grid.shape), torch.ones(1, 1, *grid.shape), alpha_t)
+    channels = 10 + 2 * net.handcrafted_inputs + 5 * net.handcrafted_components
+    example = (torch.zeros(1, channels, *grid.shape), torch.ones(1, 1, *grid.shape), alpha_t)
     with FlopCounterMode(display=False) as flops, torch.no_grad():
         net.var_cvar(*example)
     a, b = torch.randn(MATMUL_N, MATMUL_N), torch.randn(MATMUL_N, MATMUL_N)
@@ -157,9 +170,10 @@ def measure(args: argparse.Namespace) -> tuple[dict[str, list[float]], dict]:
             st: dict[str, float] = {}
             maps = build_map(clouds[k][1], mapping, voxels=False, timings=st)
             t0 = time.perf_counter()
-            costmap(maps.elevation, maps.obstacles, costs[k]).cvar(alpha)
+            hand = costmap(maps.elevation, maps.obstacles, costs[k])
+            hand.cvar(alpha)
             lap = {"handcrafted": _ms(t0)}
-            features = torch.from_numpy(maps.features)[None]
+            features = torch.from_numpy(network_inputs(net, maps.features, hand))[None]
             mask = torch.from_numpy(maps.elevation.known.astype(np.float32))[None, None]
             t0 = time.perf_counter()
             with torch.no_grad():
@@ -225,6 +239,8 @@ def main(argv: list[str] | None = None) -> int:
                        "(name or YAML path) of the U-Net timed (default: make train's, "
                        f"{default_choice('model')})")  # fmt: skip
     p.add_argument("--threads", type=int, help="torch / onnxruntime threads (default: cores)")
+    p.add_argument("--out", type=Path, default=Path("outputs/timing"),
+                   help="where the docs' table goes (OUT/tables/timing.md)")  # fmt: skip
     args = p.parse_args(argv)
     if args.n < 2 or args.clouds < 1:
         p.error("need --n >= 2 and --clouds >= 1")
@@ -233,7 +249,9 @@ def main(argv: list[str] | None = None) -> int:
     info_malloc = "keeps freed memory" if keep_freed_memory() else "as it is (not glibc)"
     times, info = measure(args)
     info["malloc"] = info_malloc
-    report(times, info, args.n)
+    command = "python -m benchmarks.timing" + "".join(f" {a}" for a in (argv or sys.argv[1:]))
+    printed_table(args.out / "tables" / "timing.md", command,
+                  lambda: report(times, info, args.n))  # fmt: skip
     return 0
 
 

@@ -77,7 +77,7 @@ def broken(request, tmp_path, monkeypatch):
         monkeypatch.setattr(os, "replace", read_only)
     yield folder, request.param
     if mounted:
-        subprocess.run(["umount", str(folder)], check=False)
+        subprocess.run(["umount", "-l", str(folder)], check=False)  # lazy: even if a file is open
 
 
 def _intact(folder: Path) -> None:

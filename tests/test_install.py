@@ -44,12 +44,13 @@ def venv(tmp_path_factory) -> Path:
 
 
 @pytest.mark.slow
-def test_the_wheel_installs_the_package_and_its_configs(venv, tmp_path):
+def test_the_wheel_installs_the_package_its_configs_and_model(venv, tmp_path):
     out = _run([str(venv / "bin" / "python"), "-c",
-                "import riskcvar, riskcvar.config as c; print(riskcvar.__file__); "
-                "print((c.CONF_DIR / 'train.yaml').is_file())"], cwd=tmp_path).stdout  # fmt: skip
-    path, has_conf = out.split()
-    assert Path(path).is_relative_to(venv) and has_conf == "True"
+                "import riskcvar, riskcvar.config as c, riskcvar.shipped as s; "
+                "print(riskcvar.__file__); print((c.CONF_DIR / 'train.yaml').is_file()); "
+                "print(s.default_model().is_file())"], cwd=tmp_path).stdout  # fmt: skip
+    path, has_conf, has_model = out.split()
+    assert Path(path).is_relative_to(venv) and has_conf == "True" and has_model == "True"
 
 
 def test_the_checkout_reads_the_top_level_conf():

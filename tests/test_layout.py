@@ -17,7 +17,7 @@ PACKAGE = REPO / "riskcvar"
 #: lower layers (and within its own unit).
 LAYERS = (
     ("grid", "frames", "lidar", "channels", "config", "risk", "plots", "errors"),
-    ("io", "metrics", "alpha", "losses"),
+    ("io", "metrics", "alpha", "losses", "shipped"),
     ("checks", "cli", "sim", "mapping", "evaluate", "judge", "calibrate", "fallback", "toy"),
     ("cost", "models"),
     ("data", "unfamiliar"),

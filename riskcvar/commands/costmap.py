@@ -1,5 +1,6 @@
 """``riskcvar-costmap``: risk-aware costmaps of a robot's point cloud at one or more risk levels.
 
+    riskcvar-costmap scan.bin --kitti                     # the shipped model, alpha 0.9
     riskcvar-costmap scan.bin --model model.ckpt --kitti --alpha 0.9
     riskcvar-costmap scan.pcd --model model.onnx --sensor-pose 0.1 0 0.6 0 0.05 0 --alpha radial
     riskcvar-costmap run.bag  --model model.ckpt --cloud-topic /points --odom-topic /odom \
@@ -100,8 +101,8 @@ def parser() -> argparse.ArgumentParser:
         "--onnx",
         dest="model",
         type=Path,
-        required=True,
-        help="trained model: a .ckpt checkpoint or an .onnx file (riskcvar-export)",
+        help="trained model: a .ckpt checkpoint or an .onnx file (riskcvar-export); default "
+        "the shipped model (make train-full's, docs/model-card.md)",
     )
     p.add_argument(
         "--alpha",

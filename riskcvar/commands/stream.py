@@ -249,7 +249,7 @@ def run(args: argparse.Namespace) -> StageTimer:
         raise ValueError(f"{args.input}: no sample (a bag shorter than its first window?)")
     where = [str(p) for p in (out, ros_out) if p is not None]
     log.info("wrote %d costmaps to %s", len(stream.timer), " and ".join(where))
-    print(f"{g.size} x {g.size} cells of {g.resolution} m, model {args.model}, alpha "
+    print(f"{g.size} x {g.size} cells of {g.resolution} m, model {predictor.path}, alpha "
           f"{', '.join(map(str, args.alpha))}")  # fmt: skip
     print(stream.timer.report())
     return stream.timer

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from riskcvar import shipped
 from riskcvar.calibrate import Calibration, CalibrationFileError
 from riskcvar.channels import VoxelSpec, with_handcrafted
 from riskcvar.config import to_dataclass, to_dict
@@ -355,9 +356,16 @@ def _head_of(output_names: list[str]) -> str:
 
 
 def load_predictor(
-    path: str | Path, mapping: MappingConfig | None = None, threads: int | None = None
+    path: str | Path | None = None,
+    mapping: MappingConfig | None = None,
+    threads: int | None = None,
 ) -> Predictor:
-    """A ``.ckpt`` or ``.onnx`` model (by suffix); ``mapping`` overrides the recorded config."""
+    """A ``.ckpt`` or ``.onnx`` model (by suffix), or with ``path`` None the shipped default
+    (``riskcvar.shipped``: its export for ``mapping``'s grid if there is one); ``mapping``
+    overrides the recorded config."""
+    if path is None:
+        path = shipped.default_model(None if mapping is None else mapping.grid)
+        log.info("no --model given: %s", shipped.describe())
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no model file at {path}")
