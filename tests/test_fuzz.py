@@ -10,9 +10,17 @@ out-of-range outputs and accepted files whose points differ from the file's cont
   bounds, malformed), with the tiny test model, a copy with random bytes overwritten, one with
   NaN weights, and an ONNX export with another model's metadata; every file it writes is
   checked (VaR / CVaR / mu / sigma finite and in [0, 1] on known cells).
+* The API path: every reader and pipeline input again, through the public Python API a library
+  caller uses, no command's error contract around it (``python -m tests.helpers.malformed
+  --api FILE OUT [MODEL]``: ``read_points`` -> ``to_robot_frame`` -> ``build_map`` -> the
+  handcrafted ``costmap`` -> ``handcrafted_var_cvar``, and a pipeline input's model's
+  ``var_cvar``). It must refuse with one of riskcvar's typed errors (``InputError`` and the
+  others; a bare ``ValueError``, ``IndexError``, ``OSError``... is ``untyped-error``) or give
+  finite outputs in [0, 1] on known cells, of the points the file holds.
 
 ``FUZZ_INPUTS`` (default 1000) and ``FUZZ_PIPELINE`` (default 60) set the counts; the counts
-per outcome are printed (``pytest -s``) and written to ``FUZZ_REPORT`` when set.
+per outcome, per path (``command``: the reader helper and ``riskcvar-costmap``; ``api``) and in
+all, are printed (``pytest -s``) and written to ``FUZZ_REPORT`` when set.
 """
 
 from __future__ import annotations
@@ -31,6 +39,8 @@ import pytest
 import torch
 
 from tests.helpers.malformed import (
+    API_MAPS,
+    API_UNTYPED,
     CLASSES,
     OUTCOMES,
     Case,
@@ -41,7 +51,8 @@ from tests.helpers.malformed import (
 
 REPO = Path(__file__).resolve().parents[1]
 TIMEOUT = 60
-BAD = ("wrong-points", "traceback", "crash-signal", "hang", "out-of-range", "bug-exit")
+BAD = ("wrong-points", "traceback", "crash-signal", "hang", "out-of-range", "bug-exit",
+       "untyped-error")  # fmt: skip
 
 
 def _run(cmd: list[str]) -> tuple[int | None, str]:
@@ -152,20 +163,60 @@ def pipeline_outcome(case: Case, model: tuple[str, Path], folder: Path, i: int) 
     return "ok-correct", ""
 
 
+def api_outcome(
+    case: Case, folder: Path, i: int, model: tuple[str, Path] | None = None
+) -> tuple[str, str]:
+    """The API path's outcome of a case (module docstring); with ``model`` its VaR / CVaR too."""
+    kind = None if model is None else model[0]
+    path = case.write(folder, f"a{i:05d}_{case.name}")
+    out = folder / f"a{i:05d}.api.npz"
+    cmd = [sys.executable, "-m", "tests.helpers.malformed", "--api", str(path), str(out)]
+    rc, err = _run(cmd + ([] if model is None else [str(model[1])]))
+    if rc == API_UNTYPED:
+        return "untyped-error", f"{case.name} {kind or ''}: {err.strip().splitlines()[-1][:300]}"
+    failed = _failure(rc, err)
+    if failed:
+        return failed, err[-300:]
+    valid_input = case.error is None and kind in (None, "good", "onnx")
+    if rc == 2:
+        line = err.strip().splitlines()[-1]
+        return (
+            ("rejected-valid", f"{case.name} {kind or ''}: {line[:300]}")
+            if valid_input
+            else ("clean-error", "")
+        )
+    z = np.load(out)
+    known = z["known"]
+    for name in API_MAPS:
+        if name in z:
+            on = z[name][known]
+            if not np.isfinite(on).all() or (on < 0).any() or (on > 1).any():
+                return "out-of-range", f"{name} of {case.name} with {kind}"
+    if kind in ("nan", "foreign-onnx") and known.any():
+        return "wrong-points", f"{case.name} {kind}"  # accepted a broken model's maps
+    outcome = judge_accepted(case, z["xyz"], z.get("intensity"))
+    return outcome, "" if outcome == "ok-correct" else f"{case.name} {kind or ''}"
+
+
 def fuzz(checkpoint: Path, folder: Path, n_inputs: int, n_pipeline: int, seed: int = 0):
     """Counts per outcome and the details of every non-correct one."""
     rng = np.random.default_rng(seed)
     names = sorted(CLASSES)
     reader_cases = [CLASSES[names[i % len(names)]](rng) for i in range(n_inputs)]
     models = _models(checkpoint, folder, rng)
-    jobs = [(reader_outcome, (c, folder, i)) for i, c in enumerate(reader_cases)]
+    jobs = [("command", reader_outcome, (c, folder, i)) for i, c in enumerate(reader_cases)]
+    jobs += [("api", api_outcome, (c, folder, i)) for i, c in enumerate(reader_cases)]
     for i in range(n_pipeline):
         case = random_case(rng) if i % 3 else CLASSES["npz_out_of_bounds"](rng)
-        jobs.append((pipeline_outcome, (case, models[i % len(models)], folder, i)))
+        model = models[i % len(models)]
+        jobs.append(("command", pipeline_outcome, (case, model, folder, i)))
+        jobs.append(("api", api_outcome, (case, folder, n_inputs + i, model)))
     with ThreadPoolExecutor(2) as pool:
-        results = list(pool.map(lambda job: job[0](*job[1]), jobs))
-    counts = collections.Counter(outcome for outcome, _ in results)
-    details = [(o, d) for o, d in results if d]
+        results = list(pool.map(lambda job: (job[0], *job[1](*job[2])), jobs))
+    counts = {
+        p: collections.Counter(o for q, o, _ in results if q == p) for p in ("command", "api")
+    }
+    details = [(o, f"{p}: {d}") for p, o, d in results if d]
     return counts, details, len(reader_cases), n_pipeline
 
 
@@ -173,9 +224,12 @@ def fuzz(checkpoint: Path, folder: Path, n_inputs: int, n_pipeline: int, seed: i
 def test_fuzz_run(checkpoint, tmp_path):
     n_inputs = int(os.environ.get("FUZZ_INPUTS", 1000))
     n_pipeline = int(os.environ.get("FUZZ_PIPELINE", 60))
-    counts, details, n_read, n_pipe = fuzz(checkpoint, tmp_path, n_inputs, n_pipeline)
+    paths, details, n_read, n_pipe = fuzz(checkpoint, tmp_path, n_inputs, n_pipeline)
+    counts = paths["command"] + paths["api"]
+    names = (*OUTCOMES, "bug-exit", "untyped-error")
     report = {"inputs": n_read + n_pipe, "reader_inputs": n_read, "pipeline_inputs": n_pipe,
-              "counts": {o: counts.get(o, 0) for o in (*OUTCOMES, "bug-exit")},
+              "counts": {o: counts.get(o, 0) for o in names},
+              "paths": {p: {o: c.get(o, 0) for o in names} for p, c in paths.items()},
               "details": details[:50]}  # fmt: skip
     print(json.dumps(report, indent=1))
     if os.environ.get("FUZZ_REPORT"):

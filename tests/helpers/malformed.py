@@ -585,13 +585,92 @@ def judge_error(case: Case) -> str:
     return "clean-error" if case.error is not None else "rejected-valid"
 
 
+#: The alpha the API path asks for: the handcrafted baseline's and the model's.
+API_ALPHA = 0.9
+#: The per-cell outputs the API path stores and judges (finite, in [0, 1] on known cells).
+API_MAPS = ("var", "cvar", "mu", "sigma", "handcrafted_var", "handcrafted_cvar")
+#: Exit status of the API path for an exception that is none of riskcvar's typed errors.
+API_UNTYPED = 3
+
+
+def api_outputs(path: Path, model: Path | None = None) -> dict[str, np.ndarray]:
+    """What a library caller makes of a file through the public API, no command involved:
+    ``read_points`` -> ``to_robot_frame`` (a level sensor at the robot's sensor height) ->
+    ``build_map`` -> the handcrafted ``costmap`` -> ``handcrafted_var_cvar`` on the cost's
+    support, and with ``model`` its ``load_predictor(model).var_cvar`` on the same map. Also
+    the points as read (NaN dropped, physical bounds: what ``build_map`` maps) to judge them
+    against the file."""
+    from riskcvar.io.bounds import check_cloud
+    from riskcvar.io.pointcloud import drop_nonfinite, to_robot_frame
+    from riskcvar.io.readers import read_points
+    from riskcvar.mapping import MappingConfig, build_map
+
+    predictor = None
+    if model is not None:
+        from riskcvar.deploy.predictor import load_predictor
+
+        predictor = load_predictor(model)
+    raw = read_points(path)
+    # torch comes with the cost: imported after the reading, which refuses most inputs
+    from riskcvar.cost import CostConfig, costmap
+    from riskcvar.risk import handcrafted_var_cvar
+
+    cost_cfg = (predictor.cost if predictor is not None else None) or CostConfig()
+    mapping = predictor.mapping if predictor is not None else MappingConfig()
+    robot = to_robot_frame(raw, base_height=cost_cfg.robot.sensor_height)
+    products = build_map(robot, mapping, voxels=predictor is not None and predictor.needs_voxels)
+    known = products.elevation.known
+    cost = costmap(products.elevation, products.obstacles, cost_cfg)
+    h_var, h_cvar = handcrafted_var_cvar(cost.mu, cost.sigma, API_ALPHA, support=(0.0, 1.0))
+    arrays = {"known": known, "mu": cost.mu, "sigma": cost.sigma, "handcrafted_var": h_var,
+              "handcrafted_cvar": h_cvar}  # fmt: skip
+    if predictor is not None:
+        handcrafted = None
+        if predictor.handcrafted_inputs:
+            stack = (cost.component_stack(),) if predictor.handcrafted_components else ()
+            handcrafted = (cost.mu, cost.sigma, *stack)
+        img = np.full(mapping.grid.shape, API_ALPHA, np.float32)
+        arrays["var"], arrays["cvar"] = predictor.var_cvar(
+            products.features, known, img, products.voxels, handcrafted
+        )
+    read = check_cloud(drop_nonfinite(raw)[0], source=str(path))
+    arrays["xyz"] = read.xyz
+    if read.intensity is not None:
+        arrays["intensity"] = read.intensity
+    return arrays
+
+
+def api_main(path: Path, out: Path, model: Path | None) -> None:
+    """``api_outputs`` into OUT (an npz); an exception is one line on stderr and exit 2 when it
+    is one of riskcvar's typed errors (its class defined in riskcvar: ``InputError`` and the
+    others), ``API_UNTYPED`` when not (a bare ``ValueError``, ``IndexError``, ``OSError``...)."""
+    import sys
+
+    try:
+        arrays = api_outputs(path, model)
+    except Exception as err:  # judged here: the API path runs under no error contract
+        typed = type(err).__module__.split(".")[0] == "riskcvar"
+        text = " ".join(str(err).split())
+        kind = "error" if typed else "untyped"
+        print(f"fuzz-api: {kind}: {type(err).__module__}.{type(err).__name__}: {text}",
+              file=sys.stderr)  # fmt: skip
+        raise SystemExit(2 if typed else API_UNTYPED) from None
+    np.savez(out, **arrays)
+
+
 def main() -> None:
     """``python -m tests.helpers.malformed FILE OUT``: read FILE as deployed and store the points in
-    OUT (an npz), under the commands' error contract (what the fuzz run calls per input)."""
+    OUT (an npz), under the commands' error contract (what the fuzz run calls per input).
+    ``python -m tests.helpers.malformed --api FILE OUT [MODEL]``: the library API's path
+    (``api_main``), the model's VaR / CVaR too when MODEL is given."""
     import sys
 
     from riskcvar.cli import run_command
 
+    if sys.argv[1] == "--api":
+        model = Path(sys.argv[4]) if len(sys.argv) > 4 else None
+        api_main(Path(sys.argv[2]), Path(sys.argv[3]), model)
+        return
     path, out = Path(sys.argv[1]), Path(sys.argv[2])
 
     def work() -> None:
