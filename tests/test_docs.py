@@ -16,11 +16,6 @@ DOCS = REPO / "docs"
 MAKEFILE = REPO / "Makefile"
 MAX_README_LINES = 200
 
-#: Targets the docs name before their rules land in the Makefile (issue 24: the seeded headline
-#: runs, the marker renderer, the packaged default model, testing a checkpoint). A name here
-#: passes whether or not the Makefile has it yet; drop it once its rule exists.
-PENDING_TARGETS = frozenset({"results", "docs-results", "ship", "eval"})
-
 #: The names of the results blocks ``make docs-results`` fills.
 RESULT_BLOCKS = frozenset(
     {
@@ -28,10 +23,11 @@ RESULT_BLOCKS = frozenset(
         "train-worlds",
         "train-id",
         "train-full-worlds",
-        "compare",
+        "compare-headline",
         "sweep-ood",
-        "planning-sweep",
+        "sweep-planning",
         "stream-rates",
+        "soak",
         "model-card",
         "timing",
         "bench-models",
@@ -134,7 +130,7 @@ def test_relative_links_lead_to_files_and_headings(path):
 
 @pytest.mark.parametrize("path", documents(), ids=doc_id)
 def test_make_targets_named_exist(path):
-    known = makefile_targets() | PENDING_TARGETS
+    known = makefile_targets()
     _, code = split_code(path.read_text())
     named = {m.group(1) for snippet in code for m in MAKE.finditer(snippet)}
     unknown = sorted(named - known)

@@ -29,7 +29,7 @@ import pandas as pd
 from matplotlib.colors import ListedColormap
 
 from riskcvar.data.store import Dataset
-from riskcvar.io.files import atomic_path
+from riskcvar.io.files import atomic_path, atomic_write_text
 from riskcvar.plan.run import PLANNING
 from riskcvar.plots import RISK_CMAP
 from riskcvar.report.labels import LOSS_LABELS, method_label
@@ -206,13 +206,13 @@ def planning_section(root: str | Path, out: str | Path) -> tuple[list[Path], pd.
         written.append(out / name)
     configs = rows.attrs.get("configs", [])
     note = "one PlanConfig" if len(configs) == 1 else f"{len(configs)} PlanConfigs (runs differ!)"
-    (out / "planning.md").write_text(
-        "# Planning on the costmaps, judged by the truth\n\n"
-        + table.to_markdown(index=False, floatfmt=".3f")
-        + f"\n\nPlanned with {note}:\n\n"
-        + "\n".join(f"    {c}" for c in configs)
-        + "\n"
-    )
+    body = table.to_markdown(index=False, floatfmt=".3f")
+    atomic_write_text(out / "planning.md",
+                      "# Planning on the costmaps, judged by the truth\n\n" + body
+                      + f"\n\nPlanned with {note}:\n\n"
+                      + "\n".join(f"    {c}" for c in configs) + "\n")  # fmt: skip
+    # the docs' block (riskcvar.report.docs): ``sweep-planning`` with make docs-results' prefix
+    atomic_write_text(out / "tables" / "planning.md", body + "\n")
     with atomic_path(out / PLANNING) as tmp:
         rows.to_parquet(tmp, index=False)
-    return [*written, out / "planning.md", out / PLANNING], table
+    return [*written, out / "planning.md", out / "tables" / "planning.md", out / PLANNING], table

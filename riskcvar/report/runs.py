@@ -15,6 +15,8 @@
 * ``summary.md`` and ``metrics.parquet``: the runs, their times and pooled tables (and the
   sections of ``riskcvar-study calibration`` / ``unfamiliar`` / ``fallback`` written to
   ``OUT/calibration`` / ``OUT/unfamiliar`` / ``OUT/fallback``, as ``make sweep`` does);
+* where runs held an environment out (split ``ood``), the held-out environments' table of
+  ``riskcvar.report.ood``: ``tables/ood.md`` (the docs' ``sweep-ood`` block) and ``ood.parquet``;
 * where runs were planned on (``riskcvar-plan DIR``), the planning section of
   ``riskcvar.report.planning``: ``planning.md``, ``planning_tradeoff.png``, ``planning_paths.png``.
 """
@@ -35,6 +37,7 @@ from riskcvar.io.files import atomic_path, atomic_write_text
 from riskcvar.judge import BAR_RANGE, skill_differences
 from riskcvar.report.headline import tables
 from riskcvar.report.labels import method_label
+from riskcvar.report.ood import ood_section
 from riskcvar.report.planning import planning_section
 
 
@@ -173,6 +176,7 @@ def report(runs: Path, out: Path | None = None) -> Path:
     atomic_write_text(out / "summary.md", text)
     for name, table in tables(rows).items():  # the docs' tables (riskcvar.report.docs)
         written.append(atomic_write_text(out / "tables" / f"{name}.md", table + "\n"))
+    written += ood_section(rows, out)  # leave-one-environment-out runs: tables/ood.md
     print(f"{rows['run_dir'].nunique()} run(s), {len(rows)} rows -> {out}")
     for path in written:
         print(f"  {path}")
