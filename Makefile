@@ -102,7 +102,7 @@ results: $(STAMP)
 # stream bench and the shipped model (those not run yet are left as they are).
 docs-results: $(STAMP)
 	$(BIN)/riskcvar-report --docs logs/results/report compare=logs/sweeps/compare/report \
-	  sweep=logs/sweeps/ood/report outputs/bench-stream outputs/soak \
+	  sweep=logs/sweeps/ood/report outputs/bench-stream outputs/bench_mapping outputs/soak \
 	  outputs/timing outputs/bench-models riskcvar/shipped
 
 compare: $(STAMP)

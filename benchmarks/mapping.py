@@ -33,9 +33,11 @@ import pandas as pd
 from tabulate import tabulate
 from tqdm import tqdm
 
+from benchmarks.common import printed_table
 from riskcvar.cost import CostConfig, costmap, with_kitti_sensor
 from riskcvar.frames import pose_from_rpy
 from riskcvar.grid import GridSpec
+from riskcvar.io.files import atomic_path
 from riskcvar.io.pointcloud import PointCloud, aggregate, to_robot_frame
 from riskcvar.io.readers import KITTI_SENSOR_HEIGHT, read_points
 from riskcvar.mapping import MappingConfig, build_map
@@ -209,8 +211,12 @@ def main(argv: list[str] | None = None) -> None:
         "--kitti", type=Path, nargs="*", default=sorted(Path("tests/fixtures/kitti").glob("*.bin"))
     )
     args = ap.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
+    command = "python -m benchmarks.mapping" + (f" --runs {args.runs}" if args.runs != 30 else "")
+    printed_table(args.out / "tables" / "bench-mapping.md", command, lambda: measure(args))
 
+
+def measure(args: argparse.Namespace) -> None:
+    """Time every case and print the tables (``main`` writes them for the docs too)."""
     print("casting 10 VLP-16 scans ...", flush=True)
     synthetic = synthetic_cloud()
     spot = CostConfig()
@@ -310,7 +316,8 @@ def main(argv: list[str] | None = None) -> None:
                 tablefmt="github",
             )
         )
-    pd.DataFrame(summary).to_csv(args.out / "timings.csv", index=False)
+    with atomic_path(args.out / "timings.csv") as tmp:
+        pd.DataFrame(summary).to_csv(tmp, index=False)
     print(f"\nwrote {args.out / 'timings.csv'}")
 
 

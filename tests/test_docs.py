@@ -31,6 +31,7 @@ RESULT_BLOCKS = frozenset(
         "model-card",
         "timing",
         "bench-models",
+        "bench-mapping",
     }
 )
 
