@@ -33,7 +33,8 @@ from riskcvar.deploy.result import RiskCostmap
 from riskcvar.deploy.risk_maps import risk_costmap
 from riskcvar.deploy.robot import baseline_cost, describe
 from riskcvar.deploy.sources import SensorPose, cloud_from_file
-from riskcvar.plots import RISK_CMAP
+from riskcvar.io.files import atomic_write_text
+from riskcvar.plots import RISK_CMAP, save_figure
 
 ROOT = Path(__file__).resolve().parents[1]
 SCAN = ROOT / "tests" / "fixtures" / "kitti" / "000000.bin"
@@ -129,9 +130,9 @@ def main(argv: list[str] | None = None) -> int:
     maps, robots = costmaps(dict(args.models), args.scan, args.alpha)
     df = table(maps, args.lethal)
     args.out.mkdir(parents=True, exist_ok=True)
-    df.to_csv(args.out / "robots.csv")
+    atomic_write_text(args.out / "robots.csv", df.to_csv())
     fig = figure(maps, args.alpha)
-    fig.savefig(args.out / "robots.png", dpi=100)
+    save_figure(fig, args.out / "robots.png", dpi=100)
     plt.close(fig)
     print(f"{args.scan.name}, alpha {args.alpha}, {df.attrs['known_cells']} cells known to all, "
           f"lethal = cost >= {args.lethal}:")  # fmt: skip

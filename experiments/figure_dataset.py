@@ -35,6 +35,7 @@ from riskcvar.data.generate import (
 )
 from riskcvar.data.store import Dataset, load_sample
 from riskcvar.mapping import GROUND
+from riskcvar.plots import save_figure
 from riskcvar.sim.environments import ENVIRONMENTS
 
 
@@ -144,7 +145,7 @@ def draw(cfg: DataConfig, picks: list, out: Path) -> None:
         ax.set_ylabel(name)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    save_figure(fig, out, dpi=110)
     print(f"wrote {out}")
 
 

@@ -25,6 +25,7 @@ from riskcvar.grid import GridSpec
 from riskcvar.io.pointcloud import to_robot_frame
 from riskcvar.io.readers import KITTI_SENSOR_HEIGHT, read_points
 from riskcvar.mapping import CLASS_NAMES, MappingConfig, build_map
+from riskcvar.plots import save_figure
 
 CLASS_COLOURS = ("#4daf4a", "#e41a1c", "#377eb8")
 
@@ -83,7 +84,7 @@ def main(argv: list[str] | None = None) -> None:
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(args.out / "segmentation.png", dpi=110)
+    save_figure(fig, args.out / "segmentation.png", dpi=110)
     plt.close(fig)
 
     ev = maps.elevation
@@ -102,7 +103,7 @@ def main(argv: list[str] | None = None) -> None:
         f"{grid.resolution} m"
     )
     fig.tight_layout()
-    fig.savefig(args.out / "elevation.png", dpi=100)
+    save_figure(fig, args.out / "elevation.png", dpi=100)
     plt.close(fig)
 
     fig, axes = plt.subplots(2, 5, figsize=(24, 9))
@@ -112,7 +113,7 @@ def main(argv: list[str] | None = None) -> None:
         _imshow(ax, shown, grid, label, cmap="viridis")
     fig.suptitle(f"{name}: the 10 network input channels (raw units; unknown cells 0)")
     fig.tight_layout()
-    fig.savefig(args.out / "features.png", dpi=90)
+    save_figure(fig, args.out / "features.png", dpi=90)
     plt.close(fig)
 
     spec = mcfg.voxels
@@ -131,7 +132,7 @@ def main(argv: list[str] | None = None) -> None:
         )
     fig.suptitle(f"{name}: voxel grid log(1 + points) per {spec.voxel_size} m layer")
     fig.tight_layout()
-    fig.savefig(args.out / "voxels.png", dpi=80)
+    save_figure(fig, args.out / "voxels.png", dpi=80)
     plt.close(fig)
 
     fig, axes = plt.subplots(2, 4, figsize=(22, 10))
@@ -146,7 +147,7 @@ def main(argv: list[str] | None = None) -> None:
         _imshow(ax, img, grid, title, cmap=cmap, **kw)
     fig.suptitle(f"{name}: handcrafted cost (0 safe .. 1 lethal; white = unknown)")
     fig.tight_layout()
-    fig.savefig(args.out / "cost.png", dpi=90)
+    save_figure(fig, args.out / "cost.png", dpi=90)
     plt.close(fig)
     print(f"wrote {', '.join(sorted(p.name for p in args.out.glob('*.png')))} to {args.out}")
 

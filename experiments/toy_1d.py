@@ -24,6 +24,8 @@ import numpy as np
 import pandas as pd
 
 from riskcvar import toy
+from riskcvar.io.files import atomic_write_text
+from riskcvar.plots import save_figure
 
 TABLE_ALPHAS = np.array([0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95])
 PLOT_ALPHAS = (0.1, 0.5, 0.9)
@@ -76,7 +78,7 @@ def plot(models: dict[str, toy.RiskMLP], path: Path) -> None:
         )
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -94,8 +96,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     table = pd.DataFrame(rows)
     wide = table.pivot(index="alpha", columns="fit")
     wide.columns = [f"{m}[{f}]" for m, f in wide.columns]
-    wide.to_csv(args.out / "toy_table.csv", float_format="%.4f")
-    (args.out / "toy_table.md").write_text(wide.to_markdown(floatfmt=".4f") + "\n")
+    atomic_write_text(args.out / "toy_table.csv", wide.to_csv(float_format="%.4f"))
+    atomic_write_text(args.out / "toy_table.md", wide.to_markdown(floatfmt=".4f") + "\n")
     plot(models, args.out / "toy_cvar.png")
     print(wide.to_markdown(floatfmt=".4f"))
     print(f"wrote {args.out / 'toy_cvar.png'}, {args.out / 'toy_table.csv'}, toy_table.md")
