@@ -33,8 +33,8 @@ from riskcvar.deploy.result import RiskCostmap
 from riskcvar.deploy.risk_maps import risk_costmap
 from riskcvar.deploy.robot import baseline_cost, describe
 from riskcvar.deploy.sources import SensorPose, cloud_from_file
-from riskcvar.io.files import atomic_write_text
-from riskcvar.plots import RISK_CMAP, save_figure
+from riskcvar.io.files import atomic_write_text, save_figure
+from riskcvar.plots import RISK_CMAP
 
 ROOT = Path(__file__).resolve().parents[1]
 SCAN = ROOT / "tests" / "fixtures" / "kitti" / "000000.bin"

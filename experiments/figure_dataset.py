@@ -34,8 +34,8 @@ from riskcvar.data.generate import (
     sample_time,
 )
 from riskcvar.data.store import Dataset, load_sample
+from riskcvar.io.files import save_figure
 from riskcvar.mapping import GROUND
-from riskcvar.plots import save_figure
 from riskcvar.sim.environments import ENVIRONMENTS
 
 

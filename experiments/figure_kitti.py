@@ -22,10 +22,10 @@ import numpy as np
 from riskcvar.channels import FEATURE_CHANNELS
 from riskcvar.cost import COMPONENTS, CostConfig, costmap, with_kitti_sensor
 from riskcvar.grid import GridSpec
+from riskcvar.io.files import save_figure
 from riskcvar.io.pointcloud import to_robot_frame
 from riskcvar.io.readers import KITTI_SENSOR_HEIGHT, read_points
 from riskcvar.mapping import CLASS_NAMES, MappingConfig, build_map
-from riskcvar.plots import save_figure
 
 CLASS_COLOURS = ("#4daf4a", "#e41a1c", "#377eb8")
 

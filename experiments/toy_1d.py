@@ -24,8 +24,7 @@ import numpy as np
 import pandas as pd
 
 from riskcvar import toy
-from riskcvar.io.files import atomic_write_text
-from riskcvar.plots import save_figure
+from riskcvar.io.files import atomic_write_text, save_figure
 
 TABLE_ALPHAS = np.array([0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95])
 PLOT_ALPHAS = (0.1, 0.5, 0.9)

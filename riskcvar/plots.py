@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from pathlib import Path
 
 import matplotlib
 
@@ -19,8 +18,6 @@ import numpy as np
 import pandas as pd
 import seaborn as sns
 from matplotlib.colors import LinearSegmentedColormap
-
-from riskcvar.io.files import atomic_path
 
 # box plots put alpha on a categorical axis on purpose ("0.05" ... "0.95"); under Hydra's INFO
 # logging matplotlib would say so for every axis of every figure
@@ -116,11 +113,3 @@ def network_outputs(previews: Sequence[dict]) -> plt.Figure:
         row[0].set_ylabel(f"{p['env']} #{p['sample']}", fontsize=8)
     fig.tight_layout()
     return fig
-
-
-def save_figure(fig: matplotlib.figure.Figure, path: str | Path, dpi: int = 110) -> Path:
-    """``fig`` as ``path`` (format by its suffix), written atomically: a fault leaves the
-    previous figure, never a partial one."""
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=dpi)
-    return Path(path)

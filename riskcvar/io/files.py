@@ -18,6 +18,7 @@ import shutil
 import threading
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 
 class OutputError(OSError):
@@ -153,3 +154,10 @@ def atomic_dir(path: str | Path) -> contextlib.AbstractContextManager[Path]:
     """A temporary directory path beside ``path`` (not yet made) to fill; when the block ends
     without an error it replaces ``path`` (``Pending.commit``), else it is removed."""
     return _pending(path, directory=True)
+
+
+def save_figure(fig: Any, path: str | Path, dpi: int = 110) -> Path:
+    """A matplotlib figure as ``path`` (format by its suffix), written atomically."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi)
+    return Path(path)
