@@ -11,7 +11,7 @@ ARGS ?=
 # their core made training ~6x slower (1.2 vs 7.4 steps/s with other jobs running).
 export OMP_WAIT_POLICY ?= PASSIVE
 
-.PHONY: help venv train train-full toy test test-slow lint format tensorboard clean figure-kitti bench-mapping \
+.PHONY: help venv train train-full toy test test-slow lint format tensorboard clean figure-kitti figure-readme bench-mapping \
 	bench-models bench-stream data figure-dataset bench-sim sweep compare report plan timing frontier \
 	results docs-results eval soak ship
 
@@ -33,6 +33,7 @@ help:
 	@echo "make test         fast test suite"
 	@echo "make toy          the paper's toy 1-D experiment (figure + table in outputs/toy_1d)"
 	@echo "make figure-kitti every mapping stage of a real KITTI scan (outputs/kitti)"
+	@echo "make figure-readme the README figure: the shipped model on a KITTI scan"
 	@echo "make bench-mapping stage times at 400 x 400 next to the paper's"
 	@echo "make bench-models timings and FLOPs of the costmap networks"
 	@echo "make bench-stream the stream's steady-state rate at 400 x 400 (24 KITTI clouds)"
@@ -136,6 +137,13 @@ toy: $(STAMP)
 
 figure-kitti: $(STAMP)
 	$(PY) -m experiments.figure_kitti $(ARGS)
+
+# The README's figure: the shipped model's costmap of a real KITTI scan (riskcvar-costmap's PNG).
+figure-readme: $(STAMP)
+	$(BIN)/riskcvar-costmap tests/fixtures/kitti/000000.bin --kitti --alpha 0.9 -o outputs/readme/kitti.npz
+	mkdir -p docs/figures
+	cp outputs/readme/kitti.png docs/figures/.kitti-costmap.png.tmp
+	mv docs/figures/.kitti-costmap.png.tmp docs/figures/kitti-costmap.png
 
 bench-mapping: $(STAMP)
 	$(PY) -m benchmarks.mapping $(ARGS)
