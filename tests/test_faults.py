@@ -105,6 +105,15 @@ def test_the_library_writers_leave_no_partial_file(broken):
     _intact(folder)
 
 
+def test_a_path_relative_to_the_working_directory_is_written_whole(tmp_path, monkeypatch):
+    """``README.md`` as given on a command line: its directory is ``.``."""
+    monkeypatch.chdir(tmp_path)
+    Path("page.md").write_text("old")
+    assert atomic_write_text(Path("page.md"), "new") == Path("page.md")
+    assert Path("page.md").read_text() == "new"
+    assert [p.name for p in tmp_path.iterdir()] == ["page.md"]  # no temporary file left
+
+
 def test_checkpoints_are_written_whole(broken, checkpoint):
     folder, _ = broken
     target = folder / "previous.out"

@@ -93,7 +93,9 @@ class Pending:
                 raise named(err, self.path) from None
 
     def commit(self) -> Path:
-        old = self.tmp.parent.with_name(self.tmp.parent.name + ".old")
+        # a directory's previous output waits under ``.old`` until the new one is in place
+        hidden = self.tmp.parent
+        old = hidden.with_name(hidden.name + ".old") if self.directory else None
         try:
             files = self.tmp.rglob("*") if self.directory else [self.tmp]
             for f in files:
@@ -104,10 +106,11 @@ class Pending:
             os.replace(self.tmp, self.path)
         except OSError as err:
             self.discard()
-            if old.exists() and not self.path.exists():
+            if old is not None and old.exists() and not self.path.exists():
                 os.replace(old, self.path)
             raise named(err, self.path) from None
-        _remove(old)
+        if old is not None:
+            _remove(old)
         self.discard()  # the emptied hidden folder of a directory
         _fsync_dir(self.path.parent)
         return self.path
