@@ -1,6 +1,8 @@
-"""The fuzz run of issue 15 (slow): >= 1,000 generated inputs, each in its own subprocess with
-a 60 s timeout, counted per outcome; the acceptance bar is 0 crashes, hangs, tracebacks,
-out-of-range outputs and accepted files whose points differ from the file's content.
+"""The fuzz run of issue 15 (slow): >= 1,000 generated inputs, each in its own process with a
+60 s timeout, counted per outcome; the acceptance bar is 0 crashes, hangs, tracebacks,
+out-of-range outputs and accepted files whose points differ from the file's content. The
+processes are forked from servers that imported riskcvar once (``tests/helpers/forkrun.py``):
+a fresh interpreter per input spent most of the run on its imports.
 
 * Reader inputs (``tests/helpers/malformed.py``, every class):
   ``python -m tests.helpers.malformed FILE OUT``
@@ -26,11 +28,12 @@ all, are printed (``pytest -s``) and written to ``FUZZ_REPORT`` when set.
 from __future__ import annotations
 
 import collections
+import contextlib
 import json
 import os
+import queue
 import re
-import subprocess
-import sys
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -38,6 +41,7 @@ import numpy as np
 import pytest
 import torch
 
+from tests.helpers.forkrun import ForkServer
 from tests.helpers.malformed import (
     API_MAPS,
     API_UNTYPED,
@@ -55,14 +59,38 @@ BAD = ("wrong-points", "traceback", "crash-signal", "hang", "out-of-range", "bug
        "untyped-error")  # fmt: skip
 
 
-def _run(cmd: list[str]) -> tuple[int | None, str]:
+#: What the children need, imported once by each fork server (not onnxruntime: importing it
+#: starts a thread, and a fork copies only the calling one).
+PRELOAD = ("tests.helpers.malformed", "riskcvar.commands.costmap", "riskcvar.deploy.predictor",
+           "riskcvar.cost", "riskcvar.risk", "riskcvar.mapping")  # fmt: skip
+_SERVERS: queue.Queue[ForkServer] = queue.Queue()
+
+
+@contextlib.contextmanager
+def fork_servers(n: int) -> Iterator[None]:
+    """``n`` fork servers for ``_run``, one per worker thread, closed at the end."""
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    servers = [ForkServer(PRELOAD, env=env, cwd=REPO) for _ in range(n)]
+    for server in servers:
+        _SERVERS.put(server)
     try:
-        done = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT, cwd=REPO,
-                              env=env)  # fmt: skip
-    except subprocess.TimeoutExpired:
-        return None, ""
-    return done.returncode, done.stderr
+        yield
+    finally:
+        for server in servers:
+            server.close()
+        while not _SERVERS.empty():
+            _SERVERS.get_nowait()
+
+
+def _run(module: str, argv: list[str], stderr: Path) -> tuple[int | None, str]:
+    """``python -m module argv`` in a process of its own: (exit code, None after the timeout;
+    its stderr)."""
+    server = _SERVERS.get()
+    try:
+        rc = server.run(module, argv, stderr, TIMEOUT)
+    finally:
+        _SERVERS.put(server)
+    return rc, stderr.read_text(errors="replace") if stderr.exists() else ""
 
 
 def _failure(rc: int | None, err: str) -> str | None:
@@ -81,7 +109,7 @@ def _failure(rc: int | None, err: str) -> str | None:
 def reader_outcome(case: Case, folder: Path, i: int) -> tuple[str, str]:
     path = case.write(folder, f"r{i:05d}_{case.name}")
     out = folder / f"r{i:05d}.out.npz"
-    rc, err = _run([sys.executable, "-m", "tests.helpers.malformed", str(path), str(out)])
+    rc, err = _run("tests.helpers.malformed", [str(path), str(out)], folder / f"r{i:05d}.err")
     failed = _failure(rc, err)
     if failed:
         return failed, err[-300:]
@@ -137,9 +165,8 @@ def pipeline_outcome(case: Case, model: tuple[str, Path], folder: Path, i: int) 
     kind, path = model
     cloud = case.write(folder, f"p{i:05d}_{case.name}")
     out = folder / f"p{i:05d}_map"
-    cmd = [sys.executable, "-m", "riskcvar.commands.costmap", str(cloud), "--model", str(path),
-           "-o", str(out), "--no-png", "-q"]  # fmt: skip
-    rc, err = _run(cmd)
+    argv = [str(cloud), "--model", str(path), "-o", str(out), "--no-png", "-q"]
+    rc, err = _run("riskcvar.commands.costmap", argv, folder / f"p{i:05d}.err")
     failed = _failure(rc, err)
     if failed:
         return failed, err[-300:]
@@ -170,8 +197,8 @@ def api_outcome(
     kind = None if model is None else model[0]
     path = case.write(folder, f"a{i:05d}_{case.name}")
     out = folder / f"a{i:05d}.api.npz"
-    cmd = [sys.executable, "-m", "tests.helpers.malformed", "--api", str(path), str(out)]
-    rc, err = _run(cmd + ([] if model is None else [str(model[1])]))
+    argv = ["--api", str(path), str(out), *([] if model is None else [str(model[1])])]
+    rc, err = _run("tests.helpers.malformed", argv, folder / f"a{i:05d}.err")
     if rc == API_UNTYPED:
         return "untyped-error", f"{case.name} {kind or ''}: {err.strip().splitlines()[-1][:300]}"
     failed = _failure(rc, err)
@@ -211,7 +238,7 @@ def fuzz(checkpoint: Path, folder: Path, n_inputs: int, n_pipeline: int, seed: i
         model = models[i % len(models)]
         jobs.append(("command", pipeline_outcome, (case, model, folder, i)))
         jobs.append(("api", api_outcome, (case, folder, n_inputs + i, model)))
-    with ThreadPoolExecutor(2) as pool:
+    with fork_servers(2), ThreadPoolExecutor(2) as pool:
         results = list(pool.map(lambda job: (job[0], *job[1](*job[2])), jobs))
     counts = {
         p: collections.Counter(o for q, o, _ in results if q == p) for p in ("command", "api")
