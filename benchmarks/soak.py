@@ -8,12 +8,15 @@ pipeline as ``riskcvar-stream`` runs it (reading the bag's windows, mapping, the
 alpha 0.9, an npz per costmap: 50 file names written over and over, atomically), until
 ``--minutes`` or ``--clouds``. The model is ``--model`` or, by default, make train's
 freshly initialised (its grid, 160 x 160 cells of 0.25 m). Every ``--block`` clouds it
-records the rate of the block and the process's resident memory (``VmRSS``); at the end it
-prints that table and the verdict against the limits -- RSS growth after the warm-up block
-under ``RSS_LIMIT_MB``, the last block's rate within ``DRIFT_LIMIT`` of the first
-steady block's -- and writes ``outputs/soak/soak.csv``, ``soak.png`` and the docs' table
-``tables/soak.md``. The machine's load average is recorded with each block: on a shared
-machine the rate follows it.
+records the rate of the block, the process's CPU time per cloud (all threads) and its resident
+memory (``VmRSS``); at the end it prints that table and the verdict against the limits -- RSS
+growth after the warm-up block under ``RSS_LIMIT_MB``, the last block's rate within
+``DRIFT_LIMIT`` of the first steady block's -- and writes ``outputs/soak/soak.csv``,
+``soak.png`` and the docs' table ``tables/soak.md``. The machine's load average is recorded
+with each block: on a shared machine the rate follows it. The CPU time per cloud does much
+less, so its drift (same blocks) says whether the stream itself slows down; the least-squares
+trend of the rate over the steady blocks is printed beside the two-block figure, which one
+noisy block can swing.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import numpy as np
 import pandas as pd
 
 from benchmarks.common import machine_line
@@ -59,34 +63,57 @@ def rss_mb() -> float:
 
 def passes(bag: Path, clouds: int, seconds: float, block: int, log: list) -> Iterator[Sample]:
     """The bag's windows, pass after pass, renamed to ``NAMES`` names, until ``clouds`` or
-    ``seconds``; every ``block`` samples a row (samples, elapsed s, RSS MB, load) into ``log``."""
+    ``seconds``; every ``block`` samples a row (samples, elapsed s, process CPU s, RSS MB,
+    load) into ``log``."""
     start, i = time.perf_counter(), 0
     while True:
         with BagLog(bag) as run:
             for sample in bag_samples(run):
                 if i % block == 0:
-                    log.append((i, time.perf_counter() - start, rss_mb(), os.getloadavg()[0]))
+                    log.append((i, time.perf_counter() - start, time.process_time(), rss_mb(),
+                                os.getloadavg()[0]))  # fmt: skip
                 if i >= clouds or time.perf_counter() - start > seconds:
                     return
                 yield replace(sample, name=f"c{i % NAMES:02d}")
                 i += 1
 
 
+def _drift(values: pd.Series) -> float:
+    """The last value against the first, as a fraction (0 with fewer than two)."""
+    return float(values.iloc[-1] / values.iloc[0] - 1) if len(values) > 1 else 0.0
+
+
+def _trend(table: pd.DataFrame, column: str) -> float:
+    """The least-squares line of ``column`` against time over the rows, its change from the
+    first row's time to the last as a fraction of its mean (0 with fewer than three)."""
+    rows = table[["seconds", column]].dropna()
+    if len(rows) < 3:
+        return 0.0
+    slope = np.polyfit(rows["seconds"], rows[column], 1)[0]
+    return float(slope * (rows["seconds"].iloc[-1] - rows["seconds"].iloc[0]) / rows[column].mean())
+
+
 def verdict(table: pd.DataFrame) -> tuple[float, float, list[str]]:
     """RSS growth after the first (warm-up) block, the last block's rate against the first
-    steady one's, and the lines saying whether each is within its limit."""
+    steady one's, and the lines saying whether each is within its limit; then, for reading
+    them, the same two blocks' CPU time per cloud and the trends of rate and CPU time."""
     steady = table.iloc[1:]
     growth = float(steady["rss_mb"].max() - table["rss_mb"].iloc[1]) if len(steady) else 0.0
     rates = steady["rate_hz"].dropna()
-    drift = float(abs(rates.iloc[-1] / rates.iloc[0] - 1)) if len(rates) > 1 else 0.0
+    drift = _drift(rates)
+    cpu = steady["cpu_ms"].dropna()
     return (
         growth,
-        drift,
+        abs(drift),
         [
             f"RSS growth after the warm-up block: {growth:.1f} MB (limit {RSS_LIMIT_MB:g}): "
             + ("within" if growth < RSS_LIMIT_MB else "NOT within"),
-            f"rate drift, last block against the first steady one: {drift:.1%} (limit "
-            f"{DRIFT_LIMIT:.0%}): " + ("within" if drift < DRIFT_LIMIT else "NOT within"),
+            f"rate drift, last block against the first steady one: {drift:+.1%} (limit "
+            f"{DRIFT_LIMIT:.0%}): " + ("within" if abs(drift) < DRIFT_LIMIT else "NOT within"),
+            f"CPU time per cloud, the same two blocks: {cpu.iloc[0] if len(cpu) else np.nan:.1f}"
+            f" -> {cpu.iloc[-1] if len(cpu) else np.nan:.1f} ms ({_drift(cpu):+.1%})",
+            f"least-squares trend over the steady blocks, first to last: rate "
+            f"{_trend(steady, 'rate_hz'):+.1%}, CPU time per cloud {_trend(steady, 'cpu_ms'):+.1%}",
         ],
     )
 
@@ -102,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     grid = GridSpec()  # the model's own: 160 x 160 cells of 0.25 m
     ckpt, name = checkpoint_of(args.model, grid)
-    log: list[tuple[int, float, float, float]] = []
+    log: list[tuple[int, float, float, float, float]] = []
     with tempfile.TemporaryDirectory(prefix="soak_") as tmp:
         work = Path(tmp)
         bag = write_bag(work / "run", simulated_log(end=8.0))
@@ -111,17 +138,21 @@ def main(argv: list[str] | None = None) -> int:
         samples = passes(bag, args.clouds, 60 * args.minutes, args.block, log)
         stream_samples(stream, samples, out=work / "npz", workers=args.workers,
                        desc="soak")  # fmt: skip
-    rows = pd.DataFrame(log, columns=["clouds", "seconds", "rss_mb", "load"])
+    rows = pd.DataFrame(log, columns=["clouds", "seconds", "cpu_s", "rss_mb", "load"])
     rows["rate_hz"] = rows["clouds"].diff() / rows["seconds"].diff()
+    rows["cpu_ms"] = 1e3 * rows["cpu_s"].diff() / rows["clouds"].diff()
+    rows = rows.drop(columns="cpu_s")
     growth, drift, lines = verdict(rows)
     args.out.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out / "soak.csv") as tmp:
         rows.to_csv(tmp, index=False)
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.5))
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(14, 3.5))
     a.plot(rows["seconds"] / 60, rows["rss_mb"], "o-")
     a.set(xlabel="minutes", ylabel="RSS (MB)", title="resident memory")
     b.plot(rows["seconds"] / 60, rows["rate_hz"], "o-")
     b.set(xlabel="minutes", ylabel="Hz (per block)", title="rate")
+    c.plot(rows["seconds"] / 60, rows["cpu_ms"], "o-")
+    c.set(xlabel="minutes", ylabel="ms per cloud (all threads)", title="CPU time per cloud")
     fig.tight_layout()
     with atomic_path(args.out / "soak.png") as tmp:
         fig.savefig(tmp, dpi=110)
@@ -130,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{grid.size} cells, {name}, {args.workers} workers, npz written; "
             f"{machine_line()}\n\n")  # fmt: skip
     table = rows.iloc[:: max(1, len(rows) // 12)].round(
-        {"seconds": 0, "rss_mb": 1, "load": 1, "rate_hz": 2}
+        {"seconds": 0, "rss_mb": 1, "load": 1, "rate_hz": 2, "cpu_ms": 1}
     )
     text = head + table.to_markdown(index=False) + "\n\n" + "\n".join(f"* {ln}" for ln in lines)
     atomic_write_text(args.out / "tables" / "soak.md", text + "\n")

@@ -1,6 +1,8 @@
 """``python -m benchmarks.stream`` runs the stream command as a user does, beside the
 handcrafted-only pipeline, on a small grid, and writes the docs' table."""
 
+import pytest
+
 from benchmarks import stream as bench_stream
 
 
@@ -28,8 +30,24 @@ def test_soak_records_memory_and_rate(capsys, tmp_path):
     soak.main(["--clouds", "24", "--block", "8", "--workers", "1", "--out", str(tmp_path)])
     text = capsys.readouterr().out
     assert "RSS growth after the warm-up block" in text and "rate drift" in text
+    assert "CPU time per cloud, the same two blocks" in text and "least-squares trend" in text
     rows = pd.read_csv(tmp_path / "soak.csv")
     assert list(rows["clouds"]) == [0, 8, 16, 24]
     assert rows["rss_mb"].gt(0).all() and rows["rate_hz"].iloc[1:].gt(0).all()
+    assert rows["cpu_ms"].iloc[1:].gt(0).all()
     assert (tmp_path / "soak.png").stat().st_size > 0
     assert "soak" in (tmp_path / "tables" / "soak.md").read_text()
+
+
+def test_soak_trend_and_drift():
+    """The trend is the fitted line's change over the run, as a fraction of the mean; the
+    two-block drift sees only the ends."""
+    import pandas as pd
+
+    from benchmarks.soak import _drift, _trend
+
+    t = pd.DataFrame({"seconds": [0.0, 10, 20, 30], "rate_hz": [10.0, 11, 12, 13]})
+    assert _trend(t, "rate_hz") == pytest.approx(3 / 11.5)
+    assert _drift(t["rate_hz"]) == pytest.approx(0.3)
+    flat = t.assign(rate_hz=[10.0, 12, 8, 10])
+    assert _trend(flat, "rate_hz") == pytest.approx(-0.12)
