@@ -24,6 +24,11 @@ stream runs ``riskcvar.commands.stream.main`` itself on the directory:
 * the handcrafted-only pipeline in the same process: reading, segmentation, elevation and
   the handcrafted costmap of each file, one after the other, no network, nothing written.
 
+With ``--grids 160:0.25 400:0.1`` (and ``--models``: checkpoints, ``shipped`` for the default)
+it times instead only ``riskcvar-stream`` as a user runs it, for every model on every grid,
+and writes ``OUT/tables/stream-grids-LABEL.md`` (``--label``, e.g. quiet or loaded: the docs
+hold one table of each).
+
 Prints per configuration the steady-state rate (after ``WARMUP`` clouds, wall clock, reading
 and writing included), the CPU time per cloud (all threads) and the mean time of every stage,
 the machine's load, and writes that table for the docs (``OUT/tables/stream-rates.md``).
@@ -168,9 +173,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--resolution", type=float, default=0.1)
     p.add_argument("--ros-out", action="store_true", help="also write the output bag")
     p.add_argument("--out", type=Path, default=Path("outputs/bench-stream"))
+    p.add_argument(
+        "--grids",
+        nargs="+",
+        type=grid_arg,
+        metavar="SIZE:RES",
+        help="time only the default stream, for every --models on each grid",
+    )
+    p.add_argument(
+        "--models",
+        nargs="+",
+        default=["shipped"],
+        help="with --grids: checkpoints, or 'shipped' (default)",
+    )
+    p.add_argument("--label", default="run", help="with --grids: the table's name suffix")
     args = p.parse_args(argv)
     if args.n <= WARMUP:
         p.error(f"--n must exceed the {WARMUP} warm-up clouds")
+    if args.grids:
+        return grid_rates(args)
     grid = GridSpec(args.grid_size, args.resolution)
     ckpt, name = checkpoint_of(args.model, grid)
     if ckpt.density is None:
@@ -202,6 +223,64 @@ def main(argv: list[str] | None = None) -> int:
     met = timers["riskcvar-stream (default)"].rate >= TARGET_HZ
     print(f"\ntarget >= {TARGET_HZ:g} Hz at {grid.size} x {grid.size}: "
           f"{'met' if met else 'not met'}")  # fmt: skip
+    return 0
+
+
+def grid_arg(text: str) -> GridSpec:
+    """``SIZE:RES`` (cells, m) as a grid."""
+    try:
+        size, res = text.split(":")
+        return GridSpec(int(size), float(res))
+    except ValueError as err:
+        msg = f"a grid is SIZE:RESOLUTION, e.g. 400:0.1 ({err})"
+        raise argparse.ArgumentTypeError(msg) from None
+
+
+def model_name(model: str) -> str:
+    """A --models entry as the table names it: a checkpoint by its run's directory."""
+    path = Path(model)
+    return path.parent.parent.name if path.parent.name == "checkpoints" else model
+
+
+def grid_rates(args: argparse.Namespace) -> int:
+    """``riskcvar-stream`` with its defaults for every model of ``args.models`` on every grid
+    of ``args.grids``: rate, CPU time per cloud and the two largest stages, one row each."""
+    rows, loads = [], [os.getloadavg()[0]]
+    with tempfile.TemporaryDirectory(prefix="bench_stream_") as tmp:
+        work = Path(tmp)
+        (work / "clouds").mkdir()
+        write_clouds(work / "clouds", args.n)
+        for model in args.models:
+            for grid in args.grids:
+                ckpt, _ = checkpoint_of(None if model == "shipped" else Path(model), grid)
+                if ckpt.density is None:
+                    ckpt = with_stand_in_density(ckpt)
+                run = work / f"run{len(rows)}"
+                run.mkdir()
+                path = export(ckpt, run)
+                argv = [str(work / "clouds"), "--model", str(path), "--kitti", "-o",
+                        str(run / "out"), "--warmup", str(WARMUP), "-q"]  # fmt: skip
+                timer = run_command(argv)
+                loads.append(os.getloadavg()[0])
+                ms = timer.stage_ms()
+                rows.append([model_name(model), f"{grid.size} x {grid.size} at {grid.resolution} m",
+                             f"{timer.rate:.2f}", f"{timer.cpu_ms:.1f}",
+                             f"{timer.cpu_bound_hz()[1]:.1f}", f"{ms['handcrafted'][0]:.1f}",
+                             f"{ms['network'][0]:.1f}"])  # fmt: skip
+    grids = " ".join(f"{g.size}:{g.resolution}" for g in args.grids)
+    head = (
+        f"`python -m benchmarks.stream --grids {grids}"
+        f" --models {' '.join(args.models)} --label {args.label}`: `riskcvar-stream` with its "
+        f"defaults (2 workers, npz written) on {args.n} KITTI clouds; {machine_line()}, load "
+        f"average {min(loads):.1f}-{max(loads):.1f}. 'CPU bound' is the rate the CPU time per "
+        "cloud allows on all cores of an idle machine; stage times are wall times (two clouds "
+        "share the cores)."
+    )
+    headers = ["model", "grid", "rate (Hz)", "CPU per cloud (ms)", "CPU bound (Hz)",
+               "handcrafted (ms)", "network (ms)"]  # fmt: skip
+    text = head + "\n\n" + tabulate(rows, headers=headers, tablefmt="github")
+    atomic_write_text(args.out / "tables" / f"stream-grids-{args.label}.md", text + "\n")
+    print(text)
     return 0
 
 

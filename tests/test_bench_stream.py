@@ -51,3 +51,16 @@ def test_soak_trend_and_drift():
     assert _drift(t["rate_hz"]) == pytest.approx(0.3)
     flat = t.assign(rate_hz=[10.0, 12, 8, 10])
     assert _trend(flat, "rate_hz") == pytest.approx(-0.12)
+
+
+def test_bench_stream_grids_table(capsys, tmp_path):
+    """--grids times the default stream per model and grid and names its table by --label."""
+    out = tmp_path / "bench"
+    assert bench_stream.main(["--n", "5", "--grids", "32:0.25", "48:0.25", "--out", str(out),
+                              "--label", "quiet"]) == 0  # fmt: skip
+    text = (out / "tables" / "stream-grids-quiet.md").read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| shipped")]
+    assert len(rows) == 2 and "32 x 32 at 0.25 m" in rows[0] and "48 x 48" in rows[1]
+    assert all(float(row.split("|")[3]) > 0 for row in rows)  # the rate
+    with pytest.raises(SystemExit):
+        bench_stream.main(["--grids", "400"])
