@@ -27,6 +27,8 @@ RESULT_BLOCKS = frozenset(
         "sweep-ood",
         "sweep-planning",
         "stream-rates",
+        "stream-grids-quiet",
+        "stream-grids-loaded",
         "soak",
         "model-card",
         "timing",
