@@ -6,7 +6,8 @@
 Inputs (the paper's 400 x 400 grid of 0.1 m): ``--clouds`` aggregated clouds of the simulator
 as ``data=paper`` makes its samples (2 s of VLP-16 scans, every 2nd, and the depth cameras;
 one noise realisation; one sample per environment in turn), plus with ``--kitti`` the two real
-KITTI scans; the N samples cycle through them. Every stage runs for every sample, one after
+KITTI scans (``--clouds 0 --kitti``: those only, the clouds ``make bench-stream`` streams); the
+N samples cycle through them. Every stage runs for every sample, one after
 the other on the same cores, so slow spells of a shared machine hit all stages alike:
 
 * ground segmentation and elevation mapping: ``build_map``'s own stage timings (preparing the
@@ -242,8 +243,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("outputs/timing"),
                    help="where the docs' table goes (OUT/tables/timing.md)")  # fmt: skip
     args = p.parse_args(argv)
-    if args.n < 2 or args.clouds < 1:
-        p.error("need --n >= 2 and --clouds >= 1")
+    if args.n < 2 or args.clouds < 0 or not (args.clouds or args.kitti):
+        p.error("need --n >= 2 and --clouds >= 1 (or --clouds 0 --kitti: the KITTI scans only)")
     if args.threads:
         torch.set_num_threads(args.threads)
     info_malloc = "keeps freed memory" if keep_freed_memory() else "as it is (not glibc)"
