@@ -185,8 +185,11 @@ def run(cfg: DictConfig) -> pd.DataFrame | None:
     datamodule, module, trainer, report = build(cfg)
     if cfg.get("fit", True):
         start = time.perf_counter()
+        datamodule.prepare_data()  # a missing dataset is generated here, outside the fit's time
+        timing = {"data_seconds": time.perf_counter() - start}
+        start = time.perf_counter()
         trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
-        timing = {"fit_seconds": time.perf_counter() - start, "global_step": trainer.global_step}
+        timing.update(fit_seconds=time.perf_counter() - start, global_step=trainer.global_step)
         store_density(datamodule, trainer)
     else:
         timing = {"tested_checkpoint": load_weights(module, cfg.get("ckpt_path"))}

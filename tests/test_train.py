@@ -4,6 +4,7 @@ TensorBoard, holdout splits, resume from last.ckpt, and a multirun through a sub
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import subprocess
 import sys
@@ -161,6 +162,21 @@ def test_report_collects_runs_and_renders_the_figures(tiny_run, tmp_path, capsys
         report_main([str(tmp_path / "empty")])
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "error:" in err and "no metrics.parquet" in err, err
+
+
+def test_generating_a_missing_dataset_is_timed_apart_from_the_fit(tmp_path):
+    """run.json's fit_seconds is the fit's; generating the missing dataset is data_seconds."""
+    root = tmp_path / "generated"
+    once = ("data.environments={SA: 2, LM: 2}", "data.generate_if_missing=true",
+            "trainer.max_epochs=1", "logger=none", "test=false")  # fmt: skip
+    for out in ("first", "second"):
+        run(_cfg(root, tmp_path / out, *once))
+    first, second = (
+        json.loads((tmp_path / d / "run.json").read_text()) for d in ("first", "second")
+    )
+    assert (root / "dataset.yaml").is_file()
+    assert first["data_seconds"] > 10 * second["data_seconds"]  # generated once, then opened
+    assert first["fit_seconds"] < first["data_seconds"] + 3 * second["fit_seconds"]
 
 
 def test_training_maps_as_its_dataset_did(tmp_path):
