@@ -12,7 +12,8 @@ records the rate of the block, the process's CPU time per cloud (all threads) an
 memory (``VmRSS``); at the end it prints that table and the verdict against the limits -- RSS
 growth after the warm-up block under ``RSS_LIMIT_MB``, the last block's rate within
 ``DRIFT_LIMIT`` of the first steady block's -- and writes ``outputs/soak/soak.csv``,
-``soak.png`` and the docs' table ``tables/soak.md``. The machine's load average is recorded
+``soak.png`` and the docs' table ``tables/soak.md`` (``--rejudge`` writes the last two again
+from ``soak.csv``, with no new run). The machine's load average is recorded
 with each block: on a shared machine the rate follows it. The CPU time per cloud does much
 less, so its drift (same blocks) says whether the stream itself slows down; the least-squares
 trend of the rate over the steady blocks is printed beside the two-block figure, which one
@@ -22,6 +23,7 @@ noisy block can swing.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import tempfile
@@ -97,8 +99,9 @@ def verdict(table: pd.DataFrame) -> tuple[float, float, list[str]]:
     """RSS growth after the first (warm-up) block, the last block's rate against the first
     steady one's, and the lines saying whether each is within its limit; then, for reading
     them, the same two blocks' CPU time per cloud and the trends of rate and CPU time."""
-    steady = table.iloc[1:]
-    growth = float(steady["rss_mb"].max() - table["rss_mb"].iloc[1]) if len(steady) else 0.0
+    after = table.iloc[1:]  # row i holds the block that ends there: row 1 the warm-up block
+    growth = float(after["rss_mb"].max() - table["rss_mb"].iloc[1]) if len(after) else 0.0
+    steady = table.iloc[2:]
     rates = steady["rate_hz"].dropna()
     drift = _drift(rates)
     cpu = steady["cpu_ms"].dropna()
@@ -126,7 +129,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--model", type=Path, help="a training checkpoint (default: fresh weights)")
     p.add_argument("--workers", type=int, default=min(2, len(os.sched_getaffinity(0))))
     p.add_argument("--out", type=Path, default=Path("outputs/soak"))
+    p.add_argument(
+        "--rejudge",
+        action="store_true",
+        help="no new run: the verdict, figure and table again from OUT's soak.csv",
+    )
     args = p.parse_args(argv)
+    if args.rejudge:
+        head = json.loads((args.out / "soak.json").read_text())["head"]
+        return write_outputs(pd.read_csv(args.out / "soak.csv"), head, args.out)
     grid = GridSpec()  # the model's own: 160 x 160 cells of 0.25 m
     ckpt, name = checkpoint_of(args.model, grid)
     log: list[tuple[int, float, float, float, float]] = []
@@ -142,10 +153,21 @@ def main(argv: list[str] | None = None) -> int:
     rows["rate_hz"] = rows["clouds"].diff() / rows["seconds"].diff()
     rows["cpu_ms"] = 1e3 * rows["cpu_s"].diff() / rows["clouds"].diff()
     rows = rows.drop(columns="cpu_s")
-    growth, drift, lines = verdict(rows)
+    head = (f"`python -m benchmarks.soak` (`make soak`): {len(stream.timer):,} clouds of a "
+            f"simulated VLP-16 bag in {rows['seconds'].iloc[-1] / 60:.1f} min, {grid.size} x "
+            f"{grid.size} cells, {name}, {args.workers} workers, npz written; "
+            f"{machine_line()}")  # fmt: skip
     args.out.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out / "soak.csv") as tmp:
         rows.to_csv(tmp, index=False)
+    atomic_write_text(args.out / "soak.json", json.dumps({"head": head}) + "\n")
+    return write_outputs(rows, head, args.out)
+
+
+def write_outputs(rows: pd.DataFrame, head: str, out: Path) -> int:
+    """The verdict, ``soak.png`` and ``tables/soak.md`` of a run's rows (``soak.csv``), printed;
+    0 when both limits hold."""
+    growth, drift, lines = verdict(rows)
     fig, (a, b, c) = plt.subplots(1, 3, figsize=(14, 3.5))
     a.plot(rows["seconds"] / 60, rows["rss_mb"], "o-")
     a.set(xlabel="minutes", ylabel="RSS (MB)", title="resident memory")
@@ -154,17 +176,15 @@ def main(argv: list[str] | None = None) -> int:
     c.plot(rows["seconds"] / 60, rows["cpu_ms"], "o-")
     c.set(xlabel="minutes", ylabel="ms per cloud (all threads)", title="CPU time per cloud")
     fig.tight_layout()
-    with atomic_path(args.out / "soak.png") as tmp:
+    with atomic_path(out / "soak.png") as tmp:
         fig.savefig(tmp, dpi=110)
-    head = (f"`python -m benchmarks.soak` (`make soak`): {len(stream.timer):,} clouds of a "
-            f"simulated VLP-16 bag in {rows['seconds'].iloc[-1] / 60:.1f} min, {grid.size} x "
-            f"{grid.size} cells, {name}, {args.workers} workers, npz written; "
-            f"{machine_line()}\n\n")  # fmt: skip
+    plt.close(fig)
     table = rows.iloc[:: max(1, len(rows) // 12)].round(
         {"seconds": 0, "rss_mb": 1, "load": 1, "rate_hz": 2, "cpu_ms": 1}
     )
-    text = head + table.to_markdown(index=False) + "\n\n" + "\n".join(f"* {ln}" for ln in lines)
-    atomic_write_text(args.out / "tables" / "soak.md", text + "\n")
+    text = (head + "\n\n" + table.to_markdown(index=False) + "\n\n"
+            + "\n".join(f"* {ln}" for ln in lines))  # fmt: skip
+    atomic_write_text(out / "tables" / "soak.md", text + "\n")
     print(text)
     return 0 if growth < RSS_LIMIT_MB and drift < DRIFT_LIMIT else 1
 

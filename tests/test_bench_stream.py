@@ -22,7 +22,8 @@ def test_bench_stream_prints_rates_and_stages(capsys, tmp_path):
 
 
 def test_soak_records_memory_and_rate(capsys, tmp_path):
-    """A short soak: the table has a row per block and the verdict lines; memory is finite."""
+    """A short soak: the table has a row per block and the verdict lines; memory is finite;
+    ``--rejudge`` writes the same table again from its csv."""
     import pandas as pd
 
     from benchmarks import soak
@@ -36,7 +37,11 @@ def test_soak_records_memory_and_rate(capsys, tmp_path):
     assert rows["rss_mb"].gt(0).all() and rows["rate_hz"].iloc[1:].gt(0).all()
     assert rows["cpu_ms"].iloc[1:].gt(0).all()
     assert (tmp_path / "soak.png").stat().st_size > 0
-    assert "soak" in (tmp_path / "tables" / "soak.md").read_text()
+    table = (tmp_path / "tables" / "soak.md").read_text()
+    assert "soak" in table
+    (tmp_path / "tables" / "soak.md").unlink()
+    soak.main(["--rejudge", "--out", str(tmp_path)])  # the same table from soak.csv, no run
+    assert (tmp_path / "tables" / "soak.md").read_text() == table
 
 
 def test_soak_trend_and_drift():
