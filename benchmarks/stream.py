@@ -244,7 +244,8 @@ def model_name(model: str) -> str:
 
 def grid_rates(args: argparse.Namespace) -> int:
     """``riskcvar-stream`` with its defaults for every model of ``args.models`` on every grid
-    of ``args.grids``: rate, CPU time per cloud and the two largest stages, one row each."""
+    of ``args.grids``: rate, CPU time per cloud, and the handcrafted and network stages, one
+    row each."""
     rows, loads = [], [os.getloadavg()[0]]
     with tempfile.TemporaryDirectory(prefix="bench_stream_") as tmp:
         work = Path(tmp)
