@@ -76,9 +76,11 @@ data: $(STAMP)
 # Put a finished run's model into the package as the default (riskcvar/shipped, card.json):
 # by default the seed-0 run of make results' train-full; RUN=<run dir> for another.
 RUN ?= $(firstword $(wildcard logs/results/medium/*_s0) $(lastword $(wildcard logs/train/runs/*_most_accurate)))
+# The fallback rule shipped with it: make sweep's (RULE=<rule file> for another; none: kept).
+RULE ?= $(wildcard logs/sweeps/ood/report/fallback/rule_all.json)
 ship: $(STAMP)
 	@test -n "$(RUN)" || { echo "error: no run to ship: make train-full (or make results) first, or RUN=<run dir>"; exit 2; }
-	$(PY) -m riskcvar.commands.ship $(RUN) $(ARGS)
+	$(PY) -m riskcvar.commands.ship $(RUN) $(if $(RULE),--fallback $(RULE)) $(ARGS)
 
 # Sweeps generate the data once up front, so parallel jobs never race to write it.
 sweep: $(STAMP)

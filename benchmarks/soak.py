@@ -2,22 +2,22 @@
 
     python -m benchmarks.soak [--minutes 30] [--clouds 20000] [--block 500] [--model M]
 
-A simulated robot log is written once as a ROS 2 bag (``riskcvar.sim.bag``, a VLP-16 at
-10 Hz) and streamed again and again, pass after pass, through ``riskcvar.deploy.stream``'s
-pipeline as ``riskcvar-stream`` runs it (reading the bag's windows, mapping, the network at
-alpha 0.9, an npz per costmap: 50 file names written over and over, atomically), until
-``--minutes`` or ``--clouds``. The model is ``--model`` or, by default, make train's
-freshly initialised (its grid, 160 x 160 cells of 0.25 m). Every ``--block`` clouds it
-records the rate of the block, the process's CPU time per cloud (all threads) and its resident
-memory (``VmRSS``); at the end it prints that table and the verdict against the limits -- RSS
-growth after the warm-up block under ``RSS_LIMIT_MB``, the last block's rate within
-``DRIFT_LIMIT`` of the first steady block's -- and writes ``outputs/soak/soak.csv``,
-``soak.png`` and the docs' table ``tables/soak.md`` (``--rejudge`` writes the last two again
-from ``soak.csv``, with no new run). The machine's load average is recorded
-with each block: on a shared machine the rate follows it. The CPU time per cloud does much
-less, so its drift (same blocks) says whether the stream itself slows down; the least-squares
-trend of the rate over the steady blocks is printed beside the two-block figure, which one
-noisy block can swing.
+A simulated robot log is written once as a ROS 2 bag (``riskcvar.sim.bag``, a VLP-16 at 10 Hz)
+and streamed again and again, pass after pass, through ``riskcvar.deploy.stream``'s pipeline as
+``riskcvar-stream`` runs it (reading the bag's windows, mapping, the network at alpha 0.9, the
+default fallback blend where the model allows it, an npz per costmap: 50 file names written over
+and over, atomically), until ``--minutes`` or ``--clouds``. The model is ``--model`` or, by
+default, make train's freshly initialised (its grid, 160 x 160 cells of 0.25 m). Every
+``--block`` clouds it records the rate of the block, the process's CPU time per cloud (all
+threads) and its resident memory (``VmRSS``); at the end it prints that table and the verdict
+against the limits -- RSS growth after the warm-up block under ``RSS_LIMIT_MB``, the last
+block's rate within ``DRIFT_LIMIT`` of the first steady block's -- and writes
+``outputs/soak/soak.csv``, ``soak.png`` and the docs' table ``tables/soak.md`` (``--rejudge``
+writes the last two again from ``soak.csv``, with no new run). The machine's load average is
+recorded with each block: on a shared machine the rate follows it. The CPU time per cloud does
+much less, so its drift (same blocks) says whether the stream itself slows down; the
+least-squares trend of the rate over the steady blocks is printed beside the two-block figure,
+which one noisy block can swing.
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ import pandas as pd
 from benchmarks.common import machine_line
 from benchmarks.stream import checkpoint_of, predictor
 from riskcvar.cost import CostConfig
+from riskcvar.deploy.deployed_rule import deployed_rule
 from riskcvar.deploy.stream import CostmapStream, stream_samples
 from riskcvar.deploy.stream_inputs import Sample, bag_samples
 from riskcvar.grid import GridSpec
@@ -145,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         work = Path(tmp)
         bag = write_bag(work / "run", simulated_log(end=8.0))
         pred = predictor(ckpt, "onnxruntime", work, max(1, os.cpu_count() // args.workers))
-        stream = CostmapStream(pred, 0.9, cost=CostConfig())
+        stream = CostmapStream(pred, 0.9, cost=CostConfig(), fallback=deployed_rule(pred))
         samples = passes(bag, args.clouds, 60 * args.minutes, args.block, log)
         stream_samples(stream, samples, out=work / "npz", workers=args.workers,
                        desc="soak")  # fmt: skip

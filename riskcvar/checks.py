@@ -13,8 +13,8 @@ import numpy as np
 
 log = logging.getLogger("riskcvar.deploy")
 #: The maps ``check_costmap`` checks, when present: all are costs or their spread in [0, 1].
-COST_MAPS = ("var", "cvar", "mu", "sigma", "handcrafted_var", "handcrafted_cvar", "fallback_var",
-             "fallback_cvar", "fallback_weight")  # fmt: skip
+COST_MAPS = ("var", "cvar", "mu", "sigma", "handcrafted_var", "handcrafted_cvar", "model_var",
+             "model_cvar", "fallback_weight")  # fmt: skip
 
 
 def cost_problems(maps: Mapping[str, np.ndarray], known: np.ndarray) -> list[str]:

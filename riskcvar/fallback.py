@@ -9,11 +9,18 @@ The weight is a monotone function of the unfamiliar-terrain score (``riskcvar.un
 relative to the model's own threshold (``r = score / threshold``: comparable across models),
 per alpha: ``w = sigmoid(a(alpha) + b(alpha) log r)`` with ``b >= 0``, so w never falls as the
 score rises; a and b are interpolated in alpha, so a spatial alpha image (radial) gets a
-weight per cell. ``fit_rule`` chooses (a, b) per alpha by grid search, minimising the oracle
-CVaR error (predicted against the per-cell empirical CVaR of the K label draws) over labelled
-samples from *other* places than those the rule is judged on (``riskcvar-study fallback``:
-leave one held-out environment out). The error of a blend is convex in w; each sample's
-error is measured on ``WEIGHT_GRID`` (``weight_errors``) and interpolated.
+weight per cell. ``fit_rule`` chooses (a, b) per alpha by grid search, minimising a loss over
+labelled samples from *other* places than those the rule is judged on (``riskcvar-study
+fallback``: leave one held-out environment out), each sample's loss measured on
+``WEIGHT_GRID`` and interpolated. The default objective (``joint``, ``weight_scores``) is the
+judge's own, the joint (VaR, CVaR) score against the label draws: on the six-holdout sweep a
+rule fitted on it is never worse than the handcrafted map, where one fitted on the oracle CVaR
+error (``cvar``, ``weight_errors``: against the per-cell empirical CVaR of the K draws, convex
+in w) gives up skill in LM and SO (docs/held-out.md, levers c1 and c2).
+
+What ``riskcvar-costmap`` and ``riskcvar-stream`` deploy with no labels is this blend with the
+shipped rule (``riskcvar.deploy.deployed_rule.default_rule``), fitted on the joint score over ``make
+sweep``'s six runs; ``--fallback RULE`` replaces it and ``--no-fallback`` serves the model.
 
 **Online (``hedge``)**: along a traverse, once the robot has driven over a sample its labels
 give each map's error there, and the weight can learn what the score cannot tell (a place
@@ -40,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from riskcvar.io.json_files import read_json, write_json
+from riskcvar.risk import fz_score
 
 #: Weights each sample's blend error is measured at (interpolated between).
 WEIGHT_GRID: tuple[float, ...] = tuple(round(0.05 * i, 2) for i in range(21))
@@ -52,6 +60,9 @@ HEDGE_PRIOR: tuple[float, float, float] = (0.1, 0.1, 0.8)
 HEDGE_RATES: tuple[float, ...] = (2.5, 5.0, 10.0, 20.0, 40.0, 80.0, 160.0, 320.0)
 #: The ``format`` field of a rule file, and its version.
 FILE_FORMAT, FILE_VERSION = "riskcvar-fallback", 1
+#: What a rule can be fitted to minimise: the joint (VaR, CVaR) score against the label draws
+#: (``weight_scores``), or the oracle CVaR error (``weight_errors``).
+OBJECTIVES: tuple[str, ...] = ("joint", "cvar")
 
 
 def blend(
@@ -139,6 +150,28 @@ def weight_errors(
     return np.abs((1.0 - w) * m[None] + w * h[None] - o[None]).mean(axis=-1)
 
 
+def weight_scores(
+    model: tuple[np.ndarray, np.ndarray],
+    handcrafted: tuple[np.ndarray, np.ndarray],
+    draws: np.ndarray,
+    alphas: np.ndarray,
+    weights: tuple[float, ...] = WEIGHT_GRID,
+) -> np.ndarray:
+    """Mean joint (VaR, CVaR) score (``riskcvar.risk.fz_score``) over label draws and cells,
+    (W, A), of one sample's blend at each weight: ``model`` and ``handcrafted`` (VaR, CVaR)
+    pairs (A, P), ``draws`` (K, P), NaN where a draw saw nothing (it adds nothing)."""
+    r = np.asarray(draws, np.float64)
+    known = np.isfinite(r)[:, None]  # (K, 1, P)
+    r = np.where(known, r[:, None], 0.0)
+    a = np.asarray(alphas, np.float64)[None, :, None]
+    n = max(int(known.sum()), 1)
+    out = np.empty((len(weights), a.shape[1]))
+    for i, w in enumerate(weights):
+        var, cvar = (np.asarray(x, np.float64)[None] for x in blend(model, handcrafted, w))
+        out[i] = np.where(known, fz_score(r, var, cvar, a), 0.0).sum(axis=(0, 2)) / n
+    return out
+
+
 def blend_error(curves: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """Each sample's error (..., N, A) at ``weights`` (..., N, A), interpolated in its
     ``curves`` (N, W, A) measured on ``WEIGHT_GRID``."""
@@ -177,7 +210,8 @@ def fit_rule(
     source: str = "",
 ) -> FallbackRule:
     """(a, b) per alpha minimising ``rule_error`` over the grid ``INTERCEPTS`` x ``SLOPES``:
-    ``relative`` (N,) scores, ``curves`` (N, W, A) blend errors on ``WEIGHT_GRID``,
+    ``relative`` (N,) scores, ``curves`` (N, W, A) blend losses on ``WEIGHT_GRID`` (oracle
+    errors, ``weight_errors``, or joint scores, ``weight_scores``),
     ``n_cells`` (N,) the cells each error is a mean over, ``groups`` (N,) e.g. the environment
     (each weighs alike; default one group)."""
     relative, curves = np.asarray(relative, np.float64), np.asarray(curves, np.float64)

@@ -26,6 +26,11 @@ LOW, HIGH = 0.05, 0.95
 BAR_RANGE = (0.1 - 1e-9, 0.9 + 1e-9)
 #: What identifies a test sample within a split (its environment and manifest row).
 SAMPLE_KEYS = ["env", "sample"]
+#: The split of a holdout run that holds its held-out environment's samples.
+OOD_SPLIT = "ood"
+#: The method name of a deployed variant's metric rows (the fallback blend, a shrink, ...) and
+#: the file ``riskcvar-study fallback`` writes them to, which ``riskcvar-report`` judges.
+DEPLOYED, DEPLOYED_ROWS = "deployed", "deployed.parquet"
 
 
 def bootstrap_difference(

@@ -25,7 +25,9 @@ from riskcvar.fallback import (
     mixture_weight,
     rule_error,
     weight_errors,
+    weight_scores,
 )
+from riskcvar.metrics import fz_terms
 from riskcvar.studies import fallback_blend as study
 
 
@@ -47,6 +49,31 @@ def test_blend_ends_and_consistency():
     assert ((var >= 0) & (cvar <= 1)).all()
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
         blend(model, hand, 1.5)
+
+
+def test_weight_scores_are_the_judges_score_of_each_blend():
+    """At each weight the mean joint score over draws and known cells is what
+    ``riskcvar.metrics.fz_terms`` sums for that blend; a draw that saw nothing adds nothing;
+    and a rule fitted on those curves leans on the map that scores better."""
+    rng = np.random.default_rng(3)
+    alphas = np.array([0.1, 0.5, 0.9])
+    draws = rng.beta(0.5, 3.0, (6, 40))
+    draws[0, :5] = np.nan
+    good = (np.quantile(draws[1:], alphas, axis=0),) * 2
+    good = (good[0], np.maximum(good[0] + 0.05, good[1]))
+    bad = _pair(rng, (3, 40))
+    got = weight_scores(bad, good, draws, alphas)
+    assert got.shape == (len(WEIGHT_GRID), 3)
+    known = np.isfinite(draws)
+    r = np.where(known, draws, 0.0)[:, None]
+    for i in (0, len(WEIGHT_GRID) // 2, len(WEIGHT_GRID) - 1):
+        var, cvar = blend(bad, good, WEIGHT_GRID[i])
+        num, _ = fz_terms(r, var[None], cvar[None], alphas[None, :, None], 0.0, 0.0,
+                          known[:, None], (0, 2))  # fmt: skip
+        np.testing.assert_allclose(got[i], num / known.sum(), rtol=1e-6)
+    assert (got[-1] < got[0]).all()  # the good pair, at weight 1, scores better
+    rule = fit_rule(tuple(alphas), np.ones(4), np.stack([got] * 4), np.full(4, 40))
+    assert (rule.weight(1.0, alphas) > 0.9).all()
 
 
 def test_rule_is_monotone_in_the_score_and_round_trips(tmp_path):
@@ -174,7 +201,12 @@ def test_fallback_study_on_two_runs(checkpoint, tiny_dataset, tmp_path, per_cell
     study.study(tmp_path / "sweep", out, per_cell=per_cell, hedge_draws=hedge_draws)
     for name in ("summary.md", "rule_LC.json", "rule_SA.json", "rule_all.json"):
         assert (out / name).is_file(), name
-    assert load_rule(out / "rule_LC.json").source == "runs SA"
+    assert load_rule(out / "rule_LC.json").source == "joint objective, runs SA"
+    deployed = pd.read_parquet(out / "deployed.parquet")  # what riskcvar-report judges
+    assert set(deployed["method"]) == {"deployed"} and set(deployed["split"]) == {"ood"}
+    assert set(deployed["holdout"]) == {"LC", "SA"}
+    assert (deployed["env"] == deployed["holdout"]).all()
+    assert {p.rsplit("/", 1)[1] for p in deployed["run_dir"]} == {"0_holdout-LC", "1_holdout-SA"}
     rows = pd.read_parquet(out / "rows.parquet")
     assert set(rows["method"]) == {"model", "handcrafted", "blend", "online"}
     assert load_rule(out / "rule_all.json").hedge_rate in HEDGE_RATES
@@ -192,3 +224,6 @@ def test_fallback_study_on_two_runs(checkpoint, tiny_dataset, tmp_path, per_cell
     if not per_cell:  # riskcvar-fallback fits the deployed rule alone: rule_all's
         assert fallback_main([str(tmp_path / "sweep"), "-o", str(tmp_path / "rule"), "-q"]) == 0
         assert load_rule(tmp_path / "rule.json") == load_rule(out / "rule_all.json")
+        argv = [str(tmp_path / "sweep"), "-o", str(tmp_path / "cvar"), "--objective", "cvar"]
+        assert fallback_main([*argv, "-q"]) == 0  # the oracle CVaR error's rule: another one
+        assert load_rule(tmp_path / "cvar.json").source.startswith("cvar objective")

@@ -10,7 +10,14 @@ import pandas as pd
 import pytest
 
 from riskcvar.alpha import EVAL_ALPHAS
-from riskcvar.report.ood import ood_bars, ood_markdown, ood_section, ood_table, sweep_rows
+from riskcvar.report.ood import (
+    ood_bars,
+    ood_markdown,
+    ood_section,
+    ood_table,
+    sweep_rows,
+    with_deployed,
+)
 
 N = 12  # samples per held-out environment
 
@@ -128,3 +135,23 @@ def test_the_sweep_report_writes_the_ood_table(tmp_path, monkeypatch):
     text = (tmp_path / "report" / "tables" / "ood.md").read_text()
     assert "held-out environments" in text and text.count("**PASS**") == 3
     assert set(pd.read_parquet(tmp_path / "report" / "ood.parquet")["env"]) == {"AA", "BB"}
+
+
+def test_the_fallback_studys_rows_join_the_runs_as_the_deployed_map(tmp_path):
+    """``with_deployed``: the study's rows (its own reference score, its own path to the run)
+    join each run on the run folder's name and take the run's handcrafted reference score, so
+    the deployed map is paired with the job's handcrafted map sample by sample."""
+    job = pd.concat([_env("AA", 0.8), _env("BB", 0.9)])
+    assert with_deployed(job, tmp_path / "none.parquet") is job
+    study = _env("BB", 0.7, deployed=0.75)
+    study = study[study["method"] == "deployed"].assign(
+        run_dir="elsewhere/holdout-BB", fz_den=123.0, fz_num=lambda d: d["fz_num"] * 12.3
+    )
+    study.to_parquet(tmp_path / "d.parquet")
+    rows = with_deployed(job, tmp_path / "d.parquet")
+    dep = rows[rows["method"] == "deployed"]
+    assert len(dep) == len(study) and set(dep["run_dir"]) == {"/sweep/holdout-BB"}
+    assert (dep["fz_den"] == 10.0).all()  # the job's reference, not the study's 123
+    table = ood_table(rows).set_index(["env", "alpha"])
+    assert table.loc[("BB", 0.5), "deployed_is"] == "deployed"
+    assert table.loc[("AA", 0.5), "deployed_is"] == "model"

@@ -15,6 +15,7 @@ import pandas as pd
 import pytest
 
 from riskcvar import shipped
+from riskcvar.deploy.deployed_rule import default_rule
 from riskcvar.deploy.predictor import load_predictor
 from riskcvar.grid import GridSpec
 
@@ -28,6 +29,38 @@ def test_the_card_names_the_shipped_files_and_their_digests():
         assert hashlib.sha256(path.read_bytes()).hexdigest() == digest, name
     assert CARD["weights_sha256"] and CARD["model"] and CARD["data"] and CARD["seed"] is not None
     assert set(CARD["tables"]) == {"worlds", "id"}
+
+
+def test_the_shipped_fallback_rule_is_the_cards_and_loads():
+    rule = default_rule()
+    assert rule is not None and CARD["fallback"]["file"] == shipped.RULE
+    digest = hashlib.sha256((shipped.SHIPPED / shipped.RULE).read_bytes()).hexdigest()
+    assert digest == CARD["fallback"]["sha256"] and rule.source == CARD["fallback"]["source"]
+    assert rule.source.startswith("joint objective")  # what make sweep's report judges
+    assert default_rule(Path("/nonexistent")) is None
+
+
+def test_ship_puts_a_rule_beside_the_model_and_refuses_a_bad_one(tmp_path):
+    """``riskcvar-ship --fallback RULE`` onto a shipped folder (a copy): the rule file, its
+    digest in the card, a line in the model card; a file that is no rule changes nothing."""
+    from riskcvar.commands.ship import main as ship_main
+    from riskcvar.fallback import FallbackRule
+
+    out = tmp_path / "shipped"
+    out.mkdir()
+    (out / shipped.CARD).write_bytes((shipped.SHIPPED / shipped.CARD).read_bytes())
+    rule = FallbackRule((0.1, 0.9), (-3.0, -5.0), (1.0, 2.0), source="test rule")
+    assert ship_main(["--fallback", str(rule.save(tmp_path / "r.json")), "--out", str(out)]) == 0
+    assert default_rule(out) == rule
+    info = shipped.card(out)
+    assert info["fallback"]["source"] == "test rule"
+    assert "test rule" in (out / "tables" / "model-card.md").read_text()
+    before = (out / shipped.CARD).read_bytes(), (out / shipped.RULE).read_bytes()
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(SystemExit) as err:
+        ship_main(["--fallback", str(tmp_path / "bad.json"), "--out", str(out)])
+    assert err.value.code == 2
+    assert ((out / shipped.CARD).read_bytes(), (out / shipped.RULE).read_bytes()) == before
 
 
 def test_default_model_picks_the_export_for_the_grid():
@@ -75,6 +108,8 @@ def test_riskcvar_costmap_without_model_uses_and_names_the_shipped_one(tmp_path,
     assert "the shipped default model" in err and str(shipped.default_model()) in err
     with np.load(tmp_path / "x.npz") as z:
         assert np.isfinite(z["cvar"][z["known"]]).all()
+        assert "model_cvar" in z.files and "fallback_weight" in z.files  # the shipped rule
+    assert "fallback: the shipped rule" in err
 
 
 @pytest.mark.slow

@@ -17,6 +17,7 @@ from riskcvar.commands.export import main as export_main
 from riskcvar.cost import CostConfig, with_kitti_sensor
 from riskcvar.data.datamodule import SampleSet
 from riskcvar.data.store import Dataset
+from riskcvar.deploy.deployed_rule import default_rule
 from riskcvar.deploy.onnx_file import export_checkpoint
 from riskcvar.deploy.predictor import load_checkpoint, load_predictor
 from riskcvar.deploy.risk_maps import risk_costmap
@@ -150,26 +151,36 @@ def test_onnx_export_carries_the_density_and_scores_alike(
 
 
 def test_costmap_fallback_blend(with_density, checkpoint, tmp_path, capsys):
+    """``var`` / ``cvar`` are the blend at the rule's weight (the shipped rule by default,
+    ``--fallback RULE`` another), ``model_var`` / ``model_cvar`` the network's pair, which
+    ``--no-fallback`` serves as ``var`` / ``cvar``."""
     path, _ = with_density
     common = [str(KITTI), "--model", str(path), "--kitti", "--no-png", "-q", "--mapping", MAPPING,
               "--alpha", "radial"]  # fmt: skip
-    costmap_main([*common, "-o", str(tmp_path / "plain.npz")])
+    costmap_main([*common, "--no-fallback", "-o", str(tmp_path / "plain.npz")])
     plain = np.load(tmp_path / "plain.npz")
-    assert "fallback_var" not in plain
+    assert "model_var" not in plain and "fallback_weight" not in plain
     r = float(plain["unfamiliar_score"]) / float(plain["unfamiliar_threshold"])
     lr = np.log(r)  # a rule whose weight runs from sigmoid(2) at alpha 0.1 to sigmoid(-2) at 0.9
     rule = FallbackRule((0.1, 0.9), (2 - lr, -2 - 2 * lr), (1.0, 2.0), source="test")
     rule_file = rule.save(tmp_path / "r.json")
-    costmap_main([*common, "--fallback", str(rule_file), "-o", str(tmp_path / "f.npz")])
-    z = np.load(tmp_path / "f.npz")
-    known = z["known"]
-    w = rule.weight(r, z["alpha"])  # radial alpha: a weight per cell
-    np.testing.assert_allclose(z["fallback_weight"][known], w[known], rtol=1e-4)
-    assert np.isnan(z["fallback_weight"][~known]).all() and np.ptp(w[known]) > 0.1
-    for name in ("var", "cvar"):
-        want = (1 - w) * z[name] + w * z[f"handcrafted_{name}"]
-        np.testing.assert_allclose(z[f"fallback_{name}"][known], want[known], atol=1e-5)
-    assert (z["fallback_cvar"][known] >= z["fallback_var"][known] - 1e-6).all()
+    shipped = default_rule()
+    runs = [("f", ["--fallback", str(rule_file)], rule)]
+    if shipped is not None:
+        runs.append(("d", [], shipped))
+    for name, extra, used in runs:
+        costmap_main([*common, *extra, "-o", str(tmp_path / f"{name}.npz")])
+        z = np.load(tmp_path / f"{name}.npz")
+        known = z["known"]
+        w = used.weight(r, z["alpha"])  # radial alpha: a weight per cell
+        np.testing.assert_allclose(z["fallback_weight"][known], w[known], rtol=1e-4, atol=1e-6)
+        assert np.isnan(z["fallback_weight"][~known]).all()
+        for risk in ("var", "cvar"):
+            np.testing.assert_array_equal(z[f"model_{risk}"], plain[risk])
+            want = (1 - w) * plain[risk] + w * z[f"handcrafted_{risk}"]
+            np.testing.assert_allclose(z[risk][known], want[known], atol=1e-5)
+        assert (z["cvar"][known] >= z["var"][known] - 1e-6).all()
+    assert np.ptp(rule.weight(r, np.load(tmp_path / "f.npz")["alpha"])) > 0.1
     bad = [
         ([*common, "--no-baseline"], "handcrafted"),
         ([*common[:2], str(checkpoint), *common[3:]], "feature density"),
@@ -183,6 +194,19 @@ def test_costmap_fallback_blend(with_density, checkpoint, tmp_path, capsys):
             [*common, "--fallback", str(tmp_path / "none.json"), "-o", str(tmp_path / "y.npz")]
         )
     assert err.value.code == 2 and "none.json" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as err:  # one or the other
+        costmap_main([*common, "--fallback", str(rule_file), "--no-fallback"])
+    assert err.value.code == 2 and "not allowed with" in capsys.readouterr().err
+
+
+def test_a_model_without_a_density_is_served_alone(checkpoint, tmp_path, caplog):
+    """No unfamiliar score, no blend: the default rule is skipped, and the log says why."""
+    with caplog.at_level(logging.INFO, logger="riskcvar.deploy"):
+        costmap_main([str(KITTI), "--model", str(checkpoint), "--kitti", "--no-png",
+                      "--mapping", MAPPING, "-o", str(tmp_path / "m.npz")])  # fmt: skip
+    assert "model_var" not in np.load(tmp_path / "m.npz")
+    assert any("no fallback" in r.getMessage() and "feature density" in r.getMessage()
+               for r in caplog.records)  # fmt: skip
 
 
 def test_stream_blends_like_the_costmap(with_density, tmp_path):
@@ -198,8 +222,9 @@ def test_stream_blends_like_the_costmap(with_density, tmp_path):
     cloud = cloud_from_file(KITTI, SensorPose.kitti()).cloud
     got = stream(cloud, sensor_height=SensorPose.kitti().z)
     want = risk_costmap(cloud, pred, 0.5, stream.cost_for(SensorPose.kitti().z), fallback=rule)
-    assert got.fallback_cvar is not None
-    np.testing.assert_array_equal(got.fallback_cvar, want.fallback_cvar)
+    assert got.model_cvar is not None
+    np.testing.assert_array_equal(got.cvar, want.cvar)
+    np.testing.assert_array_equal(got.model_cvar, want.model_cvar)
     np.testing.assert_array_equal(got.fallback_weight, want.fallback_weight)
 
 
@@ -222,6 +247,6 @@ def test_several_alphas_blend_as_one_alpha_calls(with_density, caplog):
         got = risk_costmaps(cloud, pred, alphas, cost, fallback=rule)
     assert sum("unfamiliar terrain" in r.getMessage() for r in caplog.records) == 1
     for g, w in zip(got, want, strict=True):
-        assert g.fallback_cvar is not None and g.unfamiliar
+        assert g.model_cvar is not None and g.unfamiliar
         assert_same_arrays(g.arrays(), w.arrays())
     assert not np.array_equal(got[0].fallback_weight, got[2].fallback_weight, equal_nan=True)

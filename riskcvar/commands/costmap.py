@@ -28,11 +28,14 @@ convention of ``riskcvar.grid``: arrays [row, col] = [y, x], the robot at the ce
 cells NaN; the input checks' ``dropped_points`` per ``dropped_reasons``, ``sensor_level``
 given / from the ground, ``level``; ``unfamiliar_score`` / ``unfamiliar_threshold``) and a PNG
 next to it. A scan whose unfamiliar-terrain score (``riskcvar.unfamiliar``) is above the
-model's threshold gets a warning: the learned costmap is then extrapolating. ``--fallback RULE``
-(a rule file of ``riskcvar-fallback``, ``riskcvar.fallback``) adds the blend that leans on
-the handcrafted pair as the score rises (``fallback_var``, ``fallback_cvar``,
-``fallback_weight``). Several ``--alpha`` give one npz each (``NAME_a<alpha>.npz``) of the
-cloud mapped once (``riskcvar.deploy.risk_maps``): each further alpha costs one network pass.
+model's threshold gets a warning: the learned costmap is then extrapolating. By default
+``var`` / ``cvar`` are the label-free fallback blend (``riskcvar.deploy.deployed_rule``), which
+leans on the handcrafted pair as the score rises, with the rule shipped in the package:
+``model_var`` / ``model_cvar`` hold the network's own pair and ``fallback_weight`` the
+handcrafted weight. ``--fallback RULE`` (a rule file of ``riskcvar-fallback``) applies another
+rule, ``--no-fallback`` the model alone. Several ``--alpha`` give one npz each
+(``NAME_a<alpha>.npz``) of the cloud mapped once (``riskcvar.deploy.risk_maps``): each
+further alpha costs one network pass.
 """
 
 from __future__ import annotations
@@ -56,13 +59,13 @@ from riskcvar.commands.inputs import (
     cost_from_args,
     file_input,
 )
+from riskcvar.deploy.deployed_rule import deployed_rule
 from riskcvar.deploy.output import check_alphas, npz_names, save
 from riskcvar.deploy.predictor import load_predictor
 from riskcvar.deploy.result import RiskCostmap
 from riskcvar.deploy.risk_maps import risk_costmaps
 from riskcvar.deploy.robot import baseline_cost
 from riskcvar.deploy.sources import SensorPose, drop_record, drop_summary, parse_self_box
-from riskcvar.fallback import load_rule
 from riskcvar.io.rosbag import is_bag
 from riskcvar.lidar import LIDARS, lidar, parse_elevations
 from riskcvar.mapping import MappingConfig
@@ -124,12 +127,15 @@ def parser() -> argparse.ArgumentParser:
         type=Path,
         help="alpha recalibration (riskcvar.calibrate JSON; replaces one an ONNX file records)",
     )
-    p.add_argument(
+    rules = p.add_mutually_exclusive_group()
+    rules.add_argument(
         "--fallback",
         type=Path,
-        help="a fallback rule (riskcvar-fallback's rule file): also write the blend "
-        "of the learned and handcrafted maps, weighted by the unfamiliar-terrain score",
+        help="the fallback rule (riskcvar-fallback's rule file) of the blend of the learned "
+        "and handcrafted maps by the unfamiliar-terrain score (default: the shipped rule)",
     )
+    rules.add_argument("--no-fallback", action="store_true",
+                       help="serve the model's own VaR / CVaR, no blend")  # fmt: skip
     p.add_argument("--no-png", action="store_true", help="write the npz only")
     p.add_argument("--compress", action="store_true",
                    help="deflate the npz (about a third smaller, slower to write)")  # fmt: skip
@@ -253,7 +259,8 @@ def run(args: argparse.Namespace) -> list[RiskCostmap]:
     predictor = load_predictor(args.model, mapping, args.threads)
     if args.calibration is not None:
         predictor.calibration = load_calibration(args.calibration)
-    fallback = load_rule(args.fallback) if args.fallback else None
+    fallback = deployed_rule(predictor, args.fallback, not args.no_fallback,
+                             not args.no_baseline)  # fmt: skip
     robot = baseline_cost(predictor, args.cost)
     box = parse_self_box(args.self_box, robot.robot)
     segmentation = predictor.mapping.segmentation

@@ -2,7 +2,9 @@
 --fallback`` applies, on every finished leave-one-environment-out run of a sweep (``make
 sweep``'s ``logs/sweeps/ood``): how far to lean on the handcrafted map as a scan's
 unfamiliar-terrain score rises, and the Hedge rate of the online blend
-(``riskcvar.studies.fallback_blend``, whose study reports the rule held out)."""
+(``riskcvar.studies.fallback_blend``, whose study reports the rule held out). ``make ship``
+ships one beside the default model, which ``riskcvar-costmap`` applies unless told otherwise
+(``riskcvar.deploy.deployed_rule.default_rule``)."""
 
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ import sys
 from pathlib import Path
 
 from riskcvar.cli import check_output, configure_logging, run_command
+from riskcvar.fallback import OBJECTIVES
 from riskcvar.studies.fallback_blend import fit_deployed_rule
 
 log = logging.getLogger("riskcvar.deploy")
@@ -22,6 +25,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("sweep", type=Path, help="a leave-one-environment-out sweep directory")
     p.add_argument("-o", "--out", type=Path, required=True, help="the rule .json")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument("--objective", choices=OBJECTIVES, default=OBJECTIVES[0],
+                   help="what the rule is fitted to minimise: the joint (VaR, CVaR) score "
+                   "(default) or the oracle CVaR error")  # fmt: skip
     p.add_argument("-q", "--quiet", action="store_true")
     return p
 
@@ -33,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def work() -> None:
         out = check_output(args.out, ".json", [args.sweep])
-        rule = fit_deployed_rule(args.sweep, out, args.threads)
+        rule = fit_deployed_rule(args.sweep, out, args.threads, args.objective)
         log.info("wrote %s (%s)", out, rule.source)
 
     return run_command(p.prog, work, [args.sweep])

@@ -10,6 +10,11 @@ run's per-alpha judge tables on the held-out worlds and the random split, and th
 figures on ``data=tiny``'s held-out worlds (``tiny_figures``), which ``tests/test_shipped.py``
 regenerates on any machine (a slow test) to check that the shipped file still gives them. The
 docs' model card reads ``OUT/tables/model-card.md`` (``make docs-results``).
+
+``--fallback RULE`` (with a run, or alone onto the model shipped already) ships the label-free
+fallback rule that the commands apply by default
+(``riskcvar.deploy.deployed_rule.default_rule``): ``make ship`` takes ``make sweep``'s, fitted
+on the joint score over its six runs (``logs/sweeps/ood/report/fallback/rule_all.json``).
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from riskcvar.conf_schemas import compose_config
 from riskcvar.deploy.onnx_file import export_checkpoint
 from riskcvar.deploy.predictor import load_checkpoint
 from riskcvar.evaluate import pooled
+from riskcvar.fallback import load_rule
 from riskcvar.grid import GridSpec
 from riskcvar.io.files import atomic_path, atomic_write_text
 from riskcvar.judge import BAR_RANGE
@@ -38,7 +44,7 @@ from riskcvar.models.checksum import verify_checkpoint
 from riskcvar.models.metadata import CKPT_CALIBRATION, CKPT_CHECKSUM, CKPT_DENSITY
 from riskcvar.report.headline import per_alpha
 from riskcvar.report.runs import collect
-from riskcvar.shipped import CARD, CHECKPOINT, SHIPPED
+from riskcvar.shipped import CARD, CHECKPOINT, RULE, SHIPPED
 
 #: the checkpoint entries shipped (Lightning's own bookkeeping kept so riskcvar-eval loads it)
 KEPT = ("epoch", "global_step", "pytorch-lightning_version", "state_dict", "hparams_name",
@@ -122,6 +128,9 @@ def card_markdown(card: dict[str, Any]) -> str:
         f"* Files: `{card['checkpoint']}` ({card['sizes'][card['checkpoint']] // 1000} kB) and "
         f"its ONNX exports {grids}; weights checksum `{card['weights_sha256'][:16]}...`.",
     ]
+    if "fallback" in card:
+        lines.append(f"* Fallback rule the commands apply by default: `{card['fallback']['file']}` "
+                     f"({card['fallback']['source']}).")  # fmt: skip
     for split, title in (("worlds", "Held-out worlds"), ("id", "Random split's test")):
         if split in card["tables"]:
             lines += ["", f"{title}:", "", card["tables"][split]]
@@ -164,19 +173,45 @@ def ship(run: Path, out: Path = SHIPPED) -> dict[str, Any]:
     return card
 
 
+def ship_rule(rule: Path, out: Path = SHIPPED) -> dict[str, Any]:
+    """Ship the fallback rule file ``rule`` (checked) beside the model shipped in ``out``, as
+    ``riskcvar.shipped.RULE``, and name it in the card; returns the card."""
+    info = json.loads((out / CARD).read_text()) if (out / CARD).is_file() else None
+    if info is None:
+        raise FileNotFoundError(f"no model is shipped in {out} (no {CARD}): ship a run first")
+    loaded = load_rule(rule)
+    loaded.save(out / RULE)
+    info["fallback"] = {"file": RULE, "source": loaded.source, "sha256": sha256(out / RULE)}
+    atomic_write_text(out / CARD, json.dumps(info, indent=1) + "\n")
+    atomic_write_text(out / "tables" / "model-card.md", card_markdown(info) + "\n")
+    return info
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="riskcvar-ship", description=__doc__.split("\n\n")[0])
-    p.add_argument("run", type=Path, help="a finished training run directory")
+    p.add_argument("run", type=Path, nargs="?", help="a finished training run directory")
     p.add_argument("--out", type=Path, default=SHIPPED, help=f"default {SHIPPED}")
+    p.add_argument(
+        "--fallback",
+        type=Path,
+        metavar="RULE",
+        help="also ship this fallback rule (riskcvar-fallback's) as the default",
+    )
     args = p.parse_args(argv)
     configure_logging(False, p.prog)
+    if args.run is None and args.fallback is None:
+        p.error("give a run to ship, --fallback RULE, or both")
 
     def go() -> None:
-        card = ship(args.run, args.out)
-        print(card_markdown(card))
-        print(f"-> {args.out}: " + ", ".join(card["sha256"]))
+        if args.run is not None:
+            card = ship(args.run, args.out)
+            print(card_markdown(card))
+            print(f"-> {args.out}: " + ", ".join(card["sha256"]))
+        if args.fallback is not None:
+            card = ship_rule(args.fallback, args.out)
+            print(f"-> {args.out / RULE}: the fallback rule ({card['fallback']['source']})")
 
-    return run_command(p.prog, go, [args.run])
+    return run_command(p.prog, go, [x for x in (args.run, args.fallback) if x is not None])
 
 
 if __name__ == "__main__":

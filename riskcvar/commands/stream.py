@@ -37,6 +37,7 @@ from riskcvar.commands.bag_options import BAG_OPTIONS
 from riskcvar.commands.bag_options import config_from_args as bag_config
 from riskcvar.commands.inputs import cost_from_args, sensor_from_args
 from riskcvar.cost import CostConfig
+from riskcvar.deploy.deployed_rule import deployed_rule
 from riskcvar.deploy.predictor import load_predictor
 from riskcvar.deploy.robot import baseline_cost
 from riskcvar.deploy.ros_out import DEFAULT_FRAME, DEFAULT_PREFIX, CostmapBagWriter
@@ -222,7 +223,9 @@ def run(args: argparse.Namespace) -> StageTimer:
         mapping=mapping,
         threads=threads,
         calibration=args.calibration,
-        fallback=args.fallback,
+        fallback=deployed_rule(
+            predictor, args.fallback, not args.no_fallback, not args.no_baseline
+        ),
         pose_sigma=args.pose_sigma,
         warmup=args.warmup,
     )

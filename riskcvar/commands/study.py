@@ -18,6 +18,7 @@ from pathlib import Path
 
 from riskcvar.calibrate import ACI_STEP, REFINEMENTS
 from riskcvar.cli import run_command
+from riskcvar.fallback import OBJECTIVES
 from riskcvar.studies import fallback_blend, heldout_calibration, unfamiliar_auroc
 
 
@@ -53,6 +54,9 @@ def parser() -> argparse.ArgumentParser:
     fb.add_argument("--hedge-draws", type=int, default=None, metavar="K",
                     help="Hedge learns from the first K label draws of each passed sample "
                     "(default all; judged on all)")  # fmt: skip
+    fb.add_argument("--objective", choices=OBJECTIVES, default=OBJECTIVES[0],
+                    help="what the rule is fitted to minimise: the joint (VaR, CVaR) score "
+                    "(default) or the oracle CVaR error")  # fmt: skip
     for sub in studies.choices.values():
         sub.add_argument("sweep", type=Path, help="a leave-one-environment-out sweep directory")
         sub.add_argument("--out", type=Path, help="default outputs/<study>")
@@ -69,7 +73,9 @@ def run(args: argparse.Namespace) -> str:
         )  # fmt: skip
     if args.study == "unfamiliar":
         return unfamiliar_auroc.study(args.sweep, out, args.threads)
-    return fallback_blend.study(args.sweep, out, args.per_cell, args.hedge_draws, args.threads)
+    return fallback_blend.study(
+        args.sweep, out, args.per_cell, args.hedge_draws, args.threads, args.objective
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

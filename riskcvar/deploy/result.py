@@ -18,9 +18,10 @@ class RiskCostmap:
     found (``riskcvar.commands.costmap.run``: points dropped per reason, the sensor's level as
     given and from the ground, how the pose was set), saved with the arrays; the
     unfamiliar-terrain score (``riskcvar.unfamiliar``: NaN when the model carries no training
-    feature density) with the threshold above which the scan counts as unfamiliar; with a
-    fallback rule (``riskcvar.fallback``) the blend of the learned and handcrafted pairs and
-    its per-cell handcrafted weight."""
+    feature density) with the threshold above which the scan counts as unfamiliar. With a
+    fallback rule (``riskcvar.fallback``, ``riskcvar.deploy.deployed_rule``) ``var`` / ``cvar``
+    are the blend of the learned and handcrafted pairs, ``model_var`` / ``model_cvar`` the
+    network's own pair and ``fallback_weight`` the per-cell handcrafted weight."""
 
     grid: GridSpec
     alpha_spec: str
@@ -39,8 +40,8 @@ class RiskCostmap:
     model: str
     unfamiliar_score: float = float("nan")
     unfamiliar_threshold: float = float("nan")
-    fallback_var: np.ndarray | None = None
-    fallback_cvar: np.ndarray | None = None
+    model_var: np.ndarray | None = None
+    model_cvar: np.ndarray | None = None
     fallback_weight: np.ndarray | None = None
     inputs: dict[str, np.ndarray] = field(default_factory=dict)
 
@@ -69,8 +70,8 @@ class RiskCostmap:
             "unfamiliar_score": np.float64(self.unfamiliar_score),
             "unfamiliar_threshold": np.float64(self.unfamiliar_threshold),
         }
-        if self.fallback_var is not None:
-            out.update(fallback_var=self.fallback_var, fallback_cvar=self.fallback_cvar,
+        if self.model_var is not None:
+            out.update(model_var=self.model_var, model_cvar=self.model_cvar,
                        fallback_weight=self.fallback_weight)  # fmt: skip
         if self.mu is not None:
             out.update(

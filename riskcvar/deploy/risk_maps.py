@@ -44,8 +44,9 @@ def risk_costmaps(
     the predictor's mapping config (``pose_sigma``: its own unless given), the handcrafted
     costmap (``cost`` given) and the unfamiliar-terrain score once, then per alpha the model's
     VaR / CVaR, the baseline's at the same alpha image and (``fallback``: needs ``cost`` and
-    the model's feature density) the blend of the two. A model that reads the handcrafted mu
-    and sigma needs ``cost``: the training data's nominal robot. Each result equals a
+    the model's feature density) the blend of the two as the deployed ``var`` / ``cvar``. A
+    model that reads the handcrafted mu and sigma needs ``cost``: the training data's nominal
+    robot. Each result equals a
     one-alpha call's; the per-cloud arrays (known, elevation, mu, sigma) are shared by the
     results, not copied.
 
@@ -136,14 +137,16 @@ def risk_costmap(
 
 
 def _add_fallback(result: RiskCostmap, fallback: FallbackRule, img: np.ndarray) -> None:
-    """The blend of the learned and handcrafted pairs at the rule's weight for the scan's
-    relative unfamiliar score and the alpha image, NaN off the known cells."""
+    """``var`` / ``cvar`` become the blend of the learned and handcrafted pairs at the rule's
+    weight for the scan's relative unfamiliar score and the alpha image (NaN off the known
+    cells); the learned pair moves to ``model_var`` / ``model_cvar``."""
     known, nan = result.known, np.float32(np.nan)
     relative = result.unfamiliar_score / result.unfamiliar_threshold
     w = fallback.weight(relative, img).astype(np.float32)
     pair = blend((result.var, result.cvar), (result.handcrafted_var, result.handcrafted_cvar),
                  np.where(known, w, 0))  # fmt: skip
-    result.fallback_var, result.fallback_cvar = (np.where(known, x, nan) for x in pair)
+    result.model_var, result.model_cvar = result.var, result.cvar
+    result.var, result.cvar = (np.where(known, x, nan) for x in pair)
     result.fallback_weight = np.where(known, w, nan)
 
 

@@ -178,7 +178,8 @@ class CostmapStream:
     follows each cloud's.
     Points at the sensor's origin (no-returns) and inside ``self_box`` (default none) are
     dropped, counted in each result's ``inputs``. ``fallback`` (a rule file or a
-    ``FallbackRule``) adds the blend with the handcrafted pair (``riskcvar.fallback``)."""
+    ``FallbackRule``) makes each costmap's VaR / CVaR the blend with the handcrafted pair
+    (``riskcvar.fallback``; the commands pass ``riskcvar.deploy.deployed_rule``'s)."""
 
     def __init__(
         self,

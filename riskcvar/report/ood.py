@@ -7,9 +7,10 @@ the joint-score skill of the model, the handcrafted map and the deployed map; th
 bootstrap 5th-95th percentile interval of each map's skill minus the handcrafted map's
 (``riskcvar.judge.skill_differences``, the judge's own resampling); the oracle VaR / CVaR errors
 beside the oracle's own noise (a diagnostic); and the calibration error, |randomized implied
-alpha - alpha|. The deployed map is the method ``deployed`` where a run's metrics hold rows of
-it (``riskcvar-costmap --fallback RULE`` scored on the same samples), else the model itself,
-which is what ``riskcvar-costmap`` serves without ``--fallback``.
+alpha - alpha|. The deployed map is what ``riskcvar-costmap`` serves with no labels: the
+fallback blend (``riskcvar.fallback``) with a rule fitted on the *other* runs, scored by
+``riskcvar-study fallback`` on the same samples (its ``deployed.parquet``, which ``with_deployed``
+joins to the runs' rows), or the model itself where no such rows exist.
 
 Why recompute from ``metrics.parquet`` rather than read ``judge.parquet``: the latter holds the
 model's difference only, and the bootstrap (same seed, same samples) gives the same interval.
@@ -31,12 +32,8 @@ import pandas as pd
 
 from riskcvar.evaluate import pooled
 from riskcvar.io.files import atomic_path, atomic_write_text
-from riskcvar.judge import BAR_RANGE, BOOTSTRAP, skill_differences
+from riskcvar.judge import BAR_RANGE, BOOTSTRAP, DEPLOYED, OOD_SPLIT, skill_differences
 
-#: The split of a holdout run that holds its held-out environment's samples.
-OOD_SPLIT = "ood"
-#: The method name of a deployed variant's metric rows (a fallback blend, a shrink, ...).
-DEPLOYED = "deployed"
 BASELINE = "handcrafted"
 #: The largest |randomized implied alpha - alpha| a calibrated map may show.
 CALIBRATION_BAR = 0.05
@@ -58,6 +55,26 @@ def sweep_rows(sweep: Path) -> pd.DataFrame:
     if not frames:
         raise FileNotFoundError(f"no metrics.parquet below {sweep}")
     return pd.concat(frames, ignore_index=True)
+
+
+def with_deployed(rows: pd.DataFrame, path: Path) -> pd.DataFrame:
+    """``rows`` (the runs' metric rows) and, where ``path`` exists, the deployed map's rows of
+    ``riskcvar-study fallback``, each on its run's ``run_dir`` (matched by the run folder's
+    name) with the reference score ``fz_den`` of the run's own handcrafted row of the same
+    sample and alpha: the skill's denominator is the job's, so the pairs match."""
+    path = Path(path)
+    if not path.is_file():
+        return rows
+    extra = pd.read_parquet(path)
+    dirs = {Path(str(d)).name: d for d in rows["run_dir"].unique()}
+    extra = extra.assign(run_dir=[dirs.get(Path(str(d)).name) for d in extra["run_dir"]])
+    extra = extra[extra["run_dir"].notna()].drop(columns="fz_den")
+    keys = ["run_dir", "split", "env", "sample", "alpha"]
+    hand = rows[rows["method"] == BASELINE][[*keys, "fz_den"]]
+    extra = extra.assign(alpha=extra["alpha"].round(6)).merge(
+        hand.assign(alpha=hand["alpha"].round(6)), on=keys, how="inner"
+    )
+    return pd.concat([rows, extra[[c for c in extra if c in rows]]], ignore_index=True)
 
 
 def deployed_method(methods: pd.Series) -> str:
@@ -189,7 +206,8 @@ def ood_markdown(table: pd.DataFrame) -> str:
         )
         lines.append(row)
     deployed = ("the model (no fallback)" if same
-                else "`deployed` rows where scored, else the model")  # fmt: skip
+                else "the fallback blend with the rule fitted on the other runs "
+                     "(`riskcvar-study fallback`)")  # fmt: skip
     text = (
         f"held-out environments: `riskcvar-report` over {table['run'].nunique()} "
         f"leave-one-environment-out runs (split `{OOD_SPLIT}`), {table['env'].nunique()} "

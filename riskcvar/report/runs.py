@@ -34,10 +34,10 @@ from riskcvar import plots
 from riskcvar.cli import check_output_dir
 from riskcvar.evaluate import pooled
 from riskcvar.io.files import atomic_path, atomic_write_text
-from riskcvar.judge import BAR_RANGE, skill_differences
+from riskcvar.judge import BAR_RANGE, DEPLOYED_ROWS, skill_differences
 from riskcvar.report.headline import tables
 from riskcvar.report.labels import method_label
-from riskcvar.report.ood import ood_section
+from riskcvar.report.ood import ood_section, with_deployed
 from riskcvar.report.planning import planning_section
 
 
@@ -176,7 +176,8 @@ def report(runs: Path, out: Path | None = None) -> Path:
     atomic_write_text(out / "summary.md", text)
     for name, table in tables(rows).items():  # the docs' tables (riskcvar.report.docs)
         written.append(atomic_write_text(out / "tables" / f"{name}.md", table + "\n"))
-    written += ood_section(rows, out)  # leave-one-environment-out runs: tables/ood.md
+    # leave-one-environment-out runs: tables/ood.md, the deployed map from the fallback study
+    written += ood_section(with_deployed(rows, out / "fallback" / DEPLOYED_ROWS), out)
     print(f"{rows['run_dir'].nunique()} run(s), {len(rows)} rows -> {out}")
     for path in written:
         print(f"  {path}")

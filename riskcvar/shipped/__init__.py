@@ -10,6 +10,11 @@ checksum, verified when it is loaded (``riskcvar.models.checksum``).
 
 ``default_model(grid)`` picks the file a deployment loads: the ONNX export for that grid where
 one is shipped (onnxruntime, fastest), else the checkpoint (eager PyTorch runs on any grid).
+``RULE`` (``fallback.json``) is the fallback rule (``riskcvar.fallback``) that
+``riskcvar-costmap`` and ``riskcvar-stream`` apply (``riskcvar.deploy.deployed_rule``) to any
+model that carries its training feature density, unless ``--fallback RULE`` or
+``--no-fallback``: fitted on the joint score over ``make sweep``'s six leave-one-environment-out
+runs, so no held-out environment has to be labelled.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from riskcvar.grid import GridSpec
 
 #: where the shipped files lie, and their names
 SHIPPED = Path(__file__).resolve().parent
-CARD, CHECKPOINT = "card.json", "default.ckpt"
+CARD, CHECKPOINT, RULE = "card.json", "default.ckpt", "fallback.json"
 
 
 class NoShippedModel(InputError):

@@ -45,6 +45,7 @@ from riskcvar.deploy.predictor import load_checkpoint
 from riskcvar.evaluate import RiskReference, empirical_risk, pooled, sample_metrics
 from riskcvar.fallback import (
     HEDGE_RATES,
+    OBJECTIVES,
     FallbackRule,
     blend,
     blend_error,
@@ -52,8 +53,10 @@ from riskcvar.fallback import (
     hedge,
     mixture_weight,
     weight_errors,
+    weight_scores,
 )
 from riskcvar.io.files import atomic_path, atomic_write_text
+from riskcvar.judge import DEPLOYED, DEPLOYED_ROWS, OOD_SPLIT
 from riskcvar.risk import handcrafted_var_cvar
 from riskcvar.studies.sweep import BAR_ALPHAS, sweep_runs
 from riskcvar.training.val_calibration import sample_var_cvar
@@ -75,10 +78,15 @@ class Sample(NamedTuple):
     model's and the handcrafted (VaR, CVaR) (A, 1, P), the relative score per cell (P,) (one
     value for all with a per-sample score), and the fit's points: per bin of cells of like score,
     (relative score, cells every draw knows, oracle CVaR error of the blend on the weight grid
-    (W, A), the same against the oracle of the draws Hedge learns from)."""
+    (W, A), the same against the oracle of the draws Hedge learns from, mean joint score of the
+    blend on the weight grid (W, A)). ``run`` is the run's held-out environment, ``env`` and
+    ``row`` the sample's own environment and manifest row (the judge's sample keys)."""
 
     run: str
     split: str
+    env: str
+    row: int
+    run_dir: str
     labels: np.ndarray
     truth: np.ndarray | None
     model: tuple[np.ndarray, np.ndarray]
@@ -137,6 +145,12 @@ def run_samples(
             learn = oracle
             if hedge_draws is not None:
                 learn = empirical_risk(draws[:hedge_draws], alphas)[1]
+            joint = (
+                model[0][:, 0, all_known],
+                model[1][:, 0, all_known],
+                hand[0][:, 0, all_known],
+                hand[1][:, 0, all_known],
+            )
             if per_cell:  # unknown bottleneck cells (none under known grid cells): neutral
                 r = np.nan_to_num(cell_relative(ckpt.net, density, s)[known], nan=1.0)
             else:
@@ -149,28 +163,46 @@ def run_samples(
                 m, h = model[1][:, 0, all_known][:, sel], hand[1][:, 0, all_known][:, sel]
                 curve = weight_errors(m, h, oracle[:, sel])
                 learn_curve = curve if learn is oracle else weight_errors(m, h, learn[:, sel])
+                scores = weight_scores(
+                    (joint[0][:, sel], joint[1][:, sel]),
+                    (joint[2][:, sel], joint[3][:, sel]),
+                    draws[:, sel],
+                    alphas,
+                )
                 bins.append((float(np.exp(np.log(r[all_known][sel]).mean())), int(sel.sum()),
-                             curve, learn_curve))  # fmt: skip
+                             curve, learn_curve, scores))  # fmt: skip
             truth = s["truth"][0].numpy()[known][None] if "truth" in s else None
-            out.append(Sample(env, split, labels, truth, model, hand, r, bins))
+            out.append(Sample(env, split, str(man["environment"].iloc[rows[i]]), int(rows[i]),
+                              str(run), labels, truth, model, hand, r, bins))  # fmt: skip
     return out
 
 
-def fit_samples_rule(fit: list[Sample], alphas: tuple[float, ...]) -> FallbackRule:
-    """The rule (and its Hedge rate) fitted on the samples ``fit``."""
-    points = [(s, *b[:3]) for s in fit for b in s.bins]
+#: Where each objective's loss curve lies in a sample's bins.
+CURVE = {"joint": 4, "cvar": 2}
+
+
+def fit_samples_rule(
+    fit: list[Sample], alphas: tuple[float, ...], objective: str = OBJECTIVES[0]
+) -> FallbackRule:
+    """The rule (and its Hedge rate) fitted on the samples ``fit``, minimising ``objective``
+    (``riskcvar.fallback.OBJECTIVES``)."""
+    if objective not in CURVE:
+        raise ValueError(f"objective {objective!r}: not one of {', '.join(OBJECTIVES)}")
+    points = [(s, b[0], b[1], b[CURVE[objective]]) for s in fit for b in s.bins]
     rule = fit_rule(
         alphas,
         np.array([r for _, r, _, _ in points]),
         np.stack([c for _, _, _, c in points]),
         np.array([n for _, _, n, _ in points]),
         np.array([f"{s.run}/{s.split}" for s, *_ in points]),
-        source="runs " + ", ".join(sorted({s.run for s in fit})),
+        source=f"{objective} objective, runs " + ", ".join(sorted({s.run for s in fit})),
     )
     return replace(rule, hedge_rate=fit_rate(fit, rule))
 
 
-def fit_rules(samples: list[Sample], alphas: tuple[float, ...]) -> dict[str, FallbackRule]:
+def fit_rules(
+    samples: list[Sample], alphas: tuple[float, ...], objective: str = OBJECTIVES[0]
+) -> dict[str, FallbackRule]:
     """Per run, the rule fitted on the other runs' samples; ``all``: on every run's."""
     rules = {}
     for target in [*sorted({s.run for s in samples}), "all"]:
@@ -178,7 +210,7 @@ def fit_rules(samples: list[Sample], alphas: tuple[float, ...]) -> dict[str, Fal
         if not fit:
             log.warning("%s: no other run to fit its rule on", target)
             continue
-        rules[target] = fit_samples_rule(fit, alphas)
+        rules[target] = fit_samples_rule(fit, alphas, objective)
     return rules
 
 
@@ -189,7 +221,7 @@ def expert_losses(samples: list[Sample], rule: FallbackRule) -> np.ndarray:
     alphas = np.asarray(rule.alphas)
     out = np.zeros((len(samples), 3, alphas.size))
     for i, s in enumerate(samples):
-        for r, n, _, curve in s.bins:
+        for r, n, _, curve, _ in s.bins:
             w_rule = rule.weight(r, alphas)[None]
             w = np.stack([np.zeros_like(w_rule), np.ones_like(w_rule), w_rule])  # (3, 1, A)
             out[i] += n * blend_error(curve[None], w)[:, 0]
@@ -224,7 +256,7 @@ def online_errors(samples: list[Sample], rule: FallbackRule, p: np.ndarray) -> n
     alphas = np.asarray(rule.alphas)
     out = np.zeros((len(samples), alphas.size))
     for i, s in enumerate(samples):
-        for r, n, curve, _ in s.bins:
+        for r, n, curve, _, _ in s.bins:
             w = mixture_weight(p[i], rule.weight(r, alphas))
             out[i] += n * blend_error(curve[None], w[None])[0]
         out[i] /= _cells(s)
@@ -278,6 +310,7 @@ def evaluate(samples: list[Sample], rules: dict[str, FallbackRule], alphas: np.n
         for method, (var, cvar) in maps.items():
             m = sample_metrics(s.labels, mask, var, cvar, alphas, ref, s.truth)
             rows.append(pd.DataFrame({"holdout": s.run, "split": SPLITS[s.split], "sample": i,
+                                      "env": s.env, "row": s.row, "run_dir": s.run_dir,
                                       "method": method, "alpha": alphas, **m}))  # fmt: skip
     return pd.concat(rows, ignore_index=True), pd.DataFrame(weights)
 
@@ -357,11 +390,25 @@ def study_samples(
     return [s for run in runs for s in run_samples(*run, alphas, per_cell, hedge_draws)]
 
 
-def fit_deployed_rule(sweep: Path, out: Path, threads: int = 1) -> FallbackRule:
+def deployed_rows(rows: pd.DataFrame) -> pd.DataFrame:
+    """The blend's metric rows on each run's held-out environment, as the job writes them
+    (method ``deployed``, split ``ood``, the sample's manifest row, the run's directory):
+    ``riskcvar-report`` judges them as the deployed map (``riskcvar.report.ood``)."""
+    part = rows[(rows["method"] == "blend") & (rows["split"] == SPLITS["test_ood"])]
+    return (
+        part.drop(columns="sample")
+        .rename(columns={"row": "sample"})
+        .assign(method=DEPLOYED, split=OOD_SPLIT)
+    )
+
+
+def fit_deployed_rule(
+    sweep: Path, out: Path, threads: int = 1, objective: str = OBJECTIVES[0]
+) -> FallbackRule:
     """The rule to deploy (``riskcvar-fallback``): fitted on every run's test samples
-    (``fit_rules``' ``all``), written to ``out``."""
+    (``fit_rules``' ``all``), minimising ``objective``, written to ``out``."""
     samples = study_samples(sweep, Path(out).parent, threads=threads)
-    rule = fit_samples_rule(samples, tuple(BAR_ALPHAS))
+    rule = fit_samples_rule(samples, tuple(BAR_ALPHAS), objective)
     rule.save(out)
     return rule
 
@@ -372,12 +419,14 @@ def study(
     per_cell: bool = False,
     hedge_draws: int | None = None,
     threads: int = 1,
+    objective: str = OBJECTIVES[0],
 ) -> str:
     """The fallback study of every finished holdout run of ``sweep`` into ``out`` (the rules,
-    ``summary.md``, the tables and ``online.png``); returns the summary."""
+    ``summary.md``, the tables, ``deployed.parquet`` and ``online.png``); returns the
+    summary."""
     samples = study_samples(sweep, out, per_cell, hedge_draws, threads)
     alphas = np.asarray(BAR_ALPHAS)
-    rules = fit_rules(samples, tuple(BAR_ALPHAS))
+    rules = fit_rules(samples, tuple(BAR_ALPHAS), objective)
     for name, rule in rules.items():
         rule.save(out / f"rule_{name}.json")
     rows, weights = evaluate(samples, rules, alphas)
@@ -388,6 +437,8 @@ def study(
         rows.to_parquet(tmp)
     with atomic_path(out / "samples.parquet") as tmp:
         weights.to_parquet(tmp)
+    with atomic_path(out / DEPLOYED_ROWS) as tmp:
+        deployed_rows(rows).to_parquet(tmp, index=False)
     figure(rows, out)
     text = summary(table, rules, per_cell)
     atomic_write_text(out / "summary.md", text)
