@@ -17,7 +17,10 @@ writes the last two again from ``soak.csv``, with no new run). The machine's loa
 recorded with each block: on a shared machine the rate follows it. The CPU time per cloud does
 much less, so its drift (same blocks) says whether the stream itself slows down; the
 least-squares trend of the rate over the steady blocks is printed beside the two-block figure,
-which one noisy block can swing.
+which one noisy block can swing. On this shared host the CPU time per cloud follows the host's
+speed as well, so a fixed piece of work (``probe``) is timed ``PROBES`` times a block beside the
+stream: the rate times the probe's time is the stream's own rate with the host's speed taken
+out, printed beside the raw figures (the verdict stays the raw two-block one).
 """
 
 from __future__ import annotations
@@ -54,6 +57,11 @@ from riskcvar.sim.bag import simulated_log, write_bag
 RSS_LIMIT_MB, DRIFT_LIMIT = 50.0, 0.10
 #: npz names written over and over (atomic replacement of an existing file, at sensor rate).
 NAMES = 50
+#: Host-speed probes per block: fixed work timed in the thread that feeds the stream.
+PROBES = 10
+_PROBE_RNG = np.random.default_rng(0)
+_PROBE_M = _PROBE_RNG.standard_normal((192, 192)).astype(np.float32) / 14
+_PROBE_V = _PROBE_RNG.standard_normal(1 << 17)
 
 
 def rss_mb() -> float:
@@ -64,19 +72,37 @@ def rss_mb() -> float:
     return float("nan")
 
 
+def probe() -> float:
+    """Seconds of a fixed piece of work (a chain of 192 x 192 matrix products and a sort of
+    2^17 numbers, ~10 ms). The stream's work per cloud is fixed too, so on a shared host whose
+    speed changes (other tenants, clock) the rate times the probe's time cancels that change
+    and keeps what the stream itself does over time."""
+    t0 = time.perf_counter()
+    m = _PROBE_M
+    for _ in range(8):
+        m = np.tanh(m @ _PROBE_M)
+    np.sort(_PROBE_V + float(m[0, 0]))
+    return time.perf_counter() - t0
+
+
 def passes(bag: Path, clouds: int, seconds: float, block: int, log: list) -> Iterator[Sample]:
     """The bag's windows, pass after pass, renamed to ``NAMES`` names, until ``clouds`` or
     ``seconds``; every ``block`` samples a row (samples, elapsed s, process CPU s, RSS MB,
-    load) into ``log``."""
-    start, i = time.perf_counter(), 0
+    load, the block's mean ``probe`` ms) into ``log``, ``PROBES`` probes a block."""
+    start, i, probes = time.perf_counter(), 0, []
+    every = max(1, block // PROBES)
     while True:
         with BagLog(bag) as run:
             for sample in bag_samples(run):
                 if i % block == 0:
                     log.append((i, time.perf_counter() - start, time.process_time(), rss_mb(),
-                                os.getloadavg()[0]))  # fmt: skip
+                                os.getloadavg()[0],
+                                1e3 * float(np.mean(probes)) if probes else np.nan))  # fmt: skip
+                    probes = []
                 if i >= clouds or time.perf_counter() - start > seconds:
                     return
+                if i % every == 0:
+                    probes.append(probe())
                 yield replace(sample, name=f"c{i % NAMES:02d}")
                 i += 1
 
@@ -118,8 +144,23 @@ def verdict(table: pd.DataFrame) -> tuple[float, float, list[str]]:
             f" -> {cpu.iloc[-1] if len(cpu) else np.nan:.1f} ms ({_drift(cpu):+.1%})",
             f"least-squares trend over the steady blocks, first to last: rate "
             f"{_trend(steady, 'rate_hz'):+.1%}, CPU time per cloud {_trend(steady, 'cpu_ms'):+.1%}",
+            *_normalised(steady),
         ],
     )
+
+
+def _normalised(steady: pd.DataFrame) -> list[str]:
+    """The rate times the host probe's time (the host's speed cancels), the same two blocks
+    and its trend; nothing for a run recorded without probes."""
+    if "probe_ms" not in steady or steady["probe_ms"].isna().all():
+        return []
+    work = steady.assign(work=steady["rate_hz"] * steady["probe_ms"])
+    return [
+        f"host probe, the same two blocks: {work['probe_ms'].iloc[0]:.1f} -> "
+        f"{work['probe_ms'].iloc[-1]:.1f} ms; rate x probe time (the host's speed cancels): "
+        f"{_drift(work['work'].dropna()):+.1%} the two blocks, {_trend(work, 'work'):+.1%} "
+        "the trend"
+    ]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -150,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         samples = passes(bag, args.clouds, 60 * args.minutes, args.block, log)
         stream_samples(stream, samples, out=work / "npz", workers=args.workers,
                        desc="soak")  # fmt: skip
-    rows = pd.DataFrame(log, columns=["clouds", "seconds", "cpu_s", "rss_mb", "load"])
+    rows = pd.DataFrame(log, columns=["clouds", "seconds", "cpu_s", "rss_mb", "load", "probe_ms"])
     rows["rate_hz"] = rows["clouds"].diff() / rows["seconds"].diff()
     rows["cpu_ms"] = 1e3 * rows["cpu_s"].diff() / rows["clouds"].diff()
     rows = rows.drop(columns="cpu_s")
@@ -169,19 +210,25 @@ def write_outputs(rows: pd.DataFrame, head: str, out: Path) -> int:
     """The verdict, ``soak.png`` and ``tables/soak.md`` of a run's rows (``soak.csv``), printed;
     0 when both limits hold."""
     growth, drift, lines = verdict(rows)
-    fig, (a, b, c) = plt.subplots(1, 3, figsize=(14, 3.5))
+    probed = "probe_ms" in rows and rows["probe_ms"].notna().any()
+    fig, axes = plt.subplots(1, 4 if probed else 3, figsize=(18 if probed else 14, 3.5))
+    a, b, c = axes[:3]
     a.plot(rows["seconds"] / 60, rows["rss_mb"], "o-")
     a.set(xlabel="minutes", ylabel="RSS (MB)", title="resident memory")
     b.plot(rows["seconds"] / 60, rows["rate_hz"], "o-")
     b.set(xlabel="minutes", ylabel="Hz (per block)", title="rate")
     c.plot(rows["seconds"] / 60, rows["cpu_ms"], "o-")
     c.set(xlabel="minutes", ylabel="ms per cloud (all threads)", title="CPU time per cloud")
+    if probed:
+        axes[3].plot(rows["seconds"] / 60, rows["probe_ms"], "o-")
+        axes[3].set(xlabel="minutes", ylabel="ms (mean of the block)",
+                    title="host probe: fixed work")  # fmt: skip
     fig.tight_layout()
     with atomic_path(out / "soak.png") as tmp:
         fig.savefig(tmp, dpi=110)
     plt.close(fig)
     table = rows.iloc[:: max(1, len(rows) // 12)].round(
-        {"seconds": 0, "rss_mb": 1, "load": 1, "rate_hz": 2, "cpu_ms": 1}
+        {"seconds": 0, "rss_mb": 1, "load": 1, "rate_hz": 2, "cpu_ms": 1, "probe_ms": 1}
     )
     text = (head + "\n\n" + table.to_markdown(index=False) + "\n\n"
             + "\n".join(f"* {ln}" for ln in lines))  # fmt: skip

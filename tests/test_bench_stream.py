@@ -1,6 +1,7 @@
 """``python -m benchmarks.stream`` runs the stream command as a user does, beside the
 handcrafted-only pipeline, on a small grid, and writes the docs' table."""
 
+import numpy as np
 import pytest
 
 from benchmarks import stream as bench_stream
@@ -36,12 +37,30 @@ def test_soak_records_memory_and_rate(capsys, tmp_path):
     assert list(rows["clouds"]) == [0, 8, 16, 24]
     assert rows["rss_mb"].gt(0).all() and rows["rate_hz"].iloc[1:].gt(0).all()
     assert rows["cpu_ms"].iloc[1:].gt(0).all()
+    assert np.isnan(rows["probe_ms"].iloc[0]) and rows["probe_ms"].iloc[1:].gt(0).all()
+    assert "rate x probe time" in text
     assert (tmp_path / "soak.png").stat().st_size > 0
     table = (tmp_path / "tables" / "soak.md").read_text()
     assert "soak" in table
     (tmp_path / "tables" / "soak.md").unlink()
     soak.main(["--rejudge", "--out", str(tmp_path)])  # the same table from soak.csv, no run
     assert (tmp_path / "tables" / "soak.md").read_text() == table
+
+
+def test_the_host_probe_cancels_a_slower_host():
+    """A host twice as slow halves the rate and doubles the probe's time: rate x probe time
+    stays, and the normalised line says 0 % where the raw drift says -50 %."""
+    import pandas as pd
+
+    from benchmarks.soak import verdict
+
+    rows = pd.DataFrame({"seconds": [0.0, 10, 20, 30, 40], "rss_mb": 100.0,
+                         "rate_hz": [np.nan, 10, 10, 7.5, 5], "cpu_ms": 100.0,
+                         "probe_ms": [np.nan, 10, 10, 13.333333, 20]})  # fmt: skip
+    _, drift, lines = verdict(rows)
+    assert drift == pytest.approx(0.5)
+    assert "+0.0% the two blocks" in lines[-1] and "+0.0% the trend" in lines[-1]
+    assert not any("probe" in ln for ln in verdict(rows.drop(columns="probe_ms"))[2])
 
 
 def test_soak_trend_and_drift():
