@@ -204,6 +204,18 @@ def build(sweep: Path, work: Path) -> str:
             }
         )
     emit(md(pd.DataFrame(rows).set_index(["run (held out)", "split"]), ".3f"))
+    emit(
+        "### Flat-floor cells by distance from the robot (m), each environment held out by its "
+        "own run: the draws' empirical VaR at 0.7 (Vo), the model's (Vm), the model's implied "
+        "alpha at 0.7 and the share of the environment's flat cells\n"
+    )
+    g7 = f[(f.alpha == 0.7) & (f.split == "ood")]
+    g7 = g7.assign(distance=pd.cut(g7.distance, [0, 2, 4, 6, 8, 12, 20]))
+    by = g7.groupby(["env", "distance"], observed=True)
+    t = pd.DataFrame({"Vo": by.Vo.mean(), "Vm": by.Vm.mean(),
+                      "implied m": by.below_m.sum() / by.n_draws.sum(),
+                      "share": by.size() / g7.groupby("env").size()})  # fmt: skip
+    emit(md(t.unstack(0).swaplevel(axis=1).sort_index(axis=1), ".3f"))
     del c, o
 
     emit(
