@@ -20,14 +20,19 @@ from riskcvar.studies.fallback_blend import fit_deployed_rule
 log = logging.getLogger("riskcvar.deploy")
 
 
+def add_objective(p: argparse.ArgumentParser) -> None:
+    """``--objective``: what a rule is fitted to minimise (``riskcvar.fallback.OBJECTIVES``)."""
+    p.add_argument("--objective", choices=OBJECTIVES, default=OBJECTIVES[0],
+                   help="what the rule is fitted to minimise: the joint (VaR, CVaR) score "
+                   "(default) or the oracle CVaR error")  # fmt: skip
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="riskcvar-fallback", description=__doc__)
     p.add_argument("sweep", type=Path, help="a leave-one-environment-out sweep directory")
     p.add_argument("-o", "--out", type=Path, required=True, help="the rule .json")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-    p.add_argument("--objective", choices=OBJECTIVES, default=OBJECTIVES[0],
-                   help="what the rule is fitted to minimise: the joint (VaR, CVaR) score "
-                   "(default) or the oracle CVaR error")  # fmt: skip
+    add_objective(p)
     p.add_argument("-q", "--quiet", action="store_true")
     return p
 

@@ -176,9 +176,9 @@ def ship(run: Path, out: Path = SHIPPED) -> dict[str, Any]:
 def ship_rule(rule: Path, out: Path = SHIPPED) -> dict[str, Any]:
     """Ship the fallback rule file ``rule`` (checked) beside the model shipped in ``out``, as
     ``riskcvar.shipped.RULE``, and name it in the card; returns the card."""
-    info = json.loads((out / CARD).read_text()) if (out / CARD).is_file() else None
-    if info is None:
+    if not (out / CARD).is_file():
         raise FileNotFoundError(f"no model is shipped in {out} (no {CARD}): ship a run first")
+    info = json.loads((out / CARD).read_text())
     loaded = load_rule(rule)
     loaded.save(out / RULE)
     info["fallback"] = {"file": RULE, "source": loaded.source, "sha256": sha256(out / RULE)}

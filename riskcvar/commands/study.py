@@ -18,7 +18,7 @@ from pathlib import Path
 
 from riskcvar.calibrate import ACI_STEP, REFINEMENTS
 from riskcvar.cli import run_command
-from riskcvar.fallback import OBJECTIVES
+from riskcvar.commands.fallback import add_objective
 from riskcvar.studies import fallback_blend, heldout_calibration, unfamiliar_auroc
 
 
@@ -54,9 +54,7 @@ def parser() -> argparse.ArgumentParser:
     fb.add_argument("--hedge-draws", type=int, default=None, metavar="K",
                     help="Hedge learns from the first K label draws of each passed sample "
                     "(default all; judged on all)")  # fmt: skip
-    fb.add_argument("--objective", choices=OBJECTIVES, default=OBJECTIVES[0],
-                    help="what the rule is fitted to minimise: the joint (VaR, CVaR) score "
-                    "(default) or the oracle CVaR error")  # fmt: skip
+    add_objective(fb)
     for sub in studies.choices.values():
         sub.add_argument("sweep", type=Path, help="a leave-one-environment-out sweep directory")
         sub.add_argument("--out", type=Path, help="default outputs/<study>")
