@@ -168,9 +168,16 @@ def ship(run: Path, out: Path = SHIPPED) -> dict[str, Any]:
         "tables": tables,
         "tiny": {"tolerance": TINY_TOLERANCE, "rows": tiny.to_dict(orient="records")},
     }
+    if (out / RULE).is_file():  # a rule shipped before stays, named in the new card
+        card["fallback"] = rule_entry(out)
     atomic_write_text(out / CARD, json.dumps(card, indent=1) + "\n")
     atomic_write_text(out / "tables" / "model-card.md", card_markdown(card) + "\n")
     return card
+
+
+def rule_entry(out: Path) -> dict[str, str]:
+    """The card's entry of the fallback rule shipped in ``out`` (checked): file, source, digest."""
+    return {"file": RULE, "source": load_rule(out / RULE).source, "sha256": sha256(out / RULE)}
 
 
 def ship_rule(rule: Path, out: Path = SHIPPED) -> dict[str, Any]:
@@ -179,9 +186,8 @@ def ship_rule(rule: Path, out: Path = SHIPPED) -> dict[str, Any]:
     if not (out / CARD).is_file():
         raise FileNotFoundError(f"no model is shipped in {out} (no {CARD}): ship a run first")
     info = json.loads((out / CARD).read_text())
-    loaded = load_rule(rule)
-    loaded.save(out / RULE)
-    info["fallback"] = {"file": RULE, "source": loaded.source, "sha256": sha256(out / RULE)}
+    load_rule(rule).save(out / RULE)
+    info["fallback"] = rule_entry(out)
     atomic_write_text(out / CARD, json.dumps(info, indent=1) + "\n")
     atomic_write_text(out / "tables" / "model-card.md", card_markdown(info) + "\n")
     return info
