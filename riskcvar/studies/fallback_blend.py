@@ -73,6 +73,19 @@ METHODS = ("model", "handcrafted", "blend", "online")
 LOG_BIN = 0.5
 
 
+class Bin(NamedTuple):
+    """One point of the rule's fit: a sample's cells of like relative score, their
+    (geometric) mean score, how many cells every draw knows, and the blend's loss on
+    ``WEIGHT_GRID`` (W, A) per objective -- oracle CVaR error against all draws (``cvar``),
+    against the draws Hedge learns from (``learn``), mean joint score (``joint``)."""
+
+    relative: float
+    cells: int
+    cvar: np.ndarray
+    learn: np.ndarray
+    joint: np.ndarray
+
+
 class Sample(NamedTuple):
     """One test sample on its P known cells: label draws (K, 1, P), truth (1, P) or None, the
     model's and the handcrafted (VaR, CVaR) (A, 1, P), the relative score per cell (P,) (one
@@ -92,7 +105,7 @@ class Sample(NamedTuple):
     model: tuple[np.ndarray, np.ndarray]
     handcrafted: tuple[np.ndarray, np.ndarray]
     relative: np.ndarray
-    bins: list[tuple[float, int, np.ndarray, np.ndarray]]
+    bins: list[Bin]
 
 
 def run_samples(
@@ -169,16 +182,12 @@ def run_samples(
                     draws[:, sel],
                     alphas,
                 )
-                bins.append((float(np.exp(np.log(r[all_known][sel]).mean())), int(sel.sum()),
-                             curve, learn_curve, scores))  # fmt: skip
+                bins.append(Bin(float(np.exp(np.log(r[all_known][sel]).mean())),
+                                int(sel.sum()), curve, learn_curve, scores))  # fmt: skip
             truth = s["truth"][0].numpy()[known][None] if "truth" in s else None
             out.append(Sample(env, split, str(man["environment"].iloc[rows[i]]), int(rows[i]),
                               str(run), labels, truth, model, hand, r, bins))  # fmt: skip
     return out
-
-
-#: Where each objective's loss curve lies in a sample's bins.
-CURVE = {"joint": 4, "cvar": 2}
 
 
 def fit_samples_rule(
@@ -186,9 +195,9 @@ def fit_samples_rule(
 ) -> FallbackRule:
     """The rule (and its Hedge rate) fitted on the samples ``fit``, minimising ``objective``
     (``riskcvar.fallback.OBJECTIVES``)."""
-    if objective not in CURVE:
+    if objective not in OBJECTIVES:
         raise ValueError(f"objective {objective!r}: not one of {', '.join(OBJECTIVES)}")
-    points = [(s, b[0], b[1], b[CURVE[objective]]) for s in fit for b in s.bins]
+    points = [(s, b.relative, b.cells, getattr(b, objective)) for s in fit for b in s.bins]
     rule = fit_rule(
         alphas,
         np.array([r for _, r, _, _ in points]),
@@ -221,7 +230,8 @@ def expert_losses(samples: list[Sample], rule: FallbackRule) -> np.ndarray:
     alphas = np.asarray(rule.alphas)
     out = np.zeros((len(samples), 3, alphas.size))
     for i, s in enumerate(samples):
-        for r, n, _, curve, _ in s.bins:
+        for b in s.bins:
+            r, n, curve = b.relative, b.cells, b.learn
             w_rule = rule.weight(r, alphas)[None]
             w = np.stack([np.zeros_like(w_rule), np.ones_like(w_rule), w_rule])  # (3, 1, A)
             out[i] += n * blend_error(curve[None], w)[:, 0]
@@ -231,7 +241,7 @@ def expert_losses(samples: list[Sample], rule: FallbackRule) -> np.ndarray:
 
 def _cells(s: Sample) -> int:
     """The cells every draw knows in a sample (its bins')."""
-    return max(sum(b[1] for b in s.bins), 1)
+    return max(sum(b.cells for b in s.bins), 1)
 
 
 def sequences(samples: list[Sample]) -> dict[tuple[str, str], list[int]]:
@@ -256,7 +266,8 @@ def online_errors(samples: list[Sample], rule: FallbackRule, p: np.ndarray) -> n
     alphas = np.asarray(rule.alphas)
     out = np.zeros((len(samples), alphas.size))
     for i, s in enumerate(samples):
-        for r, n, curve, _, _ in s.bins:
+        for b in s.bins:
+            r, n, curve = b.relative, b.cells, b.cvar
             w = mixture_weight(p[i], rule.weight(r, alphas))
             out[i] += n * blend_error(curve[None], w[None])[0]
         out[i] /= _cells(s)
