@@ -2,11 +2,9 @@
 
 Windows are squares of ``k`` cells (``k`` odd, ``window_cells``); unknown cells take no part
 (their weight is 0, or they are NaN / 0 for extremes) and the grid's outside counts as
-unknown. The window sums and extremes are separable (along x, then along y) and run strip by
-strip of rows, so that a strip's temporaries stay in the core's cache, as vectorised numpy
-operations on shifted views (small integer types for the known mask); their results, and
-everything after them, are taken at the known cells only (``at = np.flatnonzero(known)``),
-which are few on a LiDAR map.
+unknown. The window sums and extremes run in compiled loops (``riskcvar.cost.kernels``) at the
+known cells only (``at = np.flatnonzero(known)``), which are few on a LiDAR map, and so does
+everything after them.
 
 Precision: window sums of the known mask are integers, exact; the sums of z, z^2 and of the
 variances stay float64, since the plane's residual ``z^T W z - beta^T b`` and the quadratic
@@ -18,7 +16,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +24,7 @@ from scipy import ndimage
 from scipy.special import log_ndtr
 from scipy.stats import norm
 
+import riskcvar.cost.kernels as kernels
 from riskcvar.grid import GridSpec
 from riskcvar.lidar import Beams, spacing_above
 
@@ -105,97 +104,7 @@ class _Padded:
                 yield i0, segment, rows, span, cells
 
 
-def _line_sums(p: np.ndarray, r: int, step: int, n: int, powers: Sequence[int]) -> dict:
-    """``{q: sum_j j^q p[r step + c + j step]}`` over |j| <= r for each power q in 0, 1, 2, at
-    the n positions c of the flat ``p`` (``r`` steps more before and after them): a window
-    sum along x with ``step`` 1, along y with the padded width. The sum and difference of
-    each pair ``p(c + j) +- p(c - j)`` serve all the powers; alone with power 1, power 0 comes
-    cheaper from runs of 1, 2, 4, ... cells (doubling)."""
-
-    def view(offset: int) -> np.ndarray:
-        start = (r + offset) * step
-        return p[start : start + n]
-
-    out: dict[int, np.ndarray] = {}
-    paired = set(powers)
-    if 0 in paired and 2 not in paired:
-        out[0] = _binary_sum(_runs(p, 2 * r + 1, step, np.add), 2 * r + 1, 0, n, step)
-        paired.discard(0)
-    for j in range(1, r + 1):
-        hi, lo = view(j), view(-j)
-        if 0 in paired or 2 in paired:
-            pair = hi + lo
-            if 0 in paired:
-                out[0] = view(0) + pair if j == 1 else np.add(out[0], pair, out=out[0])
-            if 2 in paired:
-                if j > 1:
-                    pair *= j * j
-                out[2] = pair if j == 1 else np.add(out[2], pair, out=out[2])
-        if 1 in paired:
-            diff = hi - lo
-            if j > 1:
-                diff *= j
-            out[1] = diff if j == 1 else np.add(out[1], diff, out=out[1])
-    return out
-
-
-def _int_type(bound: int) -> type:
-    """The smallest signed integer type holding +-``bound``."""
-    for t in (np.int8, np.int16, np.int32):
-        if bound <= np.iinfo(t).max:
-            return t
-    return np.int64
-
-
-def _power_sum(k: int, p: int) -> int:
-    """``sum |j|^p`` over the offsets of a ``k`` window: the largest window sum of a 0/1 grid."""
-    return sum(abs(j) ** p for j in range(-(k // 2), k // 2 + 1))
-
-
 _STRIP_BYTES = 1 << 17  # per array of a strip: its temporaries stay in the core's cache
-
-
-def _window_moments(
-    a: np.ndarray,
-    k: int,
-    orders: Sequence[tuple[int, int]],
-    at: np.ndarray,
-    squared: Sequence[tuple[int, int]] = (),
-    dtype: type | None = None,
-) -> list[np.ndarray]:
-    """``sum_n a(c + n) dx^p dy^q`` over the known cells n (``at``, sorted flat indices) of the
-    window of each cell c of ``at``, for each (p, q) in ``orders``, then the same of ``a^2``
-    for each of ``squared``; float64 at ``at``. The sums run along x (axis 1) for each p, then
-    along y (axis 0) for each (p, q), strip by strip of rows, in ``dtype`` (``a``'s if None);
-    a bool ``a`` (the known mask) is summed exactly in the smallest integer types that hold
-    the sums."""
-    r = k // 2
-    if a.dtype == bool:
-        xs = {p for p, _ in orders}
-        dtype = _int_type(max(_power_sum(k, p) for p in xs))
-        inner = _int_type(max(_power_sum(k, p) * _power_sum(k, q) for p, q in orders))
-    else:
-        dtype = inner = dtype or a.dtype
-    padded = _Padded(a.shape, r, 0, dtype, at)
-    padded.flat[padded.index] = a.reshape(-1)[at]
-    width = padded.width
-    wanted = [(False, orders), (True, squared)]
-    out = {(sq, o): np.empty(len(at)) for sq, os in wanted for o in os}
-    for _, segment, rows, span, cells in padded.strips(np.dtype(inner).itemsize):
-        for sq, os in wanted:
-            if not os:
-                continue
-            block = segment * segment if sq else segment
-            along_x = _line_sums(block, r, 1, len(block) - 2 * r, {p for p, _ in os})
-            for p, x in along_x.items():
-                qs = [q for pp, q in os if pp == p]
-                along_y = _line_sums(x.astype(inner, copy=False), r, width, rows * width, qs)
-                for q in qs:
-                    out[sq, (p, q)][span] = along_y[q][cells]
-    return [out[sq, o] for sq, os in wanted for o in os]
-
-
-_SECOND = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)]
 
 
 def plane_fit(
@@ -214,47 +123,14 @@ def plane_fit(
     ``E[rho^2] = rho^2 + v`` and, by the delta method, ``Var(rho) = Var(rho^2) / (4 E[rho^2])``.
     """
     at = np.flatnonzero(known)
-    a, b, c, d, e, f = _window_moments(known, k, _SECOND, at)
-    s0, s1, s2, q0 = _window_moments(z, k, _SECOND[:3], at, _SECOND[:1], np.float64)
-    df = d * f
-    C00, C01, C02 = df - e * e, c * e - b * f, b * e - d * c
-    C11, C12, C22 = a * f - c * c, b * c - a * e, a * d - b * b
-    det = a * C00 + b * C01 + c * C02
-    valid = (a >= 3) & (det > 1e-3 * a * np.maximum(df, 1e-12))
-    inv_det = np.divide(1.0, det, out=np.zeros(len(at)), where=valid)
-    # beta = A^-1 b = adj(A) b / det; the residual needs beta^T b = (adj(A) b)^T b / det
-    g0 = C00 * s0 + C01 * s1 + C02 * s2
-    g1 = C01 * s0 + C11 * s1 + C12 * s2
-    g2 = C02 * s0 + C12 * s1 + C22 * s2
-    fit = g0 * s0 + g1 * s1 + g2 * s2
-    fit *= inv_det
-    rss = np.maximum(q0 - fit, 0.0)
-    dof = np.maximum(a - 3.0, 0.0)
-    fitted = valid & (dof > 0)
-    rho2 = np.where(fitted, rss / np.maximum(dof, 1.0), 0.0)
-    slope = np.hypot(g1 * inv_det, g2 * inv_det) / resolution
-    slope_var = rough_var = rough_mean = None
-
-    if var is not None:
-        v00, v10, v01, v20, v11, v02 = _window_moments(var, k, _SECOND, at, dtype=np.float64)
-        # r^T V r summed over the gradient's two rows r of adj(A): one weight per moment
-        c12_2 = C12 * C12
-        quad = (C01 * C01 + C02 * C02) * v00
-        quad += (C11 * C11 + c12_2) * v20
-        quad += (c12_2 + C22 * C22) * v02
-        cross = (C01 * C11 + C02 * C12) * v10
-        cross += (C01 * C12 + C02 * C22) * v01
-        cross += C12 * (C11 + C22) * v11
-        quad += 2.0 * cross
-        slope_var = quad * (inv_det * inv_det) * (0.5 / resolution**2)
-        mean_var = v00 / np.maximum(a, 1.0)
-        var_rho2 = (4.0 * mean_var * rss + 2.0 * mean_var**2 * dof) / np.maximum(dof, 1.0) ** 2
-        rough_mean = np.where(fitted, np.sqrt(rho2 + mean_var), 0.0)
-        rough_var = np.where(fitted, var_rho2 / (4.0 * np.maximum(rho2 + mean_var, 1e-18)), 0.0)
-
-    return PlaneFit(
-        slope, slope_var, np.sqrt(rho2), rough_mean, rough_var, valid, a.astype(np.int64)
+    with_var = var is not None
+    sums = kernels.plane_sums(z, known, var if with_var else z, with_var, k // 2, at)
+    slope, slope_var, rough, rough_mean, rough_var, valid = kernels.plane_solve(
+        sums, with_var, resolution
     )
+    if not with_var:
+        slope_var = rough_mean = rough_var = None
+    return PlaneFit(slope, slope_var, rough, rough_mean, rough_var, valid, sums[0].astype(np.int64))
 
 
 @functools.cache
@@ -376,9 +252,6 @@ def _centres(grid: GridSpec, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return c[cells - row * grid.size], c[row]
 
 
-_MAX_BLOCK = 16  # steps per block of the ray march
-
-
 def gap_beyond(
     known: np.ndarray, grid: GridSpec, lookahead: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -388,12 +261,7 @@ def gap_beyond(
     Rays are marched in steps of one resolution from each cell centre outward (from the centre
     a step always leaves the cell) while they are in unknown cells; the grid's outside ends a
     run. The points and cells are those of ``GridSpec.cell_of``, the same float64 operations in
-    the same order. The loop runs over blocks of steps, never over cells: each block takes the
-    rays still live through a few steps at once (a ray that stops early in a block wastes the
-    rest, so blocks grow as rays thin out). The known mask gets a border of known cells, which
-    a ray reaches before it could leave (a step moves it one cell at most along each axis,
-    give or take a rounding), wide enough for the steps of a block past a stop, so no bounds
-    check is needed.
+    the same order (``kernels.march``).
     """
     cells, _, run = _march(known, grid, lookahead)
     return cells, run
@@ -404,49 +272,12 @@ def _march(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``gap_beyond``'s march: (cells, d, run), with the cells' distance from the robot (at
     least one resolution), which ``shadow_depth`` reads too."""
-    res, n = grid.resolution, grid.size
-    x0, _ = grid.origin
+    res = grid.resolution
     total = max(1, math.ceil(lookahead / res))
     cells = np.flatnonzero(known)
-    state = np.empty((4, len(cells)))  # one row per ray: x, y, ux, uy
-    state[0], state[1] = _centres(grid, cells)
-    d = np.maximum(np.hypot(state[0], state[1]), res)
-    np.divide(state[0], d, out=state[2])
-    np.divide(state[1], d, out=state[3])
-    border = 2 + _MAX_BLOCK  # a point past a ray's stop in a block may go this far out
-    blocked = np.ones((n + 2 * border, n + 2 * border), dtype=bool)
-    blocked[border:-border, border:-border] = known
-    blocked = blocked.reshape(-1)
-
-    def stopped(state: np.ndarray, steps: np.ndarray) -> np.ndarray:
-        """(len(steps), rays) bool: the ray's point at each step is in a known or outside cell."""
-        at = state[2:4, None, :] * steps[:, None]
-        at += state[0:2, None, :]
-        at -= x0
-        at /= res
-        np.floor(at, out=at)
-        flat = at[1] * (n + 2 * border)
-        flat += at[0]
-        flat += border * (n + 2 * border) + border
-        return blocked[flat.astype(np.intp)]
-
-    going = np.flatnonzero(~stopped(state, np.array([res]))[0])
-    cells, d, state = cells[going], d[going], state.take(going, axis=1)
-    run = np.full(len(cells), res)
-    ray = np.arange(len(cells))  # which of ``cells`` each column of ``state`` is
-    s, size = 2, 2
-    while s <= total and len(ray):
-        block = np.arange(s, min(s + size, total + 1))
-        stop = stopped(state, block * res)
-        ended = stop.any(axis=0)
-        if ended.any():
-            end = np.flatnonzero(ended)
-            run[ray[end]] = (s - 1 + np.argmax(stop[:, end], axis=0)) * res  # its last live step
-            going = np.flatnonzero(~ended)
-            state, ray = state.take(going, axis=1), ray[going]
-        s, size = block[-1] + 1, min(2 * size, _MAX_BLOCK)
-    run[ray] = (s - 1) * res  # live through the lookahead
-    return cells, d, run
+    x, y = _centres(grid, cells)
+    rays, d, run = kernels.march(known, cells, x, y, res, float(grid.origin[0]), total)
+    return cells[rays], d, run
 
 
 def shadow_depth(
@@ -485,6 +316,14 @@ def shadow_depth(
     far, t, d, above = far[hit], t[hit], d[hit], above[hit]
     slope = far * (1.0 + t * t) * (-d / (d * d + above * above)) + 1.0
     return cells[hit], depth[hit], slope
+
+
+def _int_type(bound: int) -> type:
+    """The smallest signed integer type holding +-``bound``."""
+    for t in (np.int8, np.int16, np.int32):
+        if bound <= np.iinfo(t).max:
+            return t
+    return np.int64
 
 
 def obstacle_distance(blocked: np.ndarray, resolution: float) -> np.ndarray:
