@@ -1,5 +1,5 @@
 """The handcrafted cost's per-cell loops, compiled (numba): the plane fit's window sums and its
-least squares, the ramp's Gaussian moments and the ray march of the shadow depth.
+least squares, and the ray march of the shadow depth.
 
 Why compiled: each of these is a few arithmetic operations per cell (and window offset), on
 two dozen sums and intermediates per cell, which numpy would hold as that many temporaries of
@@ -7,7 +7,8 @@ the map's size and walk one operation at a time. The plane sums work on the know
 and read their window through a ring buffer of ``k`` rows of row sums, filled by scattering
 each known cell into the columns of its row's window: the cost follows the known cells, not
 the grid, and the buffer stays in the core's cache. (The window extremes and counts stay
-numpy's doubling in ``terrain``: compiled, they were no faster.)
+numpy's doubling in ``terrain``, and the ramp's Gaussian moments numpy's: compiled, they were
+no faster.)
 
 The kernels release the GIL (``nogil``): the stream maps two clouds at once in two threads.
 They are compiled on first use and cached beside this file (``cache``; numba falls back to
@@ -172,59 +173,6 @@ def plane_solve(
             rough_mean[i] = math.sqrt(rho2 + mean_var)
             rough_var[i] = var_rho2 / (4.0 * max(rho2 + mean_var, 1e-18))
     return slope, slope_var, rough, rough_mean, rough_var, valid
-
-
-_INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
-_SQRT_HALF = math.sqrt(0.5)
-
-
-@numba.njit(**_JIT)
-def _ndtr(t: float) -> float:
-    """The standard normal CDF as scipy's ``ndtr`` computes it (erf near 0, erfc in the tails)."""
-    x = t * _SQRT_HALF
-    if abs(x) < _SQRT_HALF:
-        return 0.5 + 0.5 * math.erf(x)
-    y = 0.5 * math.erfc(abs(x))
-    return 1.0 - y if x > 0 else y
-
-
-@numba.njit(**_JIT)
-def _tail(t: float) -> tuple[float, float]:
-    """(Phi(t), phi(t)), taken as (0, 0) below -8 and (1, 0) above 8 (off by 6e-16 at most,
-    the 8 sd rule of ``ramp_moments``): most cells lie far beyond one end of the ramp, and
-    the normal CDF and density are most of the work."""
-    if t < -8.0:
-        return 0.0, 0.0
-    if t > 8.0:
-        return 1.0, 0.0
-    return _ndtr(t), math.exp(-0.5 * (t * t)) * _INV_SQRT_2PI
-
-
-@numba.njit(**_JIT)
-def ramp_moments(
-    x: np.ndarray, sd: np.ndarray, safe: float, lethal: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """(E[c], E[c^2]) of the ramp of ``X ~ N(x, sd^2)``: ``riskcvar.cost.scaling.ramp_moments``'s
-    closed forms, one cell at a time."""
-    n = len(x)
-    m1, m2 = np.empty(n), np.empty(n)
-    span = lethal - safe
-    for i in range(n):
-        a = (np.float64(x[i]) - safe) / span
-        b = np.float64(sd[i]) / span
-        if b > 1e-9 and a > -8.0 * b and a < 1.0 + 8.0 * b:
-            t1, t0 = a / b, (a - 1.0) / b
-            cdf1, pdf1 = _tail(t1)
-            cdf0, pdf0 = _tail(t0)
-            first = a * cdf1 - (a - 1.0) * cdf0 + b * (pdf1 - pdf0)
-            first = min(max(first, 0.0), 1.0)
-            second = (a * a + b * b) * (cdf1 - cdf0) + cdf0 + b * (a * pdf1 - (a + 1.0) * pdf0)
-            m1[i] = first
-            m2[i] = min(max(second, first * first), 1.0)
-        else:
-            c = min(max(a, 0.0), 1.0)
-            m1[i], m2[i] = c, c * c
-    return m1, m2
 
 
 @numba.njit(**_JIT)

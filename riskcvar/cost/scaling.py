@@ -19,12 +19,13 @@ floor whose slope is near 0 gets a small sigma, not the 0 of a linearisation.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 
 import numpy as np
+from scipy.special import ndtr
 
-import riskcvar.cost.kernels as kernels
-
+_INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 COMBINE = ("noisy_or", "max")
 
 
@@ -35,22 +36,57 @@ def ramp(x: np.ndarray, safe: float, lethal: float) -> np.ndarray:
     return np.clip((x - safe) / (lethal - safe), 0.0, 1.0)
 
 
+def _pdf(t: np.ndarray) -> np.ndarray:
+    """The standard normal density, in place of ``t``'s square."""
+    out = np.multiply(t, t)
+    out *= -0.5
+    np.exp(out, out=out)
+    out *= _INV_SQRT_2PI
+    return out
+
+
 def ramp_moments(
     x: np.ndarray, sd: np.ndarray, safe: float, lethal: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(E[c], E[c^2]) of the ramp of ``X ~ N(x, sd^2)`` (the module's closed forms), float64.
+    """(E[c], E[c^2]) of the ramp of ``X ~ N(x, sd^2)`` (the module's closed forms).
 
     Where the Gaussian lies more than 8 sd beyond one end of the ramp (or sd is 0) the moments
-    are those of the certain value; the rest is computed as ``G`` and ``H`` expanded with
-    ``a = b t1`` and ``a - 1 = b t0``, which needs fewer operations than the antiderivatives
-    (the normal CDF and density dominate), one cell at a time (``kernels.ramp_moments``):
+    are those of the certain value; only the rest is computed, as ``G`` and ``H`` expanded
+    with ``a = b t1`` and ``a - 1 = b t0``:
 
         E[c]   = a Phi(t1) - (a - 1) Phi(t0) + b (phi(t1) - phi(t0))
         E[c^2] = (a^2 + b^2) (Phi(t1) - Phi(t0)) + Phi(t0) + b (a phi(t1) - (a + 1) phi(t0))
+
+    which needs fewer operations than the antiderivatives (the normal CDF and density dominate).
     """
-    x, sd = np.broadcast_arrays(np.asarray(x, np.float64), np.asarray(sd, np.float64))
-    m1, m2 = kernels.ramp_moments(x.ravel(), sd.ravel(), float(safe), float(lethal))
-    return m1.reshape(x.shape), m2.reshape(x.shape)
+    span = lethal - safe
+    a = np.asarray(x, dtype=np.float64) - safe
+    a /= span
+    b = np.asarray(sd, dtype=np.float64) / span
+    m1 = np.clip(a, 0.0, 1.0)
+    m2 = m1 * m1
+    live = np.flatnonzero((b > 1e-9) & (a > -8.0 * b) & (a < 1.0 + 8.0 * b))
+    if len(live):
+        al, bl = a[live], b[live]
+        t1, t0 = al / bl, al - 1.0
+        t0 /= bl
+        cdf1, cdf0, pdf1, pdf0 = ndtr(t1), ndtr(t0), _pdf(t1), _pdf(t0)
+        first = al * cdf1
+        first -= (al - 1.0) * cdf0
+        first += bl * (pdf1 - pdf0)
+        np.clip(first, 0.0, 1.0, out=first)
+        pdf1 *= al
+        pdf0 *= al + 1.0
+        pdf1 -= pdf0
+        pdf1 *= bl
+        cdf1 -= cdf0
+        cdf1 *= al * al + bl * bl
+        cdf1 += cdf0
+        cdf1 += pdf1
+        m1[live] = first
+        first *= first
+        m2[live] = np.clip(cdf1, first, 1.0, out=cdf1)
+    return m1, m2
 
 
 def combine(
