@@ -2,9 +2,12 @@
 
 Windows are squares of ``k`` cells (``k`` odd, ``window_cells``); unknown cells take no part
 (their weight is 0, or they are NaN / 0 for extremes) and the grid's outside counts as
-unknown. The window sums and extremes run in compiled loops (``riskcvar.cost.kernels``) at the
-known cells only (``at = np.flatnonzero(known)``), which are few on a LiDAR map, and so does
-everything after them.
+unknown. The plane fit's window sums and least squares, and the shadow depth's ray march, run
+in compiled loops (``riskcvar.cost.kernels``). The window extremes and counts are separable
+(along x, then along y) and run strip by strip of rows, so that a strip's temporaries stay in
+the core's cache, as vectorised numpy operations on shifted views (small integer types for the
+known mask). All results, and everything after them, are taken at the known cells only
+(``at = np.flatnonzero(known)``), which are few on a LiDAR map.
 
 Precision: window sums of the known mask are integers, exact; the sums of z, z^2 and of the
 variances stay float64, since the plane's residual ``z^T W z - beta^T b`` and the quadratic
