@@ -1,0 +1,211 @@
+"""Training-side levers of the held-out study (docs/held-out.md): change only the training
+families' data, keep every held-out environment's samples as ``data/small`` has them, and run
+``make sweep``'s holdouts on it.
+
+Two levers, one change each against ``data/small`` (40 samples per world, seed 0):
+
+* ``worlds``: more worlds per family, the same samples per environment
+  (``data.samples_per_world=10``: 2.5-5x the worlds);
+* ``relief``: the natural-terrain families' ground relief (LM, LC, TA, TB: every component of
+  the first ``fractal_noise`` their generators draw, the ground's; not the ceiling's, nor the
+  section's shape) scaled per world by a factor drawn from U(0.1, 1.0), seeded by the family
+  and the world seed apart from the generator's own stream, so some mines, caves and tubes have
+  floors as clean as SA's at range. SA and SO are unchanged.
+
+Steps (the held-out environment's samples, and SA's and SO's for ``relief``, come from
+``--base``, so each run's ``ood`` split is the baseline's samples, byte for byte)::
+
+    python -m experiments.training_levers generate relief outputs/levers/relief_data
+    python -m experiments.training_levers prepare outputs/levers/relief_data outputs/levers/relief
+    python -m experiments.training_levers sweep outputs/levers/relief [--holdouts SA]
+    python -m experiments.training_levers table logs/sweeps/ood outputs/levers/relief ...
+
+``prepare`` writes one data root per holdout (``data_<ENV>``: symlinks to the samples, the
+manifest and journal rows of each environment from its source); ``sweep`` trains
+``experiment=sweep_ood`` on each, two at a time with one torch thread each, as ``make sweep``
+does; ``table`` prints ``riskcvar.report.ood``'s table of the model alone per run folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ENVIRONMENTS = ("SA", "SO", "LM", "LC", "TA", "TB")
+#: The families whose ground relief ``relief`` scales, and the range of the factor.
+NATURAL = ("LM", "LC", "TA", "TB")
+RELIEF = (0.1, 1.0)
+WORLDS_PER = 10  # ``worlds``: samples per world
+BASE = Path("data/small")
+RUN = "pconv_unet_lite_res_components_cvar_mean_holdout-{env}"
+
+
+def relief_factor(env: str, seed: int) -> float:
+    """The world's relief factor, from its own stream (the generator's stays as it was)."""
+    return float(np.random.default_rng([sum(map(ord, env)), int(seed)]).uniform(*RELIEF))
+
+
+@contextlib.contextmanager
+def relief_scaled() -> Iterator[None]:
+    """The natural families' ground relief scaled per world (module docstring) inside the
+    block, in this process and the generation workers it forks; restored after it."""
+    import riskcvar.sim.environments as envs
+    import riskcvar.sim.environments.cave as cave
+    import riskcvar.sim.environments.lavatube as lava
+    import riskcvar.sim.environments.mine as mine
+
+    state = {"calls": 0, "factor": 1.0}
+    modules = {m: m.fractal_noise for m in (cave, lava, mine)}
+    builders = dict(envs.ENVIRONMENTS)
+
+    def scaled(noise: Callable) -> Callable:
+        def fractal_noise(raster, rng, components):
+            state["calls"] += 1
+            k = state["factor"] if state["calls"] == 1 else 1.0  # the first draw: the ground
+            return noise(raster, rng, [(w, a * k) for w, a in components])
+
+        return fractal_noise
+
+    def world(env: str, build: Callable) -> Callable:
+        def make(seed: int):
+            state["calls"], state["factor"] = 0, relief_factor(env, seed)
+            return build(seed)
+
+        return make
+
+    for module, noise in modules.items():
+        module.fractal_noise = scaled(noise)
+    for env in NATURAL:
+        name, build = builders[env]
+        envs.ENVIRONMENTS[env] = (name, world(env, build))
+    try:
+        yield
+    finally:
+        for module, noise in modules.items():
+            module.fractal_noise = noise
+        envs.ENVIRONMENTS.update(builders)
+
+
+def generate(lever: str, out: Path) -> int:
+    """``riskcvar-generate`` of the lever's data into ``out``: for ``relief`` the natural
+    families only (SA and SO at 0 samples: ``prepare`` takes them from the base), for
+    ``worlds`` every environment; ``lever.json`` says which."""
+    from riskcvar.commands.generate import main as generate_main
+    from riskcvar.io.files import atomic_write_text
+
+    if lever == "relief":
+        argv = [f"data.environments.{e}=0" for e in ENVIRONMENTS if e not in NATURAL]
+    else:
+        argv = [f"data.samples_per_world={WORLDS_PER}"]
+    sys.argv = ["riskcvar-generate", f"data.root={out}", *argv]
+    with relief_scaled() if lever == "relief" else contextlib.nullcontext():
+        try:
+            generate_main()
+        except SystemExit as done:
+            if done.code:
+                return int(done.code)
+    atomic_write_text(out / "lever.json", json.dumps({"lever": lever}) + "\n")
+    return 0
+
+
+def prepare(data: Path, out: Path, base: Path = BASE) -> list[Path]:
+    """One data root per holdout under ``out``: the held-out environment from ``base``, and
+    for ``relief`` SA and SO too (the lever leaves them as they are); the rest from ``data``."""
+    lever = json.loads((data / "lever.json").read_text())["lever"]
+    kept = set(ENVIRONMENTS) - set(NATURAL) if lever == "relief" else set()
+    roots = []
+    for hold in ENVIRONMENTS:
+        root = out / f"data_{hold}"
+        if root.exists():
+            shutil.rmtree(root)
+        (root / "samples").mkdir(parents=True)
+        src = {e: base if e in kept | {hold} else data for e in ENVIRONMENTS}
+        shutil.copy(data / "dataset.yaml", root / "dataset.yaml")
+        for e in ENVIRONMENTS:
+            os.symlink((src[e] / "samples" / e).resolve(), root / "samples" / e)
+        manifest = [pd.read_csv(src[e] / "manifest.csv").query("environment == @e")
+                    for e in ENVIRONMENTS]  # fmt: skip
+        pd.concat(manifest).to_csv(root / "manifest.csv", index=False)
+        with open(root / "manifest.journal.jsonl", "w") as f:
+            for e in ENVIRONMENTS:
+                lines = (src[e] / "manifest.journal.jsonl").read_text().splitlines(keepends=True)
+                f.writelines(x for x in lines if json.loads(x)["environment"] == e)
+        roots.append(root)
+        print(hold, {e: "base" if src[e] == base else lever for e in ENVIRONMENTS})
+    return roots
+
+
+def sweep(out: Path, holdouts: list[str]) -> int:
+    """``experiment=sweep_ood`` on each holdout's root, two at a time, one thread each."""
+    env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}
+    bin_ = Path(sys.executable).parent / "riskcvar-train"
+    failed = 0
+    for pair in (holdouts[i : i + 2] for i in range(0, len(holdouts), 2)):
+        running = []
+        for hold in pair:
+            run = out / f"{ENVIRONMENTS.index(hold)}_{RUN.format(env=hold)}"
+            argv = [str(bin_), "experiment=sweep_ood", f"data.holdout={hold}",
+                    f"data.root={out / f'data_{hold}'}", "threads=1", f"hydra.run.dir={run}",
+                    "trainer.enable_progress_bar=False",
+                    "~callbacks.progress_bar=null"]  # fmt: skip
+            log = open(out / f"train_{hold}.log", "w")  # noqa: SIM115 (closed below)
+            proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env)
+            running.append((proc, log))
+        for proc, log in running:
+            failed += proc.wait() != 0
+            log.close()
+    return 1 if failed else 0
+
+
+def table(runs: list[Path]) -> pd.DataFrame:
+    """``riskcvar.report.ood.ood_table`` of the model alone, per run folder."""
+    from riskcvar.report.ood import ood_table
+
+    frames = [pd.read_parquet(p).assign(run_dir=str(p.parent))
+              for d in runs for p in sorted(Path(d).rglob("metrics.parquet"))
+              if "report" not in p.parts]  # fmt: skip
+    return ood_table(pd.concat(frames, ignore_index=True))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="step", required=True)
+    g = sub.add_parser("generate")
+    g.add_argument("lever", choices=["relief", "worlds"])
+    g.add_argument("out", type=Path)
+    r = sub.add_parser("prepare")
+    r.add_argument("data", type=Path)
+    r.add_argument("out", type=Path)
+    r.add_argument("--base", type=Path, default=BASE)
+    s = sub.add_parser("sweep")
+    s.add_argument("out", type=Path)
+    s.add_argument("--holdouts", nargs="+", default=list(ENVIRONMENTS), choices=ENVIRONMENTS)
+    t = sub.add_parser("table")
+    t.add_argument("runs", nargs="+", type=Path)
+    args = p.parse_args(argv)
+    if args.step == "generate":
+        return generate(args.lever, args.out)
+    if args.step == "prepare":
+        prepare(args.data, args.out, args.base)
+        return 0
+    if args.step == "sweep":
+        return sweep(args.out, args.holdouts)
+    cols = ["env", "run", "alpha", "skill_model", "skill_handcrafted", "diff_model", "lo_model",
+            "hi_model", "calibration_model", "calibration_handcrafted"]  # fmt: skip
+    with pd.option_context("display.width", 200, "display.max_rows", 500):
+        print(table(args.runs)[cols].round(4).to_string(index=False))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
