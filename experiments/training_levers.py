@@ -18,12 +18,13 @@ Steps (the held-out environment's samples, and SA's and SO's for ``relief``, com
     python -m experiments.training_levers generate relief outputs/levers/relief_data
     python -m experiments.training_levers prepare outputs/levers/relief_data outputs/levers/relief
     python -m experiments.training_levers sweep outputs/levers/relief [--holdouts SA]
-    python -m experiments.training_levers table logs/sweeps/ood outputs/levers/relief ...
+    python -m experiments.training_levers table base=logs/sweeps/ood relief=outputs/levers/relief
 
 ``prepare`` writes one data root per holdout (``data_<ENV>``: symlinks to the samples, the
 manifest and journal rows of each environment from its source); ``sweep`` trains
 ``experiment=sweep_ood`` on each, two at a time with one torch thread each, as ``make sweep``
-does; ``table`` prints ``riskcvar.report.ood``'s table of the model alone per run folder.
+does; ``table`` writes ``OUT/tables/training-levers.md`` (the docs' block of that name) and
+``OUT/training_levers.parquet``: ``riskcvar.report.ood``'s table of the model alone.
 """
 
 from __future__ import annotations
@@ -167,14 +168,52 @@ def sweep(out: Path, holdouts: list[str]) -> int:
     return 1 if failed else 0
 
 
-def table(runs: list[Path]) -> pd.DataFrame:
-    """``riskcvar.report.ood.ood_table`` of the model alone, per run folder."""
+def table(levers: dict[str, Path]) -> pd.DataFrame:
+    """``riskcvar.report.ood.ood_table`` of the model alone (no fallback) for every lever's
+    run folders, with a ``lever`` column."""
     from riskcvar.report.ood import ood_table
 
-    frames = [pd.read_parquet(p).assign(run_dir=str(p.parent))
-              for d in runs for p in sorted(Path(d).rglob("metrics.parquet"))
-              if "report" not in p.parts]  # fmt: skip
-    return ood_table(pd.concat(frames, ignore_index=True))
+    out = []
+    for name, folder in levers.items():
+        frames = [pd.read_parquet(p).assign(run_dir=str(p.parent))
+                  for p in sorted(Path(folder).rglob("metrics.parquet"))
+                  if "report" not in p.relative_to(folder).parts]  # fmt: skip
+        rows = pd.concat(frames, ignore_index=True)
+        out.append(ood_table(rows[rows["method"] != "deployed"]).assign(lever=name))
+    return pd.concat(out, ignore_index=True)
+
+
+def markdown(t: pd.DataFrame) -> str:
+    """One row per lever, one cell per held-out environment it ran: the pooled 5th percentile
+    of (model - handcrafted) skill / the smallest 95th percentile over alpha (at that alpha) /
+    the largest calibration error; the bars where all six ran."""
+    from riskcvar.report.ood import ood_bars
+
+    rows = []
+    for lever, part in t.groupby("lever", sort=False):
+        row: dict[str, str] = {"lever": lever}
+        for env in ENVIRONMENTS:
+            e = part[part["env"] == env]
+            if e.empty:
+                row[env] = "not run"
+                continue
+            per, over = e[e["alpha"].notna()], e[e["alpha"].isna()].iloc[0]
+            worst = per.loc[per["hi_model"].idxmin()]
+            row[env] = (f"{over['lo_model']:+.4f} / {worst['hi_model']:+.4f} "
+                        f"({worst['alpha']:g}) / {over['calibration_model']:.3f}")  # fmt: skip
+        full = part["env"].nunique() == len(ENVIRONMENTS)
+        assert (part["deployed_is"] == "model").all()  # no fallback rows: the bars judge the model
+        for name, bar in zip(("never worse", "better in most", "calibrated"),
+                             ood_bars(part), strict=True):  # fmt: skip
+            row[name] = ("PASS" if bar["passed"] else "FAIL") if full else "-"
+        rows.append(row)
+    return (
+        "`python -m experiments.training_levers table`: the model alone (no fallback) on each "
+        "holdout run's `ood` split; per held-out environment, the pooled 5th percentile of "
+        "(model - handcrafted) joint skill / the smallest 95th percentile over alpha 0.1..0.9 "
+        "(at that alpha) / the largest calibration error |randomized implied alpha - alpha|:"
+        "\n\n" + pd.DataFrame(rows).to_markdown(index=False) + "\n"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -191,7 +230,8 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("out", type=Path)
     s.add_argument("--holdouts", nargs="+", default=list(ENVIRONMENTS), choices=ENVIRONMENTS)
     t = sub.add_parser("table")
-    t.add_argument("runs", nargs="+", type=Path)
+    t.add_argument("levers", nargs="+", metavar="NAME=FOLDER", help="a lever and its runs")
+    t.add_argument("--out", type=Path, default=Path("outputs/levers"))
     args = p.parse_args(argv)
     if args.step == "generate":
         return generate(args.lever, args.out)
@@ -200,10 +240,17 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.step == "sweep":
         return sweep(args.out, args.holdouts)
-    cols = ["env", "run", "alpha", "skill_model", "skill_handcrafted", "diff_model", "lo_model",
-            "hi_model", "calibration_model", "calibration_handcrafted"]  # fmt: skip
-    with pd.option_context("display.width", 200, "display.max_rows", 500):
-        print(table(args.runs)[cols].round(4).to_string(index=False))
+    from riskcvar.io.files import atomic_path, atomic_write_text
+
+    if any("=" not in item for item in args.levers):
+        p.error("table: give each lever as NAME=FOLDER")
+    levers = dict(item.split("=", 1) for item in args.levers)
+    t = table({name: Path(folder) for name, folder in levers.items()})
+    with atomic_path(args.out / "training_levers.parquet") as tmp:
+        t.to_parquet(tmp)
+    text = markdown(t)
+    atomic_write_text(args.out / "tables" / "training-levers.md", text)
+    print(text)
     return 0
 
 
