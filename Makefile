@@ -102,11 +102,12 @@ results: $(STAMP)
 	$(BIN)/riskcvar-report logs/results
 
 # The results blocks of README.md and docs/ from the reports of results, compare, sweep, the
-# stream bench and the shipped model (those not run yet are left as they are).
+# stream bench, the training levers (experiments/training_levers) and the shipped model
+# (those not run yet are left as they are).
 docs-results: $(STAMP)
 	$(BIN)/riskcvar-report --docs logs/results/report compare=logs/sweeps/compare/report \
 	  sweep=logs/sweeps/ood/report outputs/bench-stream outputs/bench_mapping outputs/soak \
-	  outputs/timing outputs/bench-models riskcvar/shipped
+	  outputs/timing outputs/bench-models outputs/levers riskcvar/shipped
 
 compare: $(STAMP)
 	$(BIN)/riskcvar-generate

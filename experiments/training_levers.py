@@ -122,6 +122,11 @@ def generate(lever: str, out: Path) -> int:
 def prepare(data: Path, out: Path, base: Path = BASE) -> list[Path]:
     """One data root per holdout under ``out``: the held-out environment from ``base``, and
     for ``relief`` SA and SO too (the lever leaves them as they are); the rest from ``data``."""
+    from omegaconf import OmegaConf
+
+    from riskcvar.data.store import write_manifest
+    from riskcvar.io.files import atomic_write_text
+
     lever = json.loads((data / "lever.json").read_text())["lever"]
     kept = set(ENVIRONMENTS) - set(NATURAL) if lever == "relief" else set()
     roots = []
@@ -131,12 +136,16 @@ def prepare(data: Path, out: Path, base: Path = BASE) -> list[Path]:
             shutil.rmtree(root)
         (root / "samples").mkdir(parents=True)
         src = {e: base if e in kept | {hold} else data for e in ENVIRONMENTS}
-        shutil.copy(data / "dataset.yaml", root / "dataset.yaml")
         for e in ENVIRONMENTS:
             os.symlink((src[e] / "samples" / e).resolve(), root / "samples" / e)
         manifest = [pd.read_csv(src[e] / "manifest.csv").query("environment == @e")
                     for e in ENVIRONMENTS]  # fmt: skip
-        pd.concat(manifest).to_csv(root / "manifest.csv", index=False)
+        # in the dataset's own order (environment, sample): the splits follow the row order
+        rows = write_manifest(root, pd.concat(manifest).to_dict("records"))
+        config = OmegaConf.load(data / "dataset.yaml")  # its samples per environment: the root's
+        traverse = rows[~rows["heldout_world"].astype(bool)].groupby("environment").size()
+        config.environments = {e: int(traverse.get(e, 0)) for e in ENVIRONMENTS}
+        atomic_write_text(root / "dataset.yaml", OmegaConf.to_yaml(config))
         with open(root / "manifest.journal.jsonl", "w") as f:
             for e in ENVIRONMENTS:
                 lines = (src[e] / "manifest.journal.jsonl").read_text().splitlines(keepends=True)

@@ -34,6 +34,7 @@ RESULT_BLOCKS = frozenset(
         "timing",
         "bench-models",
         "bench-mapping",
+        "training-levers",
     }
 )
 

@@ -9,8 +9,10 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from omegaconf import OmegaConf
 
 from experiments import training_levers as levers
+from riskcvar.data.store import COLUMNS
 from riskcvar.sim.environments import make_world
 
 
@@ -34,10 +36,20 @@ def fake_data(root, tag, worlds):
         (root / "samples" / env).mkdir(parents=True)
         rel = f"samples/{env}/{env}_{tag}.npz"
         (root / rel).write_text(tag)
-        rows.append({"environment": env, "file": rel, "world": worlds})
+        row = dict.fromkeys(COLUMNS, 0)
+        rows.append(
+            {
+                **row,
+                "environment": env,
+                "sample": 0,
+                "file": rel,
+                "world": worlds,
+                "heldout_world": False,
+            }
+        )
     pd.DataFrame(rows).to_csv(root / "manifest.csv", index=False)
     (root / "manifest.journal.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    (root / "dataset.yaml").write_text(f"name: {tag}\n")
+    (root / "dataset.yaml").write_text(f"name: {tag}\nenvironments: {{SA: 0}}\n")
     return root
 
 
@@ -58,4 +70,9 @@ def test_prepare_takes_the_held_out_environment_from_the_base(tmp_path, lever):
         journal = [
             json.loads(x) for x in (root / "manifest.journal.jsonl").read_text().split("\n") if x
         ]
-        assert [r["file"] for r in journal] == list(manifest["file"])
+        assert sorted(r["file"] for r in journal) == sorted(manifest["file"])
+        assert list(manifest["environment"]) == sorted(levers.ENVIRONMENTS)  # the store's order
+        config = OmegaConf.load(root / "dataset.yaml")
+        assert config.name == "lever" and dict(config.environments) == dict.fromkeys(
+            levers.ENVIRONMENTS, 1
+        )
