@@ -21,7 +21,8 @@ Steps (the held-out environment's samples, and SA's and SO's for ``relief``, com
     python -m experiments.training_levers table base=logs/sweeps/ood relief=outputs/levers/relief
 
 ``prepare`` writes one data root per holdout (``data_<ENV>``: symlinks to the samples, the
-manifest and journal rows of each environment from its source); ``sweep`` trains
+manifest and journal rows of each environment from its source, the manifest in the store's
+order: the splits follow the row order, so a lever's runs split as the baseline's); ``sweep`` trains
 ``experiment=sweep_ood`` on each, two at a time with one torch thread each, as ``make sweep``
 does; ``table`` writes ``OUT/tables/training-levers.md`` (the docs' block of that name) and
 ``OUT/training_levers.parquet``: ``riskcvar.report.ood``'s table of the model alone.
@@ -42,7 +43,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-ENVIRONMENTS = ("SA", "SO", "LM", "LC", "TA", "TB")
+from riskcvar.sim.environments import ENVIRONMENTS as FAMILIES
+
+ENVIRONMENTS = tuple(FAMILIES)
 #: The families whose ground relief ``relief`` scales, and the range of the factor.
 NATURAL = ("LM", "LC", "TA", "TB")
 RELIEF = (0.1, 1.0)
