@@ -27,7 +27,6 @@ from scipy import ndimage
 from scipy.special import log_ndtr
 from scipy.stats import norm
 
-import riskcvar.cost.kernels as kernels
 from riskcvar.grid import GridSpec
 from riskcvar.lidar import Beams, spacing_above
 
@@ -125,6 +124,8 @@ def plane_fit(
     and ``Var(RSS) = 4 v RSS + 2 v^2 (n - 3)`` (a Gaussian quadratic form), so
     ``E[rho^2] = rho^2 + v`` and, by the delta method, ``Var(rho) = Var(rho^2) / (4 E[rho^2])``.
     """
+    from riskcvar.cost import kernels  # here: numba's import (0.5 s) waits for the first map
+
     at = np.flatnonzero(known)
     with_var = var is not None
     sums = kernels.plane_sums(z, known, var if with_var else z, with_var, k // 2, at)
@@ -279,6 +280,8 @@ def _march(
     total = max(1, math.ceil(lookahead / res))
     cells = np.flatnonzero(known)
     x, y = _centres(grid, cells)
+    from riskcvar.cost import kernels
+
     rays, d, run = kernels.march(known, cells, x, y, res, float(grid.origin[0]), total)
     return cells[rays], d, run
 
