@@ -124,7 +124,7 @@ def plane_fit(
     and ``Var(RSS) = 4 v RSS + 2 v^2 (n - 3)`` (a Gaussian quadratic form), so
     ``E[rho^2] = rho^2 + v`` and, by the delta method, ``Var(rho) = Var(rho^2) / (4 E[rho^2])``.
     """
-    from riskcvar.cost import kernels  # here: numba's import (0.5 s) waits for the first map
+    import riskcvar.cost.kernels as kernels  # here: numba's import (0.5 s) waits for the first map
 
     at = np.flatnonzero(known)
     with_var = var is not None
@@ -280,7 +280,7 @@ def _march(
     total = max(1, math.ceil(lookahead / res))
     cells = np.flatnonzero(known)
     x, y = _centres(grid, cells)
-    from riskcvar.cost import kernels
+    import riskcvar.cost.kernels as kernels
 
     rays, d, run = kernels.march(known, cells, x, y, res, float(grid.origin[0]), total)
     return cells[rays], d, run
