@@ -170,9 +170,14 @@ def ship(run: Path, out: Path = SHIPPED) -> dict[str, Any]:
     }
     if (out / RULE).is_file():  # a rule shipped before stays, named in the new card
         card["fallback"] = rule_entry(out)
+    write_card(out, card)
+    return card
+
+
+def write_card(out: Path, card: dict[str, Any]) -> None:
+    """The card in ``out`` (``CARD``) and its table for the docs (``tables/model-card.md``)."""
     atomic_write_text(out / CARD, json.dumps(card, indent=1) + "\n")
     atomic_write_text(out / "tables" / "model-card.md", card_markdown(card) + "\n")
-    return card
 
 
 def rule_entry(out: Path) -> dict[str, str]:
@@ -188,8 +193,7 @@ def ship_rule(rule: Path, out: Path = SHIPPED) -> dict[str, Any]:
     info = json.loads((out / CARD).read_text())
     load_rule(rule).save(out / RULE)
     info["fallback"] = rule_entry(out)
-    atomic_write_text(out / CARD, json.dumps(info, indent=1) + "\n")
-    atomic_write_text(out / "tables" / "model-card.md", card_markdown(info) + "\n")
+    write_card(out, info)
     return info
 
 
