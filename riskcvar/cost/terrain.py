@@ -276,12 +276,12 @@ def _march(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``gap_beyond``'s march: (cells, d, run), with the cells' distance from the robot (at
     least one resolution), which ``shadow_depth`` reads too."""
+    import riskcvar.cost.kernels as kernels  # numba's import waits for the first map
+
     res = grid.resolution
     total = max(1, math.ceil(lookahead / res))
     cells = np.flatnonzero(known)
     x, y = _centres(grid, cells)
-    import riskcvar.cost.kernels as kernels
-
     rays, d, run = kernels.march(known, cells, x, y, res, float(grid.origin[0]), total)
     return cells[rays], d, run
 
