@@ -20,14 +20,23 @@ least-squares trend of the rate over the steady blocks is printed beside the two
 which one noisy block can swing. On this shared host the CPU time per cloud follows the host's
 speed as well, so a fixed piece of work (``probe``) is timed ``PROBES`` times a block beside the
 stream: the rate times the probe's time is the stream's own rate with the host's speed taken
-out, printed beside the raw figures (the verdict stays the raw two-block one).
+out, printed beside the raw figures.
+
+After the soak, the aged stream is raced against fresh processes (``--rounds`` rounds of
+``--compare`` clouds, ``python -m benchmarks.soak --fresh``): an aged block and a fresh
+process's block, one after the other, the order swapped every round. Minutes apart on the same
+host, the two see the same host speed, which the first and last blocks, half an hour apart,
+do not. The median of the rounds' aged / fresh rate is the verdict's drift; the raw two-block
+figure stays beside it (and is the verdict of a run recorded with no rounds).
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -59,6 +68,8 @@ RSS_LIMIT_MB, DRIFT_LIMIT = 50.0, 0.10
 NAMES = 50
 #: Host-speed probes per block: fixed work timed in the thread that feeds the stream.
 PROBES = 10
+#: Clouds a fresh process streams untimed before its timed block (compilation, first runs).
+FRESH_WARMUP = 30
 _PROBE_RNG = np.random.default_rng(0)
 _PROBE_M = _PROBE_RNG.standard_normal((192, 192)).astype(np.float32) / 14
 _PROBE_V = _PROBE_RNG.standard_normal(1 << 17)
@@ -85,26 +96,91 @@ def probe() -> float:
     return time.perf_counter() - t0
 
 
-def passes(bag: Path, clouds: int, seconds: float, block: int, log: list) -> Iterator[Sample]:
-    """The bag's windows, pass after pass, renamed to ``NAMES`` names, until ``clouds`` or
-    ``seconds``; every ``block`` samples a row (samples, elapsed s, process CPU s, RSS MB,
-    load, the block's mean ``probe`` ms) into ``log``, ``PROBES`` probes a block."""
-    start, i, probes = time.perf_counter(), 0, []
-    every = max(1, block // PROBES)
-    while True:
+def windows(bag: Path) -> Iterator[Sample]:
+    """The bag's windows, pass after pass without end, renamed to ``NAMES`` names."""
+    for i in itertools.count():
         with BagLog(bag) as run:
             for sample in bag_samples(run):
-                if i % block == 0:
-                    log.append((i, time.perf_counter() - start, time.process_time(), rss_mb(),
-                                os.getloadavg()[0],
-                                1e3 * float(np.mean(probes)) if probes else np.nan))  # fmt: skip
-                    probes = []
-                if i >= clouds or time.perf_counter() - start > seconds:
-                    return
-                if i % every == 0:
-                    probes.append(probe())
                 yield replace(sample, name=f"c{i % NAMES:02d}")
                 i += 1
+
+
+def passes(bag: Path, clouds: int, seconds: float, block: int, log: list) -> Iterator[Sample]:
+    """``windows`` until ``clouds`` or ``seconds``; every ``block`` samples a row (samples,
+    elapsed s, process CPU s, RSS MB, load, the block's mean ``probe`` ms) into ``log``,
+    ``PROBES`` probes a block."""
+    start, probes = time.perf_counter(), []
+    every = max(1, block // PROBES)
+    for i, sample in enumerate(windows(bag)):
+        if i % block == 0:
+            log.append((i, time.perf_counter() - start, time.process_time(), rss_mb(),
+                        os.getloadavg()[0],
+                        1e3 * float(np.mean(probes)) if probes else np.nan))  # fmt: skip
+            probes = []
+        if i >= clouds or time.perf_counter() - start > seconds:
+            return
+        if i % every == 0:
+            probes.append(probe())
+        yield sample
+
+
+def soak_stream(model: Path | None, workers: int, work: Path) -> tuple[CostmapStream, str]:
+    """The stream ``riskcvar-stream`` runs on the model's own grid (160 x 160 cells of
+    0.25 m): the network in onnxruntime at alpha 0.9 with the default fallback blend; and the
+    model's name."""
+    ckpt, name = checkpoint_of(model, GridSpec())
+    pred = predictor(ckpt, "onnxruntime", work, max(1, (os.cpu_count() or 1) // workers))
+    return CostmapStream(pred, 0.9, cost=CostConfig(), fallback=deployed_rule(pred)), name
+
+
+def timed_block(stream: CostmapStream, bag: Path, clouds: int, out: Path, workers: int) -> dict:
+    """``clouds`` of the bag's windows through the stream's pipeline, from an empty pipeline
+    to the last file written: the rate (Hz, wall clock), the process's CPU time per cloud
+    (ms, all threads) and its RSS at the end (MB)."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    stream_samples(stream, itertools.islice(windows(bag), clouds), out=out, workers=workers,
+                   progress=False)  # fmt: skip
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return {"rate_hz": clouds / wall, "cpu_ms": 1e3 * cpu / clouds, "rss_mb": rss_mb()}
+
+
+def fresh_block(bag: Path, clouds: int, model: Path | None, workers: int) -> dict:
+    """``timed_block`` in a fresh process (``--fresh``), after its ``FRESH_WARMUP`` clouds."""
+    cmd = [sys.executable, "-m", "benchmarks.soak", "--fresh", str(clouds), "--bag", str(bag),
+           "--workers", str(workers), *(["--model", str(model)] if model else [])]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        raise RuntimeError(f"the fresh stream failed (rc {done.returncode}): {done.stderr[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def aged_vs_fresh(stream: CostmapStream, bag: Path, args: argparse.Namespace,
+                  out: Path) -> pd.DataFrame:  # fmt: skip
+    """``args.rounds`` rounds of an aged block (``stream``, after the soak) and a fresh
+    process's, ``args.compare`` clouds each, the order swapped every round so that a steady
+    change of the host's speed favours neither: one row per round and side."""
+    rows = []
+    for r in range(args.rounds):
+        for side in ("aged", "fresh") if r % 2 == 0 else ("fresh", "aged"):
+            if side == "aged":
+                res = timed_block(stream, bag, args.compare, out, args.workers)
+            else:
+                res = fresh_block(bag, args.compare, args.model, args.workers)
+            rows.append({"round": r, "side": side, "clouds": args.compare,
+                         "load": os.getloadavg()[0], **res})  # fmt: skip
+    return pd.DataFrame(rows, columns=["round", "side", "clouds", "load", "rate_hz", "cpu_ms",
+                                       "rss_mb"])  # fmt: skip
+
+
+def race_ratios(race: pd.DataFrame) -> pd.DataFrame:
+    """Per round, the aged block's rate and CPU time per cloud over the fresh process's."""
+    wide = race.pivot(index="round", columns="side", values=["rate_hz", "cpu_ms"])
+    return pd.DataFrame(
+        {
+            "rate": wide["rate_hz"]["aged"] / wide["rate_hz"]["fresh"],
+            "cpu": wide["cpu_ms"]["aged"] / wide["cpu_ms"]["fresh"],
+        }
+    )
 
 
 def _drift(values: pd.Series) -> float:
@@ -122,31 +198,54 @@ def _trend(table: pd.DataFrame, column: str) -> float:
     return float(slope * (rows["seconds"].iloc[-1] - rows["seconds"].iloc[0]) / rows[column].mean())
 
 
-def verdict(table: pd.DataFrame) -> tuple[float, float, list[str]]:
-    """RSS growth after the first (warm-up) block, the last block's rate against the first
-    steady one's, and the lines saying whether each is within its limit; then, for reading
-    them, the same two blocks' CPU time per cloud and the trends of rate and CPU time."""
+def verdict(
+    table: pd.DataFrame, race: pd.DataFrame | None = None
+) -> tuple[float, float, list[str]]:
+    """RSS growth after the first (warm-up) block, the rate's drift and the lines saying
+    whether each is within its limit; then, for reading them, the two blocks' CPU time per
+    cloud and the trends of rate and CPU time. The drift is the median aged / fresh rate of
+    ``race`` (``aged_vs_fresh``) where it has rounds, else the last block's rate against the
+    first steady one's."""
     after = table.iloc[1:]  # row i holds the block that ends there: row 1 the warm-up block
     growth = float(after["rss_mb"].max() - table["rss_mb"].iloc[1]) if len(after) else 0.0
     steady = table.iloc[2:]
     rates = steady["rate_hz"].dropna()
-    drift = _drift(rates)
+    two_blocks = _drift(rates)
     cpu = steady["cpu_ms"].dropna()
-    return (
-        growth,
-        abs(drift),
-        [
-            f"RSS growth after the warm-up block: {growth:.1f} MB (limit {RSS_LIMIT_MB:g}): "
-            + ("within" if growth < RSS_LIMIT_MB else "NOT within"),
-            f"rate drift, last block against the first steady one: {drift:+.1%} (limit "
-            f"{DRIFT_LIMIT:.0%}): " + ("within" if abs(drift) < DRIFT_LIMIT else "NOT within"),
-            f"CPU time per cloud, the same two blocks: {cpu.iloc[0] if len(cpu) else np.nan:.1f}"
-            f" -> {cpu.iloc[-1] if len(cpu) else np.nan:.1f} ms ({_drift(cpu):+.1%})",
-            f"least-squares trend over the steady blocks, first to last: rate "
-            f"{_trend(steady, 'rate_hz'):+.1%}, CPU time per cloud {_trend(steady, 'cpu_ms'):+.1%}",
-            *_normalised(steady),
-        ],
-    )
+    raced = race is not None and len(race) > 0
+    drift = float(race_ratios(race)["rate"].median() - 1) if raced else two_blocks
+    within = "within" if abs(drift) < DRIFT_LIMIT else "NOT within"
+    lines = [
+        f"RSS growth after the warm-up block: {growth:.1f} MB (limit {RSS_LIMIT_MB:g}): "
+        + ("within" if growth < RSS_LIMIT_MB else "NOT within"),
+        *(_raced(race, drift, within) if raced else []),
+        f"rate drift, last block against the first steady one: {two_blocks:+.1%}"
+        + ("" if raced else f" (limit {DRIFT_LIMIT:.0%}): {within}"),
+        f"CPU time per cloud, the same two blocks: {cpu.iloc[0] if len(cpu) else np.nan:.1f}"
+        f" -> {cpu.iloc[-1] if len(cpu) else np.nan:.1f} ms ({_drift(cpu):+.1%})",
+        f"least-squares trend over the steady blocks, first to last: rate "
+        f"{_trend(steady, 'rate_hz'):+.1%}, CPU time per cloud {_trend(steady, 'cpu_ms'):+.1%}",
+        *_normalised(steady),
+    ]
+    return growth, abs(drift), lines
+
+
+def _raced(race: pd.DataFrame, drift: float, within: str) -> list[str]:
+    """The verdict's lines of the aged / fresh rounds."""
+    ratios = race_ratios(race) - 1
+    rates = race.pivot(index="round", columns="side", values="rate_hz")
+    return [
+        f"rate drift, the aged stream against a fresh process (median of {len(ratios)} rounds "
+        f"of {int(race['clouds'].iloc[0])} clouds a side, "
+        f"{ratios['rate'].min():+.1%} to {ratios['rate'].max():+.1%}): {drift:+.1%} "
+        f"(limit {DRIFT_LIMIT:.0%}): {within}",
+        f"CPU time per cloud, aged against fresh (median of the rounds): "
+        f"{ratios['cpu'].median():+.1%} ({ratios['cpu'].min():+.1%} to "
+        f"{ratios['cpu'].max():+.1%}); the rounds' rates, aged / fresh: "
+        + ", ".join(
+            f"{a:.2f} / {f:.2f} Hz" for a, f in zip(rates["aged"], rates["fresh"], strict=True)
+        ),
+    ]
 
 
 def _normalised(steady: pd.DataFrame) -> list[str]:
@@ -170,46 +269,76 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--block", type=int, default=500, help="clouds per row of the table")
     p.add_argument("--model", type=Path, help="a training checkpoint (default: fresh weights)")
     p.add_argument("--workers", type=int, default=min(2, len(os.sched_getaffinity(0))))
+    p.add_argument("--rounds", type=int, default=4,
+                   help="aged / fresh rounds after the soak (0: none)")  # fmt: skip
+    p.add_argument("--compare", type=int, default=300, help="clouds a side in each round")
     p.add_argument("--out", type=Path, default=Path("outputs/soak"))
     p.add_argument(
         "--rejudge",
         action="store_true",
         help="no new run: the verdict, figure and table again from OUT's soak.csv",
     )
+    p.add_argument("--fresh", type=int, metavar="CLOUDS", help=argparse.SUPPRESS)
+    p.add_argument("--bag", type=Path, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.rounds < 0 or args.compare < 1:
+        p.error(f"need --rounds >= 0 and --compare >= 1, got {args.rounds}, {args.compare}")
     if args.rejudge:
         head = json.loads((args.out / "soak.json").read_text())["head"]
-        return write_outputs(pd.read_csv(args.out / "soak.csv"), head, args.out)
-    grid = GridSpec()  # the model's own: 160 x 160 cells of 0.25 m
-    ckpt, name = checkpoint_of(args.model, grid)
+        race = args.out / "soak_race.csv"
+        return write_outputs(pd.read_csv(args.out / "soak.csv"), head, args.out,
+                             pd.read_csv(race) if race.exists() else None)  # fmt: skip
+    if args.fresh is not None:
+        return _fresh_main(args)
     log: list[tuple[int, float, float, float, float]] = []
     with tempfile.TemporaryDirectory(prefix="soak_") as tmp:
         work = Path(tmp)
         bag = write_bag(work / "run", simulated_log(end=8.0))
-        pred = predictor(ckpt, "onnxruntime", work, max(1, os.cpu_count() // args.workers))
-        stream = CostmapStream(pred, 0.9, cost=CostConfig(), fallback=deployed_rule(pred))
+        stream, name = soak_stream(args.model, args.workers, work)
         samples = passes(bag, args.clouds, 60 * args.minutes, args.block, log)
         stream_samples(stream, samples, out=work / "npz", workers=args.workers,
                        desc="soak")  # fmt: skip
+        soaked = len(stream.timer)
+        race = aged_vs_fresh(stream, bag, args, work / "npz")
     rows = pd.DataFrame(log, columns=["clouds", "seconds", "cpu_s", "rss_mb", "load", "probe_ms"])
     rows["rate_hz"] = rows["clouds"].diff() / rows["seconds"].diff()
     rows["cpu_ms"] = 1e3 * rows["cpu_s"].diff() / rows["clouds"].diff()
     rows = rows.drop(columns="cpu_s")
-    head = (f"`python -m benchmarks.soak` (`make soak`): {len(stream.timer):,} clouds of a "
+    grid = GridSpec()
+    head = (f"`python -m benchmarks.soak` (`make soak`): {soaked:,} clouds of a "
             f"simulated VLP-16 bag in {rows['seconds'].iloc[-1] / 60:.1f} min, {grid.size} x "
-            f"{grid.size} cells, {name}, {args.workers} workers, npz written; "
-            f"{machine_line()}")  # fmt: skip
+            f"{grid.size} cells, {name}, {args.workers} workers, npz written; then "
+            f"{args.rounds} rounds of {args.compare} clouds, the aged stream against a fresh "
+            f"process; {machine_line()}")  # fmt: skip
     args.out.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out / "soak.csv") as tmp:
         rows.to_csv(tmp, index=False)
+    with atomic_path(args.out / "soak_race.csv") as tmp:
+        race.to_csv(tmp, index=False)
     atomic_write_text(args.out / "soak.json", json.dumps({"head": head}) + "\n")
-    return write_outputs(rows, head, args.out)
+    return write_outputs(rows, head, args.out, race)
 
 
-def write_outputs(rows: pd.DataFrame, head: str, out: Path) -> int:
-    """The verdict, ``soak.png`` and ``tables/soak.md`` of a run's rows (``soak.csv``), printed;
-    0 when both limits hold."""
-    growth, drift, lines = verdict(rows)
+def _fresh_main(args: argparse.Namespace) -> int:
+    """``--fresh CLOUDS --bag BAG``: a fresh process's ``timed_block`` after its warm-up,
+    printed as one JSON line (``fresh_block`` reads it)."""
+    if args.bag is None or args.fresh < 1:
+        raise SystemExit("--fresh CLOUDS (>= 1) needs --bag BAG")
+    with tempfile.TemporaryDirectory(prefix="soak_fresh_") as tmp:
+        work = Path(tmp)
+        stream, _ = soak_stream(args.model, args.workers, work)
+        timed_block(stream, args.bag, FRESH_WARMUP, work / "npz", args.workers)
+        res = timed_block(stream, args.bag, args.fresh, work / "npz", args.workers)
+    print(json.dumps(res))
+    return 0
+
+
+def write_outputs(
+    rows: pd.DataFrame, head: str, out: Path, race: pd.DataFrame | None = None
+) -> int:
+    """The verdict, ``soak.png`` and ``tables/soak.md`` of a run's rows (``soak.csv``) and
+    aged / fresh rounds (``soak_race.csv``), printed; 0 when both limits hold."""
+    growth, drift, lines = verdict(rows, race)
     probed = "probe_ms" in rows and rows["probe_ms"].notna().any()
     fig, axes = plt.subplots(1, 4 if probed else 3, figsize=(18 if probed else 14, 3.5))
     a, b, c = axes[:3]
