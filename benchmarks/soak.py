@@ -22,12 +22,14 @@ speed as well, so a fixed piece of work (``probe``) is timed ``PROBES`` times a 
 stream: the rate times the probe's time is the stream's own rate with the host's speed taken
 out, printed beside the raw figures.
 
-After the soak, the aged stream is raced against fresh processes (``--rounds`` rounds of
-``--compare`` clouds, ``python -m benchmarks.soak --fresh``): an aged block and a fresh
-process's block, one after the other, the order swapped every round. Minutes apart on the same
-host, the two see the same host speed, which the first and last blocks, half an hour apart,
-do not. The median of the rounds' aged / fresh rate is the verdict's drift; the raw two-block
-figure stays beside it (and is the verdict of a run recorded with no rounds).
+Before and after the soak, its stream is raced against fresh processes (``--rounds`` rounds of
+``--compare`` clouds, ``python -m benchmarks.soak --fresh``): a block of the soak's stream and
+a fresh process's block, one after the other, the order swapped every round. Minutes apart on
+the same host, the two see the same host speed, which the first and last blocks, twenty
+minutes apart, do not. The drift is the median soak / fresh rate ratio after the soak over the
+same before it: the ratio before takes out whatever makes the soak's process differ from a
+fresh one besides its age (it simulated the log first). The raw two-block figure stays beside
+it, and is the verdict of a run recorded with no rounds.
 """
 
 from __future__ import annotations
@@ -70,6 +72,8 @@ NAMES = 50
 PROBES = 10
 #: Clouds a fresh process streams untimed before its timed block (compilation, first runs).
 FRESH_WARMUP = 30
+#: ``soak_race.csv``'s columns: one row per phase (start, end), round and side (soak, fresh).
+RACE_COLUMNS = ["phase", "round", "side", "clouds", "load", "rate_hz", "cpu_ms", "rss_mb"]
 _PROBE_RNG = np.random.default_rng(0)
 _PROBE_M = _PROBE_RNG.standard_normal((192, 192)).astype(np.float32) / 14
 _PROBE_V = _PROBE_RNG.standard_normal(1 << 17)
@@ -154,33 +158,40 @@ def fresh_block(bag: Path, clouds: int, model: Path | None, workers: int) -> dic
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def aged_vs_fresh(stream: CostmapStream, bag: Path, args: argparse.Namespace,
-                  out: Path) -> pd.DataFrame:  # fmt: skip
-    """``args.rounds`` rounds of an aged block (``stream``, after the soak) and a fresh
-    process's, ``args.compare`` clouds each, the order swapped every round so that a steady
-    change of the host's speed favours neither: one row per round and side."""
+def race_fresh(stream: CostmapStream, bag: Path, args: argparse.Namespace, out: Path,
+         phase: str) -> pd.DataFrame:  # fmt: skip
+    """``args.rounds`` rounds of a block of ``stream`` (the soak's) and a fresh process's,
+    ``args.compare`` clouds each, the order swapped every round so that a steady change of
+    the host's speed favours neither: one row per round and side, labelled ``phase``."""
     rows = []
     for r in range(args.rounds):
-        for side in ("aged", "fresh") if r % 2 == 0 else ("fresh", "aged"):
-            if side == "aged":
+        for side in ("soak", "fresh") if r % 2 == 0 else ("fresh", "soak"):
+            if side == "soak":
                 res = timed_block(stream, bag, args.compare, out, args.workers)
             else:
                 res = fresh_block(bag, args.compare, args.model, args.workers)
-            rows.append({"round": r, "side": side, "clouds": args.compare,
+            rows.append({"phase": phase, "round": r, "side": side, "clouds": args.compare,
                          "load": os.getloadavg()[0], **res})  # fmt: skip
-    return pd.DataFrame(rows, columns=["round", "side", "clouds", "load", "rate_hz", "cpu_ms",
-                                       "rss_mb"])  # fmt: skip
+    return pd.DataFrame(rows, columns=RACE_COLUMNS)
 
 
 def race_ratios(race: pd.DataFrame) -> pd.DataFrame:
-    """Per round, the aged block's rate and CPU time per cloud over the fresh process's."""
-    wide = race.pivot(index="round", columns="side", values=["rate_hz", "cpu_ms"])
+    """Per phase and round, the soak stream's rate and CPU time per cloud over the fresh
+    process's."""
+    wide = race.pivot(index=["phase", "round"], columns="side", values=["rate_hz", "cpu_ms"])
     return pd.DataFrame(
         {
-            "rate": wide["rate_hz"]["aged"] / wide["rate_hz"]["fresh"],
-            "cpu": wide["cpu_ms"]["aged"] / wide["cpu_ms"]["fresh"],
+            "rate": wide["rate_hz"]["soak"] / wide["rate_hz"]["fresh"],
+            "cpu": wide["cpu_ms"]["soak"] / wide["cpu_ms"]["fresh"],
         }
     )
+
+
+def race_drift(race: pd.DataFrame) -> float:
+    """The median soak / fresh rate ratio after the soak over the same before it, minus 1
+    (after alone where the race has no start phase)."""
+    median = race_ratios(race)["rate"].groupby(level="phase").median()
+    return float(median["end"] / median.get("start", 1.0) - 1)
 
 
 def _drift(values: pd.Series) -> float:
@@ -203,9 +214,9 @@ def verdict(
 ) -> tuple[float, float, list[str]]:
     """RSS growth after the first (warm-up) block, the rate's drift and the lines saying
     whether each is within its limit; then, for reading them, the two blocks' CPU time per
-    cloud and the trends of rate and CPU time. The drift is the median aged / fresh rate of
-    ``race`` (``aged_vs_fresh``) where it has rounds, else the last block's rate against the
-    first steady one's."""
+    cloud and the trends of rate and CPU time. The drift is ``race_drift`` where ``race``
+    (``soak_race.csv``) has rounds, else the last block's rate against the first steady
+    one's."""
     after = table.iloc[1:]  # row i holds the block that ends there: row 1 the warm-up block
     growth = float(after["rss_mb"].max() - table["rss_mb"].iloc[1]) if len(after) else 0.0
     steady = table.iloc[2:]
@@ -213,7 +224,7 @@ def verdict(
     two_blocks = _drift(rates)
     cpu = steady["cpu_ms"].dropna()
     raced = race is not None and len(race) > 0
-    drift = float(race_ratios(race)["rate"].median() - 1) if raced else two_blocks
+    drift = race_drift(race) if raced else two_blocks
     within = "within" if abs(drift) < DRIFT_LIMIT else "NOT within"
     lines = [
         f"RSS growth after the warm-up block: {growth:.1f} MB (limit {RSS_LIMIT_MB:g}): "
@@ -231,21 +242,30 @@ def verdict(
 
 
 def _raced(race: pd.DataFrame, drift: float, within: str) -> list[str]:
-    """The verdict's lines of the aged / fresh rounds."""
+    """The verdict's lines of the races: the drift, then per phase the soak / fresh ratios
+    of rate and CPU time (median and range over the rounds) and the rounds' rates."""
     ratios = race_ratios(race) - 1
-    rates = race.pivot(index="round", columns="side", values="rate_hz")
-    return [
-        f"rate drift, the aged stream against a fresh process (median of {len(ratios)} rounds "
-        f"of {int(race['clouds'].iloc[0])} clouds a side, "
-        f"{ratios['rate'].min():+.1%} to {ratios['rate'].max():+.1%}): {drift:+.1%} "
-        f"(limit {DRIFT_LIMIT:.0%}): {within}",
-        f"CPU time per cloud, aged against fresh (median of the rounds): "
-        f"{ratios['cpu'].median():+.1%} ({ratios['cpu'].min():+.1%} to "
-        f"{ratios['cpu'].max():+.1%}); the rounds' rates, aged / fresh: "
-        + ", ".join(
-            f"{a:.2f} / {f:.2f} Hz" for a, f in zip(rates["aged"], rates["fresh"], strict=True)
-        ),
+    rates = race.pivot(index=["phase", "round"], columns="side", values="rate_hz")
+    n, clouds = ratios.loc["end"].shape[0], int(race["clouds"].iloc[0])
+    lines = [
+        f"rate drift, the soak's stream against fresh processes, after the soak over before "
+        f"it ({n} rounds of {clouds} clouds a side each time): {drift:+.1%} (limit "
+        f"{DRIFT_LIMIT:.0%}): {within}"
     ]
+    for phase in ("start", "end"):
+        if phase not in ratios.index.get_level_values("phase"):
+            continue
+        r, hz = ratios.loc[phase], rates.loc[phase]
+        lines.append(
+            f"{'before' if phase == 'start' else 'after'} the soak, soak / fresh: rate "
+            f"{r['rate'].median():+.1%} ({r['rate'].min():+.1%} to {r['rate'].max():+.1%}), "
+            f"CPU time per cloud {r['cpu'].median():+.1%} ({r['cpu'].min():+.1%} to "
+            f"{r['cpu'].max():+.1%}), medians of the rounds; the rounds' rates, soak / fresh: "
+            + ", ".join(
+                f"{a:.2f} / {f:.2f} Hz" for a, f in zip(hz["soak"], hz["fresh"], strict=True)
+            )
+        )
+    return lines
 
 
 def _normalised(steady: pd.DataFrame) -> list[str]:
@@ -270,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--model", type=Path, help="a training checkpoint (default: fresh weights)")
     p.add_argument("--workers", type=int, default=min(2, len(os.sched_getaffinity(0))))
     p.add_argument("--rounds", type=int, default=4,
-                   help="aged / fresh rounds after the soak (0: none)")  # fmt: skip
+                   help="rounds against fresh processes, before and after (0: none)")  # fmt: skip
     p.add_argument("--compare", type=int, default=300, help="clouds a side in each round")
     p.add_argument("--out", type=Path, default=Path("outputs/soak"))
     p.add_argument(
@@ -285,9 +305,9 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"need --rounds >= 0 and --compare >= 1, got {args.rounds}, {args.compare}")
     if args.rejudge:
         head = json.loads((args.out / "soak.json").read_text())["head"]
-        race = args.out / "soak_race.csv"
+        raced = args.out / "soak_race.csv"
         return write_outputs(pd.read_csv(args.out / "soak.csv"), head, args.out,
-                             pd.read_csv(race) if race.exists() else None)  # fmt: skip
+                             pd.read_csv(raced) if raced.exists() else None)  # fmt: skip
     if args.fresh is not None:
         return _fresh_main(args)
     log: list[tuple[int, float, float, float, float]] = []
@@ -295,11 +315,14 @@ def main(argv: list[str] | None = None) -> int:
         work = Path(tmp)
         bag = write_bag(work / "run", simulated_log(end=8.0))
         stream, name = soak_stream(args.model, args.workers, work)
+        timed_block(stream, bag, FRESH_WARMUP, work / "npz", args.workers)  # as a fresh one
+        start = race_fresh(stream, bag, args, work / "npz", "start")
+        before = len(stream.timer)
         samples = passes(bag, args.clouds, 60 * args.minutes, args.block, log)
         stream_samples(stream, samples, out=work / "npz", workers=args.workers,
                        desc="soak")  # fmt: skip
-        soaked = len(stream.timer)
-        race = aged_vs_fresh(stream, bag, args, work / "npz")
+        soaked = len(stream.timer) - before
+        races = pd.concat([start, race_fresh(stream, bag, args, work / "npz", "end")])
     rows = pd.DataFrame(log, columns=["clouds", "seconds", "cpu_s", "rss_mb", "load", "probe_ms"])
     rows["rate_hz"] = rows["clouds"].diff() / rows["seconds"].diff()
     rows["cpu_ms"] = 1e3 * rows["cpu_s"].diff() / rows["clouds"].diff()
@@ -308,15 +331,15 @@ def main(argv: list[str] | None = None) -> int:
     head = (f"`python -m benchmarks.soak` (`make soak`): {soaked:,} clouds of a "
             f"simulated VLP-16 bag in {rows['seconds'].iloc[-1] / 60:.1f} min, {grid.size} x "
             f"{grid.size} cells, {name}, {args.workers} workers, npz written; then "
-            f"{args.rounds} rounds of {args.compare} clouds, the aged stream against a fresh "
-            f"process; {machine_line()}")  # fmt: skip
+            f"{args.rounds} rounds of {args.compare} clouds against fresh processes before and "
+            f"after; {machine_line()}")  # fmt: skip
     args.out.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out / "soak.csv") as tmp:
         rows.to_csv(tmp, index=False)
     with atomic_path(args.out / "soak_race.csv") as tmp:
-        race.to_csv(tmp, index=False)
+        races.to_csv(tmp, index=False)
     atomic_write_text(args.out / "soak.json", json.dumps({"head": head}) + "\n")
-    return write_outputs(rows, head, args.out, race)
+    return write_outputs(rows, head, args.out, races)
 
 
 def _fresh_main(args: argparse.Namespace) -> int:
@@ -337,7 +360,7 @@ def write_outputs(
     rows: pd.DataFrame, head: str, out: Path, race: pd.DataFrame | None = None
 ) -> int:
     """The verdict, ``soak.png`` and ``tables/soak.md`` of a run's rows (``soak.csv``) and
-    aged / fresh rounds (``soak_race.csv``), printed; 0 when both limits hold."""
+    races against fresh processes (``soak_race.csv``), printed; 0 when both limits hold."""
     growth, drift, lines = verdict(rows, race)
     probed = "probe_ms" in rows and rows["probe_ms"].notna().any()
     fig, axes = plt.subplots(1, 4 if probed else 3, figsize=(18 if probed else 14, 3.5))

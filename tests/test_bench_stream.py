@@ -33,9 +33,15 @@ def test_soak_records_memory_and_rate(capsys, tmp_path):
                "--compare", "4", "--out", str(tmp_path)])  # fmt: skip
     text = capsys.readouterr().out
     assert "RSS growth after the warm-up block" in text and "rate drift" in text
-    assert "the aged stream against a fresh process (median of 1 rounds of 4 clouds" in text
+    assert "fresh processes, after the soak over before it (1 rounds of 4 clouds" in text
     race = pd.read_csv(tmp_path / "soak_race.csv")
-    assert sorted(race["side"]) == ["aged", "fresh"] and race["rate_hz"].gt(0).all()
+    assert sorted(zip(race["phase"], race["side"], strict=True)) == [
+        ("end", "fresh"),
+        ("end", "soak"),
+        ("start", "fresh"),
+        ("start", "soak"),
+    ]
+    assert race["rate_hz"].gt(0).all()
     assert race["cpu_ms"].gt(0).all() and race["rss_mb"].gt(0).all()
     assert "CPU time per cloud, the same two blocks" in text and "least-squares trend" in text
     rows = pd.read_csv(tmp_path / "soak.csv")
@@ -68,28 +74,33 @@ def test_the_host_probe_cancels_a_slower_host():
     assert not any("probe" in ln for ln in verdict(rows.drop(columns="probe_ms"))[2])
 
 
-def test_the_race_against_a_fresh_process_is_the_verdict():
-    """With aged / fresh rounds, the drift is their median rate ratio, not the two blocks
-    half an hour apart: a host that slowed by half over the run fails the raw figure, while
-    rounds where the aged stream keeps up with a fresh one pass; a slow aged stream fails."""
+def test_the_race_against_fresh_processes_is_the_verdict():
+    """With races, the drift is the soak's median rate ratio to fresh processes after the
+    soak over the same before it, not the two blocks twenty minutes apart: a host that slowed
+    by half fails the raw figure, while a soak stream that keeps its ratio to a fresh one
+    passes, even where it was slower than a fresh one from the start; one whose ratio falls
+    by a fifth fails."""
     import pandas as pd
 
     from benchmarks.soak import verdict
 
     rows = pd.DataFrame({"seconds": [0.0, 10, 20, 30, 40], "rss_mb": 100.0,
                          "rate_hz": [np.nan, 10, 10, 7.5, 5], "cpu_ms": 100.0})  # fmt: skip
-    race = pd.DataFrame({"round": [0, 0, 1, 1, 2, 2], "side": ["aged", "fresh", "fresh",
-                         "aged", "aged", "fresh"], "clouds": 300,
-                         "rate_hz": [5.0, 5.0, 6.0, 6.3, 4.0, 3.8], "cpu_ms": 100.0})  # fmt: skip
-    _, drift, lines = verdict(rows, race)
-    assert drift == pytest.approx(0.05)  # the median of 0 %, +5 % and +5.3 %
-    assert "median of 3 rounds of 300 clouds a side" in lines[1] and "within" in lines[1]
-    assert "5.00 / 5.00 Hz, 6.30 / 6.00 Hz, 4.00 / 3.80 Hz" in lines[2]
-    assert lines[3] == "rate drift, last block against the first steady one: -50.0%"
-    assert verdict(rows)[1] == pytest.approx(0.5)  # no rounds: the two blocks judge
-    slow = race.assign(rate_hz=np.where(race["side"] == "aged", 4.0, 5.0))
-    _, drift, lines = verdict(rows, slow)
-    assert drift == pytest.approx(0.2) and "NOT within" in lines[1]
+    side = ["soak", "fresh", "fresh", "soak", "soak", "fresh"]
+    start = pd.DataFrame({"phase": "start", "round": [0, 0, 1, 1, 2, 2], "side": side,
+                          "clouds": 300, "rate_hz": [9.0, 10, 10, 9, 9, 10],
+                          "cpu_ms": 100.0})  # fmt: skip
+    end = start.assign(phase="end", rate_hz=[4.5, 5.0, 6.0, 5.4, 4.0, 4.0])
+    _, drift, lines = verdict(rows, pd.concat([start, end]))
+    assert drift == pytest.approx(0.0)  # -10 % before and after (the median of -10, -10, 0)
+    assert "3 rounds of 300 clouds a side each time): +0.0% (limit 10%): within" in lines[1]
+    assert lines[2].startswith("before the soak, soak / fresh: rate -10.0% (-10.0% to -10.0%)")
+    assert "4.50 / 5.00 Hz, 5.40 / 6.00 Hz, 4.00 / 4.00 Hz" in lines[3]
+    assert lines[4] == "rate drift, last block against the first steady one: -50.0%"
+    assert verdict(rows)[1] == pytest.approx(0.5)  # no races: the two blocks judge
+    slower = end.assign(rate_hz=np.where(end["side"] == "soak", 3.6, 5.0))
+    _, drift, lines = verdict(rows, pd.concat([start, slower]))
+    assert drift == pytest.approx(0.2) and "NOT within" in lines[1]  # 0.72 / 0.9
 
 
 def test_soak_trend_and_drift():
