@@ -363,7 +363,9 @@ def write_outputs(
     races against fresh processes (``soak_race.csv``), printed; 0 when both limits hold."""
     growth, drift, lines = verdict(rows, race)
     probed = "probe_ms" in rows and rows["probe_ms"].notna().any()
-    fig, axes = plt.subplots(1, 4 if probed else 3, figsize=(18 if probed else 14, 3.5))
+    raced = race is not None and len(race) > 0
+    n = 3 + probed + raced
+    fig, axes = plt.subplots(1, n, figsize=(4.5 * n, 3.5))
     a, b, c = axes[:3]
     a.plot(rows["seconds"] / 60, rows["rss_mb"], "o-")
     a.set(xlabel="minutes", ylabel="RSS (MB)", title="resident memory")
@@ -375,6 +377,15 @@ def write_outputs(
         axes[3].plot(rows["seconds"] / 60, rows["probe_ms"], "o-")
         axes[3].set(xlabel="minutes", ylabel="ms (mean of the block)",
                     title="host probe: fixed work")  # fmt: skip
+    if raced:
+        ax = axes[-1]
+        for (phase, side), runs in race.groupby(["phase", "side"], sort=False):
+            ax.plot(runs["round"], runs["rate_hz"], "o-" if side == "soak" else "s--",
+                    color="C0" if phase == "start" else "C1",
+                    label=f"{side}, {'before' if phase == 'start' else 'after'}")  # fmt: skip
+        ax.set(xlabel="round", ylabel="Hz (block of the round)",
+               title="race: the soak's stream and fresh ones")  # fmt: skip
+        ax.legend(fontsize=7)
     fig.tight_layout()
     with atomic_path(out / "soak.png") as tmp:
         fig.savefig(tmp, dpi=110)
