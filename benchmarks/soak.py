@@ -7,20 +7,15 @@ and streamed again and again, pass after pass, through ``riskcvar.deploy.stream`
 ``riskcvar-stream`` runs it (reading the bag's windows, mapping, the network at alpha 0.9, the
 default fallback blend where the model allows it, an npz per costmap: 50 file names written over
 and over, atomically), until ``--minutes`` or ``--clouds``. The model is ``--model`` or, by
-default, make train's freshly initialised (its grid, 160 x 160 cells of 0.25 m). Every
-``--block`` clouds it records the rate of the block, the process's CPU time per cloud (all
-threads) and its resident memory (``VmRSS``); at the end it prints that table and the verdict
-against the limits -- RSS growth after the warm-up block under ``RSS_LIMIT_MB``, the last
-block's rate within ``DRIFT_LIMIT`` of the first steady block's -- and writes
-``outputs/soak/soak.csv``, ``soak.png`` and the docs' table ``tables/soak.md`` (``--rejudge``
-writes the last two again from ``soak.csv``, with no new run). The machine's load average is
-recorded with each block: on a shared machine the rate follows it. The CPU time per cloud does
-much less, so its drift (same blocks) says whether the stream itself slows down; the
-least-squares trend of the rate over the steady blocks is printed beside the two-block figure,
-which one noisy block can swing. On this shared host the CPU time per cloud follows the host's
-speed as well, so a fixed piece of work (``probe``) is timed ``PROBES`` times a block beside the
-stream: the rate times the probe's time is the stream's own rate with the host's speed taken
-out, printed beside the raw figures.
+default, the shipped one (make train's freshly initialised where none is shipped), on its own
+grid, 160 x 160 cells of 0.25 m. Every ``--block`` clouds it records the rate of the block, the
+process's CPU time per cloud (all threads), its resident memory (``VmRSS``), the machine's load
+average and a host probe (``probe``, a fixed piece of work timed ``PROBES`` times a block). At
+the end it prints that table and the verdict against the limits -- RSS growth after the warm-up
+block under ``RSS_LIMIT_MB``, the rate's drift under ``DRIFT_LIMIT`` -- and writes
+``outputs/soak/soak.csv``, ``soak_race.csv``, ``soak.png`` and the docs' table
+``tables/soak.md`` (``--rejudge`` writes the last two again from the csv files, with no new
+run).
 
 Before and after the soak, its stream is raced against fresh processes (``--rounds`` rounds of
 ``--compare`` clouds, ``python -m benchmarks.soak --fresh``): a block of the soak's stream and
@@ -28,8 +23,10 @@ a fresh process's block, one after the other, the order swapped every round. Min
 the same host, the two see the same host speed, which the first and last blocks, twenty
 minutes apart, do not. The drift is the median soak / fresh rate ratio after the soak over the
 same before it: the ratio before takes out whatever makes the soak's process differ from a
-fresh one besides its age (it simulated the log first). The raw two-block figure stays beside
-it, and is the verdict of a run recorded with no rounds.
+fresh one besides its age (it simulated the log first). Printed beside it, for reading: the
+last block's rate against the first steady one's (the verdict of a run recorded with no
+rounds), the least-squares trends of rate and CPU time, and the rate times the probe's time,
+which cancels the host's speed only where the probe and the stream slow alike.
 """
 
 from __future__ import annotations
@@ -102,11 +99,11 @@ def probe() -> float:
 
 def windows(bag: Path) -> Iterator[Sample]:
     """The bag's windows, pass after pass without end, renamed to ``NAMES`` names."""
-    for i in itertools.count():
+    names = itertools.cycle([f"c{i:02d}" for i in range(NAMES)])
+    while True:
         with BagLog(bag) as run:
             for sample in bag_samples(run):
-                yield replace(sample, name=f"c{i % NAMES:02d}")
-                i += 1
+                yield replace(sample, name=next(names))
 
 
 def passes(bag: Path, clouds: int, seconds: float, block: int, log: list) -> Iterator[Sample]:
