@@ -116,13 +116,22 @@ def checkpoint_of(model: Path | None, grid: GridSpec) -> tuple[Checkpoint, str]:
     if model is not None:
         ckpt = load_checkpoint(model)
         mapping = replace(ckpt.mapping_for(None), grid=grid)
-        return replace(ckpt, mapping=mapping), f"{model} ({ckpt.model.backbone})"
+        return replace(ckpt, mapping=mapping), f"{_shown(model)} ({ckpt.model.backbone})"
     name = default_choice("model")
     cfg = to_dataclass(ModelConfig, compose_yaml(CONF_DIR / "model" / f"{name}.yaml"))
     torch.manual_seed(0)
     net = build_model(cfg).eval()
     ckpt = Checkpoint(net, cfg, VoxelSpec(), MappingConfig(grid=grid), Path(f"{name}.ckpt"))
     return ckpt, f"{name} (the default model, fresh weights)"
+
+
+def _shown(path: Path) -> Path:
+    """``path`` relative to the working directory where it lies below it (the docs' tables
+    name the repository's files, not this machine's folders)."""
+    try:
+        return Path(path).resolve().relative_to(Path.cwd().resolve())
+    except ValueError:
+        return Path(path)
 
 
 def with_stand_in_density(ckpt: Checkpoint) -> Checkpoint:
