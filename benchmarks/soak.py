@@ -266,14 +266,15 @@ def _raced(race: pd.DataFrame, drift: float, within: str) -> list[str]:
 
 
 def _normalised(steady: pd.DataFrame) -> list[str]:
-    """The rate times the host probe's time (the host's speed cancels), the same two blocks
-    and its trend; nothing for a run recorded without probes."""
+    """The rate times the host probe's time (which cancels the host's speed where the probe
+    and the stream slow alike), the same two blocks and its trend; nothing for a run recorded
+    without probes."""
     if "probe_ms" not in steady or steady["probe_ms"].isna().all():
         return []
     work = steady.assign(work=steady["rate_hz"] * steady["probe_ms"])
     return [
         f"host probe, the same two blocks: {work['probe_ms'].iloc[0]:.1f} -> "
-        f"{work['probe_ms'].iloc[-1]:.1f} ms; rate x probe time (the host's speed cancels): "
+        f"{work['probe_ms'].iloc[-1]:.1f} ms; rate x probe time: "
         f"{_drift(work['work'].dropna()):+.1%} the two blocks, {_trend(work, 'work'):+.1%} "
         "the trend"
     ]
@@ -284,7 +285,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--minutes", type=float, default=30.0)
     p.add_argument("--clouds", type=int, default=20_000)
     p.add_argument("--block", type=int, default=500, help="clouds per row of the table")
-    p.add_argument("--model", type=Path, help="a training checkpoint (default: fresh weights)")
+    p.add_argument("--model", type=Path,
+                   help="a checkpoint (default: the shipped one, else fresh weights)")  # fmt: skip
     p.add_argument("--workers", type=int, default=min(2, len(os.sched_getaffinity(0))))
     p.add_argument("--rounds", type=int, default=4,
                    help="rounds against fresh processes, before and after (0: none)")  # fmt: skip
@@ -293,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--rejudge",
         action="store_true",
-        help="no new run: the verdict, figure and table again from OUT's soak.csv",
+        help="no new run: the verdict, figure and table again from OUT's csv files",
     )
     p.add_argument("--fresh", type=int, metavar="CLOUDS", help=argparse.SUPPRESS)
     p.add_argument("--bag", type=Path, help=argparse.SUPPRESS)
