@@ -149,10 +149,13 @@ def prepare(data: Path, out: Path, base: Path = BASE) -> list[Path]:
         traverse = rows[~rows["heldout_world"].astype(bool)].groupby("environment").size()
         config.environments = {e: int(traverse.get(e, 0)) for e in ENVIRONMENTS}
         atomic_write_text(root / "dataset.yaml", OmegaConf.to_yaml(config))
-        with open(root / "manifest.journal.jsonl", "w") as f:
-            for e in ENVIRONMENTS:
-                lines = (src[e] / "manifest.journal.jsonl").read_text().splitlines(keepends=True)
-                f.writelines(x for x in lines if json.loads(x)["environment"] == e)
+        journal = [
+            x
+            for e in ENVIRONMENTS
+            for x in (src[e] / "manifest.journal.jsonl").read_text().splitlines(keepends=True)
+            if json.loads(x)["environment"] == e
+        ]
+        atomic_write_text(root / "manifest.journal.jsonl", "".join(journal))
         roots.append(root)
         print(hold, {e: "base" if src[e] == base else lever for e in ENVIRONMENTS})
     return roots
