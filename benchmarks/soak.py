@@ -57,7 +57,7 @@ from riskcvar.deploy.deployed_rule import deployed_rule
 from riskcvar.deploy.stream import CostmapStream, stream_samples
 from riskcvar.deploy.stream_inputs import Sample, bag_samples
 from riskcvar.grid import GridSpec
-from riskcvar.io.files import atomic_path, atomic_write_text
+from riskcvar.io.files import atomic_path, atomic_write_text, save_figure
 from riskcvar.io.rosbag import BagLog
 from riskcvar.sim.bag import simulated_log, write_bag
 
@@ -386,8 +386,7 @@ def write_outputs(
                title="race: the soak's stream and fresh ones")  # fmt: skip
         ax.legend(fontsize=7)
     fig.tight_layout()
-    with atomic_path(out / "soak.png") as tmp:
-        fig.savefig(tmp, dpi=110)
+    save_figure(fig, out / "soak.png")
     plt.close(fig)
     table = rows.iloc[:: max(1, len(rows) // 12)].round(
         {"seconds": 0, "rss_mb": 1, "load": 1, "rate_hz": 2, "cpu_ms": 1, "probe_ms": 1}
